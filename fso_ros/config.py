@@ -1,0 +1,431 @@
+"""Scenario parameters: schema, validation and loading of ROS 2 parameter files.
+
+A scenario file (``config/paper.yaml``) is a ROS 2 parameters file: a ``/**``
+section (shared by every node) and optional node sections, each holding
+``ros__parameters`` with nested keys (``channel: {sigma2: ...}`` is the parameter
+``channel.sigma2``). The same file drives ``fso design``, ``fso simulate`` and the
+nodes (``--ros-args --params-file``).
+
+Every parameter is declared once in :data:`PARAMETERS` with its type, allowed
+range, unit, description and source (the paper, or an assumption with its
+reason). Validation happens before anything starts and raises
+:class:`~fso_ros.errors.ParameterError` naming the parameter, the value and the
+allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from fso_ros.errors import ParameterError
+
+#: Node names whose sections a parameter file may contain, besides ``/**``.
+NODE_NAMES = (
+    "transmitter_channel",
+    "receiving_aperture",
+    "photodetector_feedback",
+    "hinf_controller",
+    "mcap_recorder",
+    "bag_replay",
+)
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """Declaration of one scenario parameter.
+
+    ``kind`` is one of ``float``, ``int``, ``bool``, ``str``, ``float_array``.
+    Numeric ranges are ``[low, high]`` with ``low_open``/``high_open`` marking
+    open ends; ``choices`` restricts strings.
+    """
+
+    name: str
+    kind: str
+    default: Any
+    description: str
+    source: str
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] = ()
+    length: int | None = None
+
+    def range_text(self) -> str:
+        """Human-readable allowed range, used in error messages and docs."""
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind == "bool":
+            return "true or false"
+        if self.kind == "float_array":
+            return f"a list of {self.length} finite numbers"
+        lo = "-inf" if self.low is None else f"{self.low:g}"
+        hi = "inf" if self.high is None else f"{self.high:g}"
+        left = "(" if (self.low is None or self.low_open) else "["
+        right = ")" if (self.high is None or self.high_open) else "]"
+        kind = "an integer" if self.kind == "int" else "a finite number"
+        return f"{kind} in {left}{lo}, {hi}{right}"
+
+
+def _p(name: str, kind: str, default: Any, description: str, source: str, **kw: Any) -> ParameterSpec:
+    return ParameterSpec(name=name, kind=kind, default=default, description=description, source=source, **kw)
+
+
+#: The scenario schema. Defaults are the paper scenario (``config/paper.yaml``).
+PARAMETERS: dict[str, ParameterSpec] = {
+    spec.name: spec
+    for spec in (
+        _p("channel.sigma2", "float", 0.0380, "log-irradiance variance (scintillation index) sigma^2",
+           "paper, Sec. 2.2 and 5 (sigma^2 = 0.0380)", low=0.0, high=1.0, low_open=True),
+        _p("channel.tau_c", "float", 0.1, "correlation time tau_c of the channel autocorrelation", "paper, Sec. 2.2",
+           unit="s", low=0.0, low_open=True),
+        _p("channel.I0", "float", 4.0, "no-turbulence irradiance I0, also the nominal beam position",
+           "assumption: the paper gives none; 4.0 puts the open-loop beam position at +2..+7 mm "
+           "as in Sec. 5.1 (fitted to that range, stated in the report)", unit="mm", low=0.0, low_open=True),
+        _p("channel.a_p", "float", 1.0, "channel state coefficient a^p (eq-1)", "paper, Sec. 2.2",
+           low=-10.0, high=10.0),
+        _p("channel.b_p", "float", 1.0, "control input coefficient b^p (eq-1), non-zero", "paper, Sec. 2.2",
+           low=-10.0, high=10.0),
+        _p("channel.c_p", "float", 1.0, "beam position output coefficient c^p (eq-1), non-zero", "paper, Sec. 2.2",
+           low=-10.0, high=10.0),
+        _p("channel.drift", "str", "paper", "channel drift: 'paper' as printed in eq-1/2, or 'lognormal' "
+           "(stationary law exactly eq-aa)", "paper (eq-1, autocorrelation-eq-2); notes/model.md Sec. 1",
+           choices=("paper", "lognormal")),
+        _p("channel.scheme", "str", "implicit", "discretisation: 'explicit' Milstein (= Euler-Maruyama, additive "
+           "noise) or drift-'implicit' Milstein (Newton solve per step)", "paper, Sec. 2.2 (implicit Milstein)",
+           choices=("explicit", "implicit")),
+        _p("aperture.a_l", "float", 0.995, "aperture coefficient a^l = 1 - k1 dT / gamma1 (RAperture-eq2)",
+           "assumption: normalised value, k1/gamma1 = 5 1/s at dT = 1 ms (the paper's SI constants give "
+           "meaningless magnitudes)", low=-1.0, high=1.0, low_open=True, high_open=True),
+        _p("aperture.r_l", "float", 0.01, "aperture noise gain r^l per step (RAperture-eq2)",
+           "assumption: normalised; gives a stationary aperture std of 0.1 mm", unit="mm", low=0.0, high=1e3),
+        _p("aperture.c_l", "float", 1.0, "aperture output coefficient c^l (RAperture-eq2), non-zero",
+           "paper, Sec. 2.3 (c^l = 1)", low=-10.0, high=10.0),
+        _p("link.d", "float", 1.0, "transmitter-receiver distance factor d in y = d (theta - alpha)",
+           "assumption: positions are expressed in the receiver plane, so d = 1", low=0.0, high=1e6,
+           low_open=True),
+        _p("sampling.dt", "float", 1e-3, "sampling time Delta t (also the node sample period)",
+           "assumption: the paper gives none; 1 ms keeps the explicit scheme positive (notes Sec. 1) and "
+           "matches the 1 kHz real-time target", unit="s", low=0.0, high=1.0, low_open=True),
+        _p("detector.radius", "float", 0.25, "photodetector radius", "paper, Table 1 (diameter 0.5 mm)",
+           unit="mm", low=0.0, low_open=True),
+        _p("detector.waist", "float", 2.0, "Gaussian beam waist w_z (1/e^2 radius) at the receiver",
+           "assumption: the paper says only that the beam is larger than the aperture (Sec. 3)",
+           unit="mm", low=0.0, low_open=True),
+        _p("synthesis.region_p", "float", 2.0, "half-width of the deviation region |x^p - x*| over which H "
+           "bounds the nonlinearity", "assumption: half the operating point; covers the closed-loop excursions",
+           unit="mm", low=0.0, low_open=True),
+        _p("synthesis.region_l", "float", 1.0, "half-width of the aperture region |x^l| checked in simulation",
+           "assumption: 10 stationary standard deviations of the aperture", unit="mm", low=0.0, low_open=True),
+        _p("synthesis.solver", "str", "CLARABEL", "SDP solver for the LMI", "brief: Clarabel",
+           choices=("CLARABEL", "SCS", "CVXOPT")),
+        _p("feedback.latency_steps", "int", 0, "feedback-link latency in samples", "assumption: ideal link",
+           low=0, high=1000),
+        _p("feedback.drop_probability", "float", 0.0, "probability that a feedback sample is lost",
+           "assumption: ideal link", low=0.0, high=1.0, high_open=True),
+        _p("control.open_loop", "bool", False, "publish u = 0 instead of the state feedback", "run option"),
+        _p("control.gain_source", "str", "synthesize", "'synthesize' K from Theorem 1, or use 'fixed' gain",
+           "run option", choices=("synthesize", "fixed")),
+        _p("control.fixed_gain", "float_array", [0.275, -0.019], "the gain K used when gain_source is 'fixed'",
+           "paper, Sec. 5.1 (K = [0.275, -0.019])", length=2),
+        _p("run.seed", "int", 1, "seed of the noise streams", "run option", low=0, high=2**63 - 1),
+        _p("run.steps", "int", 10000, "number of samples of a run", "assumption: 10 s at 1 kHz", low=1,
+           high=10**9),
+        _p("run.mode", "str", "lockstep", "node timing: 'lockstep' (deterministic) or 'realtime' (wall clock)",
+           "run option", choices=("lockstep", "realtime")),
+        _p("run.executor", "str", "events", "rclpy executor: 'events' (EventsExecutor) or 'single'",
+           "measured in notes/ros.md: EventsExecutor is fastest", choices=("events", "single")),
+    )
+}
+
+
+def validate_value(name: str, value: Any) -> Any:
+    """Validate one parameter value against its spec and return it normalised.
+
+    Raises
+    ------
+    ParameterError
+        If the name is unknown or the value has the wrong type or range.
+    """
+    spec = PARAMETERS.get(name)
+    if spec is None:
+        raise ParameterError(f"unknown parameter '{name}'; known parameters: {', '.join(sorted(PARAMETERS))}")
+    bad = f"parameter '{name}' = {value!r} is invalid: expected {spec.range_text()}"
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(bad)
+        return value
+    if spec.kind == "str":
+        if not isinstance(value, str) or value not in spec.choices:
+            raise ParameterError(bad)
+        return value
+    if spec.kind == "float_array":
+        if not isinstance(value, (list, tuple)) or len(value) != spec.length:
+            raise ParameterError(bad)
+        out = []
+        for item in value:
+            if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
+                raise ParameterError(bad)
+            out.append(float(item))
+        return out
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(bad)
+    if spec.kind == "int":
+        if isinstance(value, float):
+            if not value.is_integer():
+                raise ParameterError(bad)
+            value = int(value)
+    else:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParameterError(bad)
+    if spec.low is not None and (value < spec.low or (spec.low_open and value == spec.low)):
+        raise ParameterError(bad)
+    if spec.high is not None and (value > spec.high or (spec.high_open and value == spec.high)):
+        raise ParameterError(bad)
+    return value
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Flatten nested mappings into dotted ROS parameter names."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def read_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a ROS 2 parameters file into ``{section: {dotted name: value}}``.
+
+    Every key of every section is validated; unknown sections or keys raise
+    :class:`ParameterError`.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ParameterError(f"cannot read parameter file '{path}': {exc.strerror or exc}") from None
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"parameter file '{path}' is not valid YAML: {exc}") from None
+    if not isinstance(document, Mapping) or not document:
+        raise ParameterError(f"parameter file '{path}' must map section names ('/**' or a node name) to "
+                             "{ros__parameters: {...}}")
+    sections: dict[str, dict[str, Any]] = {}
+    for section, body in document.items():
+        name = str(section).lstrip("/")
+        if section != "/**" and name not in NODE_NAMES:
+            raise ParameterError(f"parameter file '{path}': unknown section '{section}'; expected '/**' or one of "
+                                 f"{', '.join(NODE_NAMES)}")
+        if not isinstance(body, Mapping) or set(body) != {"ros__parameters"}:
+            raise ParameterError(f"parameter file '{path}': section '{section}' must contain exactly "
+                                 "'ros__parameters'")
+        params = body["ros__parameters"]
+        if params is None:
+            params = {}
+        if not isinstance(params, Mapping):
+            raise ParameterError(f"parameter file '{path}': '{section}.ros__parameters' must be a mapping")
+        flat = flatten(params)
+        for key, value in flat.items():
+            try:
+                flat[key] = validate_value(key, value)
+            except ParameterError as exc:
+                raise ParameterError(f"{path}: section '{section}': {exc}") from None
+        sections["/**" if section == "/**" else name] = flat
+    return sections
+
+
+def load_parameters(path: str | Path | None = None, node_name: str | None = None,
+                    overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults, then the file's ``/**`` section, then ``node_name``'s section, then overrides."""
+    values = {name: spec.default for name, spec in PARAMETERS.items()}
+    if path is not None:
+        sections = read_parameter_file(path)
+        values.update(sections.get("/**", {}))
+        if node_name is not None:
+            values.update(sections.get(node_name, {}))
+    for key, value in (overrides or {}).items():
+        values[key] = validate_value(key, value)
+    return values
+
+
+@dataclass(frozen=True)
+class ChannelParams:
+    """Lognormal channel of eq-1 with the autocorrelation constants of eq-2/3."""
+
+    sigma2: float
+    tau_c: float
+    I0: float
+    a_p: float
+    b_p: float
+    c_p: float
+    drift: str
+    scheme: str
+    dt: float
+
+    @property
+    def K(self) -> float:
+        r"""Diffusion constant, autocorrelation-eq-3.
+
+        .. math:: K = \frac{2 I_0^2 e^{\sigma^2}(e^{\sigma^2}-1)}{\tau_c}
+        """
+        return 2.0 * self.I0**2 * math.exp(self.sigma2) * math.expm1(self.sigma2) / self.tau_c
+
+    @property
+    def r_p(self) -> float:
+        r"""Noise gain :math:`r^p = \sqrt{K \Delta t}` (autocorrelation-eq-2)."""
+        return math.sqrt(self.K * self.dt)
+
+    @property
+    def log_center(self) -> float:
+        r"""The :math:`m` of the drift :math:`-\frac{K}{2\sigma^2 x}(\ln x - m)`.
+
+        ``paper``: :math:`m = \ln I_0` (eq-2 as printed); ``lognormal``:
+        :math:`m = \ln I_0 - 3\sigma^2/2`, whose stationary law is eq-aa.
+        """
+        shift = 0.0 if self.drift == "paper" else 1.5 * self.sigma2
+        return math.log(self.I0) - shift
+
+    @property
+    def operating_point(self) -> float:
+        """The zero of the drift, :math:`x^* = e^m`; ``phi(x*) = 0`` holds there."""
+        return math.exp(self.log_center)
+
+    @property
+    def drift_gain(self) -> float:
+        r""":math:`c = \Delta t\,K / (2\sigma^2)`, the drift increment is :math:`-c(\ln x - m)/x`."""
+        return self.dt * self.K / (2.0 * self.sigma2)
+
+
+@dataclass(frozen=True)
+class ApertureParams:
+    """Receiving-aperture motion of RAperture-eq2."""
+
+    a_l: float
+    r_l: float
+    c_l: float
+
+
+@dataclass(frozen=True)
+class FeedbackParams:
+    """Emulated low-bandwidth feedback link."""
+
+    latency_steps: int = 0
+    drop_probability: float = 0.0
+
+    @property
+    def ideal(self) -> bool:
+        return self.latency_steps == 0 and self.drop_probability == 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: everything the models, synthesis and nodes need."""
+
+    channel: ChannelParams
+    aperture: ApertureParams
+    d: float
+    dt: float
+    detector_radius: float
+    detector_waist: float
+    region_p: float
+    region_l: float
+    solver: str
+    feedback: FeedbackParams
+    open_loop: bool
+    gain_source: str
+    fixed_gain: tuple[float, float]
+    seed: int
+    steps: int
+    mode: str
+    executor: str
+    values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def with_values(self, **overrides: Any) -> Scenario:
+        """A new scenario with dotted-name overrides (``with_values(**{'run.seed': 3})``)."""
+        merged = dict(self.values)
+        for key, value in overrides.items():
+            merged[key] = validate_value(key, value)
+        return scenario_from_values(merged)
+
+
+def scenario_from_values(values: Mapping[str, Any]) -> Scenario:
+    """Build a :class:`Scenario` from dotted parameter values, checking cross-parameter rules."""
+    full = {name: spec.default for name, spec in PARAMETERS.items()}
+    for key, value in values.items():
+        full[key] = validate_value(key, value)
+    for name in ("channel.b_p", "channel.c_p", "aperture.c_l"):
+        if full[name] == 0.0:
+            raise ParameterError(f"parameter '{name}' = 0.0 is invalid: expected a non-zero number")
+    channel = ChannelParams(
+        sigma2=full["channel.sigma2"], tau_c=full["channel.tau_c"], I0=full["channel.I0"],
+        a_p=full["channel.a_p"], b_p=full["channel.b_p"], c_p=full["channel.c_p"],
+        drift=full["channel.drift"], scheme=full["channel.scheme"], dt=full["sampling.dt"],
+    )
+    # The drift-implicit equation z + c (ln z - m)/z = rhs has a unique root for every rhs
+    # exactly when c < 2 x*^2 e^3 (then its left side is increasing in ln z).
+    limit = 2.0 * channel.operating_point**2 * math.e**3
+    if channel.drift_gain >= limit:
+        raise ParameterError(
+            f"parameter 'sampling.dt' = {channel.dt:g} is too large for this channel: dt*K/(2 sigma^2) = "
+            f"{channel.drift_gain:.4g} must stay below 2 x*^2 e^3 = {limit:.4g}")
+    if full["synthesis.region_p"] >= channel.operating_point:
+        raise ParameterError(
+            f"parameter 'synthesis.region_p' = {full['synthesis.region_p']:g} mm is invalid: the region must stay "
+            f"inside x^p > 0, i.e. below the operating point x* = {channel.operating_point:.6g} mm")
+    return Scenario(
+        channel=channel,
+        aperture=ApertureParams(a_l=full["aperture.a_l"], r_l=full["aperture.r_l"], c_l=full["aperture.c_l"]),
+        d=full["link.d"], dt=full["sampling.dt"],
+        detector_radius=full["detector.radius"], detector_waist=full["detector.waist"],
+        region_p=full["synthesis.region_p"], region_l=full["synthesis.region_l"],
+        solver=full["synthesis.solver"],
+        feedback=FeedbackParams(latency_steps=full["feedback.latency_steps"],
+                                drop_probability=full["feedback.drop_probability"]),
+        open_loop=full["control.open_loop"], gain_source=full["control.gain_source"],
+        fixed_gain=(full["control.fixed_gain"][0], full["control.fixed_gain"][1]),
+        seed=full["run.seed"], steps=full["run.steps"], mode=full["run.mode"], executor=full["run.executor"],
+        values=full,
+    )
+
+
+def load_scenario(path: str | Path | None = None, node_name: str | None = None,
+                  overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Load, validate and build the scenario of a parameter file (defaults if ``path`` is None)."""
+    return scenario_from_values(load_parameters(path, node_name, overrides))
+
+
+def default_params_file() -> Path:
+    """``config/paper.yaml``: next to the package in a checkout, or under the ament share dir."""
+    here = Path(__file__).resolve().parent
+    candidates = [here.parent / "config" / "paper.yaml"]
+    try:
+        from ament_index_python.packages import get_package_share_directory  # type: ignore[import-not-found]
+
+        candidates.append(Path(get_package_share_directory("fso_ros")) / "config" / "paper.yaml")
+    except Exception:  # noqa: BLE001 - ament index is optional outside a ROS install
+        pass
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ParameterError("cannot find config/paper.yaml; pass --params FILE")
+
+
+def parameter_table_markdown() -> str:
+    """The documentation table of every parameter: name, type, range, default, unit, source."""
+    rows = ["| parameter | type | allowed | default | unit | source |", "|---|---|---|---|---|---|"]
+    for spec in PARAMETERS.values():
+        rows.append(f"| `{spec.name}` | {spec.kind} | {spec.range_text()} | `{spec.default}` | {spec.unit} | "
+                    f"{spec.source} |")
+    return "\n".join(rows)

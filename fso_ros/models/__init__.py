@@ -1,0 +1,1 @@
+"""Pure numpy models of the paper: channel, receiving aperture, augmented plant, photodetector."""

@@ -1,0 +1,326 @@
+r"""In-process reference simulator of the pointing loop, vectorised over independent runs.
+
+One sample ``k`` of the loop, in the order the ROS nodes run it:
+
+1. transmitter/channel and aperture give :math:`\theta_k = c^p x^p_k`, :math:`\alpha_k = c^l x^l_k`;
+2. the photodetector forms :math:`y_k = d(\theta_k - \alpha_k - \theta^*)` and the received
+   irradiance, and sends :math:`(\theta_k, \alpha_k)` over the feedback link;
+3. the controller holds the last delivered measurement and sets
+   :math:`u_k = u^* - \mathbb{K}\tilde x` (or :math:`u_k = 0` open loop);
+4. :math:`x^p_{k+1}` (eq-1, the configured scheme) and :math:`x^l_{k+1}` (RAperture-eq2).
+
+The nodes call exactly the same step functions, with the same seeded streams
+(:mod:`fso_ros.noise`), so run ``j`` of a simulation equals a ROS run of run index ``j``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import math
+import multiprocessing
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fso_ros import noise
+from fso_ros.config import Scenario
+from fso_ros.errors import ParameterError
+from fso_ros.models.aperture import aperture_step
+from fso_ros.models.channel import channel_step, check_positive, stationary_log_moments
+from fso_ros.models.feedback_link import FeedbackLink, HeldMeasurement
+from fso_ros.models.plant import AugmentedPlant, augmented_plant, deviation_state, inside_region
+
+FloatArray = NDArray[np.float64]
+
+TRACE_COLUMNS = ("k", "beam_position", "aperture_position", "pointing_error", "irradiance", "control")
+_BLOCK = 1024
+
+
+@dataclass
+class _Moments:
+    """Streaming count, mean, M2, min and max (Chan et al. parallel combination)."""
+
+    n: int = 0
+    mean: float = 0.0
+    m2: float = 0.0
+    min: float = math.inf
+    max: float = -math.inf
+
+    def add(self, values: FloatArray) -> None:
+        values = np.asarray(values, dtype=float).ravel()
+        if values.size == 0:
+            return
+        nb = values.size
+        mb = float(values.mean())
+        m2b = float(np.sum((values - mb) ** 2))
+        delta = mb - self.mean
+        total = self.n + nb
+        self.mean += delta * nb / total
+        self.m2 += m2b + delta**2 * self.n * nb / total
+        self.n = total
+        self.min = min(self.min, float(values.min()))
+        self.max = max(self.max, float(values.max()))
+
+    def merge(self, other: _Moments) -> None:
+        if other.n == 0:
+            return
+        if self.n == 0:
+            self.n, self.mean, self.m2, self.min, self.max = other.n, other.mean, other.m2, other.min, other.max
+            return
+        delta = other.mean - self.mean
+        total = self.n + other.n
+        self.mean += delta * other.n / total
+        self.m2 += other.m2 + delta**2 * self.n * other.n / total
+        self.n = total
+        self.min = min(self.min, other.min)
+        self.max = max(self.max, other.max)
+
+    def as_dict(self) -> dict[str, float]:
+        var = self.m2 / self.n if self.n else math.nan
+        return {"mean": self.mean, "var": var, "std": math.sqrt(var), "min": self.min, "max": self.max}
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Statistics (over every run and post-warm-up step) and, if recorded, the traces."""
+
+    loop: str
+    steps: int
+    runs: int
+    seed: int
+    dt: float
+    warmup_steps: int
+    pointing_error: dict[str, float]
+    channel_log_state: dict[str, float]
+    theory: dict[str, float]
+    left_region_fraction: float
+    dropped_feedback: int
+    held_measurements: int
+    K: list[float] | None
+    time_s: float
+    traces: dict[str, FloatArray] | None = field(default=None, repr=False)
+
+    @property
+    def sample_steps_per_s(self) -> float:
+        return self.steps * self.runs / self.time_s if self.time_s > 0 else math.inf
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "loop": self.loop, "steps": self.steps, "runs": self.runs, "seed": self.seed, "dt": self.dt,
+            "warmup_steps": self.warmup_steps,
+            "pointing_error": self.pointing_error, "channel_log_state": self.channel_log_state,
+            "theory": self.theory, "left_region_fraction": self.left_region_fraction,
+            "dropped_feedback": self.dropped_feedback, "held_measurements": self.held_measurements,
+            "K": self.K, "time_s": self.time_s, "sample_steps_per_s": self.sample_steps_per_s,
+        }
+
+
+def resolve_gain(scenario: Scenario, plant: AugmentedPlant | None = None) -> FloatArray:
+    """The gain K the closed loop uses: synthesised (Theorem 1) or the configured fixed gain."""
+    if scenario.gain_source == "fixed":
+        return np.asarray(scenario.fixed_gain, dtype=float).reshape(1, 2)
+    from fso_ros.synthesis import synthesize
+
+    plant = plant or augmented_plant(scenario)
+    return synthesize(plant, scenario.solver).K
+
+
+def simulate(scenario: Scenario, *, steps: int | None = None, runs: int = 1, seed: int | None = None,
+             open_loop: bool | None = None, K: FloatArray | None = None, warmup_steps: int = 0,
+             record: bool = False, run_offset: int = 0, workers: int | None = None) -> SimulationResult:
+    """Simulate ``runs`` independent runs of the loop for ``steps`` samples.
+
+    Parameters
+    ----------
+    scenario
+        Validated scenario; ``steps``, ``seed`` and ``open_loop`` default to its values.
+    K
+        Gain to use in closed loop; default :func:`resolve_gain`.
+    warmup_steps
+        Leading steps left out of the statistics (not of the traces).
+    record
+        Keep per-step traces of every run (memory ``6 * steps * runs`` doubles).
+    run_offset
+        Index of the first run (run ``j`` uses the streams of run index ``run_offset + j``).
+    workers
+        Processes sharing the runs (default: one per core when there are at
+        least 256 runs). Each run's numbers do not depend on this.
+
+    Raises
+    ------
+    SimulationError
+        If the channel state leaves ``x^p > 0`` (explicit scheme, too large a dt).
+    """
+    steps = scenario.steps if steps is None else steps
+    seed = scenario.seed if seed is None else seed
+    open_loop = scenario.open_loop if open_loop is None else open_loop
+    for name, value, low in (("steps", steps, 1), ("runs", runs, 1), ("seed", seed, 0),
+                             ("warmup_steps", warmup_steps, 0), ("run_offset", run_offset, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ParameterError(f"'{name}' = {value!r} is invalid: expected an integer >= {low}")
+    if warmup_steps >= steps:
+        raise ParameterError(f"'warmup_steps' = {warmup_steps} must be smaller than 'steps' = {steps}")
+    plant = augmented_plant(scenario)
+    gain = None if open_loop else (resolve_gain(scenario, plant) if K is None else np.asarray(K, float).reshape(1, 2))
+    if workers is None:
+        workers = min(os.cpu_count() or 1, 2) if runs >= 256 and not record else 1
+    workers = max(1, min(int(workers), runs))
+    start = time.perf_counter()
+    if workers == 1:
+        parts = [_simulate_runs(scenario, gain, steps, seed, run_offset, runs, warmup_steps, record)]
+    else:
+        bounds = np.linspace(0, runs, workers + 1).astype(int)
+        context = multiprocessing.get_context("fork")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = [pool.submit(_simulate_runs, scenario, gain, steps, seed, run_offset + int(lo), int(hi - lo),
+                                   warmup_steps, record) for lo, hi in zip(bounds[:-1], bounds[1:])]
+            parts = [future.result() for future in futures]
+    elapsed = time.perf_counter() - start
+    y_moments, log_moments = _Moments(), _Moments()
+    for part in parts:
+        y_moments.merge(part.y_moments)
+        log_moments.merge(part.log_moments)
+    counted = sum(part.counted for part in parts)
+    traces = None
+    if record:
+        traces = {name: np.concatenate([p.traces[name] for p in parts if p.traces is not None], axis=1)
+                  for name in TRACE_COLUMNS[1:]}
+    ch = scenario.channel
+    theory_mean, theory_var = stationary_log_moments(ch)
+    log_stats = log_moments.as_dict()
+    return SimulationResult(
+        loop="open" if gain is None else "closed", steps=steps, runs=runs, seed=seed, dt=scenario.dt,
+        warmup_steps=warmup_steps, pointing_error=y_moments.as_dict(),
+        channel_log_state={"mean": log_stats["mean"], "var": log_stats["var"]},
+        theory={"mean": theory_mean, "var": theory_var, "drift": ch.drift},  # type: ignore[dict-item]
+        left_region_fraction=sum(p.outside for p in parts) / counted if counted else 0.0,
+        dropped_feedback=sum(p.dropped for p in parts), held_measurements=sum(p.held for p in parts),
+        K=None if gain is None else [float(v) for v in gain.ravel()],
+        time_s=elapsed, traces=traces,
+    )
+
+
+@dataclass
+class _Partial:
+    """What one worker returns for its share of the runs."""
+
+    y_moments: _Moments
+    log_moments: _Moments
+    outside: int
+    counted: int
+    dropped: int
+    held: int
+    traces: dict[str, FloatArray] | None
+
+
+def _simulate_runs(scenario: Scenario, gain: FloatArray | None, steps: int, seed: int, run_offset: int, runs: int,
+                   warmup_steps: int, record: bool) -> _Partial:
+    """Simulate runs ``run_offset .. run_offset + runs - 1`` (one process)."""
+    ch, ap = scenario.channel, scenario.aperture
+    plant = augmented_plant(scenario, H=np.zeros((1, 2)))
+    run_ids = range(run_offset, run_offset + runs)
+    channel_rngs = [noise.stream(seed, noise.CHANNEL_STREAM, j) for j in run_ids]
+    aperture_rngs = [noise.stream(seed, noise.APERTURE_STREAM, j) for j in run_ids]
+    lossy = scenario.feedback.drop_probability > 0.0
+    link_rngs = [noise.stream(seed, noise.FEEDBACK_STREAM, j) for j in run_ids] if lossy else []
+
+    x_p = np.full(runs, ch.operating_point)
+    x_l = np.zeros(runs)
+    theta_star = ch.c_p * ch.operating_point
+    link = FeedbackLink(scenario.feedback, runs)
+    held = HeldMeasurement(theta_star, 0.0, runs)
+    zeros = np.zeros(runs)
+
+    y_moments, log_moments = _Moments(), _Moments()
+    outside = 0
+    counted = 0
+    traces = {name: np.empty((steps, runs)) for name in TRACE_COLUMNS[1:]} if record else None
+    y_block = np.empty((_BLOCK, runs))
+    xp_block = np.empty((_BLOCK, runs))
+    xl_block = np.empty((_BLOCK, runs))
+    u_block = np.empty((_BLOCK, runs))
+    d, c_p, c_l = scenario.d, ch.c_p, ap.c_l
+    k_p, k_l = (0.0, 0.0) if gain is None else (float(gain[0, 0]), float(gain[0, 1]))
+
+    for block_start in range(0, steps, _BLOCK):
+        n = min(_BLOCK, steps - block_start)
+        w_p = noise.block(channel_rngs, n)
+        w_l = noise.block(aperture_rngs, n)
+        drops = noise.block(link_rngs, n, kind="uniform") if lossy else None
+        if scenario.feedback.ideal:
+            # Ideal link: the controller sees (theta_k, alpha_k) itself; same arithmetic, no link bookkeeping.
+            for i in range(n):
+                xp_block[i] = x_p
+                xl_block[i] = x_l
+                if gain is None:
+                    u = zeros
+                else:
+                    u = plant.u_star - (k_p * (x_p - ch.operating_point) + k_l * x_l)
+                u_block[i] = u
+                x_p = channel_step(x_p, u, w_p[i], ch)
+                if not x_p.min() > 0.0:
+                    check_positive(x_p, block_start + i + 1, ch)
+                x_l = aperture_step(x_l, w_l[i], ap)
+        else:
+            for i in range(n):
+                theta = c_p * x_p
+                alpha = c_l * x_l
+                xp_block[i] = x_p
+                xl_block[i] = x_l
+                delivered, theta_out, alpha_out = link.transmit(theta, alpha, None if drops is None else drops[i])
+                theta_fb, alpha_fb = held.update(delivered, theta_out, alpha_out)
+                if gain is None:
+                    u = zeros
+                else:
+                    u = plant.u_star - (k_p * (theta_fb / c_p - ch.operating_point) + k_l * (alpha_fb / c_l))
+                u_block[i] = u
+                x_p = channel_step(x_p, u, w_p[i], ch)
+                if not x_p.min() > 0.0:
+                    check_positive(x_p, block_start + i + 1, ch)
+                x_l = aperture_step(x_l, w_l[i], ap)
+        check_positive(x_p, block_start + n, ch)
+        y_block[:n] = d * (c_p * xp_block[:n] - c_l * xl_block[:n] - theta_star)
+        first = max(0, warmup_steps - block_start)
+        if first < n:
+            y_moments.add(y_block[first:n])
+            log_moments.add(np.log(xp_block[first:n] / ch.I0))
+            x_dev, x_ap = deviation_state(c_p * xp_block[first:n], c_l * xl_block[first:n], scenario)
+            outside += int(np.count_nonzero(~inside_region(x_dev, x_ap, plant.region)))
+            counted += (n - first) * runs
+        if traces is not None:
+            rows = slice(block_start, block_start + n)
+            traces["beam_position"][rows] = c_p * xp_block[:n]
+            traces["aperture_position"][rows] = c_l * xl_block[:n]
+            traces["pointing_error"][rows] = y_block[:n]
+            traces["control"][rows] = u_block[:n]
+    if traces is not None:
+        from fso_ros.models.photodetector import received_irradiance
+
+        traces["irradiance"] = received_irradiance(traces["beam_position"] / (c_p * ch.I0),
+                                                   np.abs(traces["pointing_error"]), scenario.detector_radius,
+                                                   scenario.detector_waist)
+    return _Partial(y_moments=y_moments, log_moments=log_moments, outside=outside, counted=counted,
+                    dropped=int(link.lost.sum()), held=int(held.held.sum()), traces=traces)
+
+
+def write_csv(result: SimulationResult, path: str | Path, run: int = 0) -> None:
+    """Per-step columns ``k,beam_position,aperture_position,pointing_error,irradiance,control`` of one run.
+
+    Values are written with 17 significant digits so they round-trip exactly.
+    """
+    if result.traces is None:
+        raise ParameterError("the simulation was not recorded (record=False); cannot write a CSV")
+    table = np.column_stack([np.arange(result.steps)] + [result.traces[c][:, run] for c in TRACE_COLUMNS[1:]])
+    fmt = ["%d"] + ["%.17g"] * (len(TRACE_COLUMNS) - 1)
+    np.savetxt(path, table, delimiter=",", header=",".join(TRACE_COLUMNS), comments="", fmt=fmt)
+
+
+def read_csv(path: str | Path) -> dict[str, FloatArray]:
+    """Read a CSV written by :func:`write_csv` into columns."""
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {name: np.asarray(data[name], dtype=float) for name in TRACE_COLUMNS}

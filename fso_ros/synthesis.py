@@ -1,0 +1,377 @@
+r"""H-infinity state-feedback synthesis of Theorem 1 (eq-thm-1), corrected, with independent verification.
+
+The paper's eq-thm-1 is mis-typed (block (3,4) must be :math:`\mathbb{E}^T`, not
+:math:`\mathbb{Y}`, and the :math:`-\delta^{-1}\mathbf{I}` block makes it bilinear
+in :math:`\delta`; notes Sec. 4). With :math:`t = \varepsilon^2` and
+:math:`\mu = 1/\delta` the theorem's condition is the jointly convex LMI
+
+.. math::
+
+    \begin{bmatrix}
+    -Y & 0 & (AY - BS)^T & YC^T & YH^T \\
+    0 & -tI & R^T & 0 & 0 \\
+    AY - BS & R & -Y + \mu E E^T & 0 & 0 \\
+    CY & 0 & 0 & -I & 0 \\
+    HY & 0 & 0 & 0 & -\mu I
+    \end{bmatrix} \prec 0, \quad Y \succ 0, \quad K = S Y^{-1},
+
+so minimising :math:`t` is one SDP and :math:`\varepsilon^* = \sqrt{t^*}` is the global
+optimum of the theorem's condition (:func:`synthesize`). The paper's six-block
+form, typos fixed, is an LMI for fixed :math:`\delta`; :func:`synthesize_line_search`
+minimises it over :math:`\delta` as the cross-check.
+
+Every result is verified without the LMI solver (:func:`verify`): the eq-proof16
+matrix assembled from :math:`K, P = Y^{-1}, \varepsilon, \delta` must be negative
+definite, :math:`A - BK` Schur, and the scaled H-infinity norm
+:math:`\|[C; \sqrt\delta H](zI - A + BK)^{-1}[R/\varepsilon, E/\sqrt\delta]\|_\infty \le 1`
+by a dense unit-circle sweep.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import minimize_scalar
+
+from fso_ros.errors import SynthesisError
+from fso_ros.models.plant import AugmentedPlant, check_stabilisable
+
+FloatArray = NDArray[np.float64]
+
+#: Margin that turns the strict inequalities into ``M <= -LMI_MARGIN I`` and ``Y >= LMI_MARGIN I``.
+LMI_MARGIN = 1e-7
+#: Tolerance of the independent verification of the scaled H-infinity norm (<= 1 + this).
+NORM_TOLERANCE = 1e-6
+SOLVERS = ("CLARABEL", "SCS", "CVXOPT")
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Checks of a synthesis result made with numpy only (no LMI solver)."""
+
+    lmi_max_eigenvalue: float
+    scaled_hinf_norm: float
+    closed_loop_spectral_radius: float
+    closed_loop_hinf_norm: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "lmi_max_eigenvalue": self.lmi_max_eigenvalue,
+            "scaled_hinf_norm": self.scaled_hinf_norm,
+            "closed_loop_spectral_radius": self.closed_loop_spectral_radius,
+            "closed_loop_hinf_norm": self.closed_loop_hinf_norm,
+        }
+
+
+@dataclass(frozen=True)
+class HinfResult:
+    """Optimal attenuation, gain and multiplier of Theorem 1, with their verification."""
+
+    epsilon: float
+    K: FloatArray
+    delta: float
+    Y: FloatArray
+    status: str
+    solver: str
+    verification: Verification
+    time_s: float
+
+
+def _require_solver(solver: str) -> None:
+    import cvxpy as cp
+
+    if solver not in SOLVERS:
+        raise SynthesisError(f"unknown solver '{solver}'; expected one of {', '.join(SOLVERS)}")
+    if solver not in cp.installed_solvers():
+        raise SynthesisError(f"solver '{solver}' is not installed (installed: {', '.join(cp.installed_solvers())})")
+
+
+class _JointProblem:
+    """The jointly convex SDP, built once per shape and re-solved with new parameter values."""
+
+    def __init__(self, n: int, m: int, nw: int, nphi: int, ny: int, nh: int) -> None:
+        import cvxpy as cp
+
+        self.A = cp.Parameter((n, n))
+        self.B = cp.Parameter((n, m))
+        self.EEt = cp.Parameter((n, n), PSD=True)
+        self.R = cp.Parameter((n, nw))
+        self.C = cp.Parameter((ny, n))
+        self.H = cp.Parameter((nh, n))
+        self.Y = cp.Variable((n, n), symmetric=True)
+        self.S = cp.Variable((m, n))
+        self.t = cp.Variable(nonneg=True)
+        self.mu = cp.Variable(nonneg=True)
+        Y, S, t, mu = self.Y, self.S, self.t, self.mu
+        AYBS = self.A @ Y - self.B @ S
+        CY = self.C @ Y
+        HY = self.H @ Y
+        Z = np.zeros
+        M = cp.bmat([
+            [-Y, Z((n, nw)), AYBS.T, CY.T, HY.T],
+            [Z((nw, n)), -t * np.eye(nw), self.R.T, Z((nw, ny)), Z((nw, nh))],
+            [AYBS, self.R, -Y + mu * self.EEt, Z((n, ny)), Z((n, nh))],
+            [CY, Z((ny, nw)), Z((ny, n)), -np.eye(ny), Z((ny, nh))],
+            [HY, Z((nh, nw)), Z((nh, n)), Z((nh, ny)), -mu * np.eye(nh)],
+        ])
+        size = M.shape[0]
+        self.problem = cp.Problem(cp.Minimize(t), [
+            (M + M.T) / 2 << -LMI_MARGIN * np.eye(size),
+            Y >> LMI_MARGIN * np.eye(n),
+        ])
+
+
+class _FixedDeltaProblem:
+    """The paper's six-block eq-thm-1 with its typos fixed, an LMI for fixed delta."""
+
+    def __init__(self, n: int, m: int, nw: int, nphi: int, ny: int, nh: int) -> None:
+        import cvxpy as cp
+
+        self.A = cp.Parameter((n, n))
+        self.B = cp.Parameter((n, m))
+        self.E = cp.Parameter((n, nphi))
+        self.R = cp.Parameter((n, nw))
+        self.C = cp.Parameter((ny, n))
+        self.H = cp.Parameter((nh, n))
+        self.delta = cp.Parameter(pos=True)
+        self.inv_delta = cp.Parameter(pos=True)
+        self.Y = cp.Variable((n, n), symmetric=True)
+        self.S = cp.Variable((m, n))
+        self.t = cp.Variable(nonneg=True)
+        Y, S, t = self.Y, self.S, self.t
+        AYBS = self.A @ Y - self.B @ S
+        CY = self.C @ Y
+        HY = self.H @ Y
+        Z = np.zeros
+        M = cp.bmat([
+            [-Y, Z((n, nw)), Z((n, nphi)), AYBS.T, CY.T, HY.T],
+            [Z((nw, n)), -t * np.eye(nw), Z((nw, nphi)), self.R.T, Z((nw, ny)), Z((nw, nh))],
+            [Z((nphi, n)), Z((nphi, nw)), -self.delta * np.eye(nphi), self.E.T, Z((nphi, ny)), Z((nphi, nh))],
+            [AYBS, self.R, self.E, -Y, Z((n, ny)), Z((n, nh))],
+            [CY, Z((ny, nw)), Z((ny, nphi)), Z((ny, n)), -np.eye(ny), Z((ny, nh))],
+            [HY, Z((nh, nw)), Z((nh, nphi)), Z((nh, n)), Z((nh, ny)), -self.inv_delta * np.eye(nh)],
+        ])
+        size = M.shape[0]
+        self.problem = cp.Problem(cp.Minimize(t), [
+            (M + M.T) / 2 << -LMI_MARGIN * np.eye(size),
+            Y >> LMI_MARGIN * np.eye(n),
+        ])
+
+
+_CACHE: dict[tuple[str, tuple[int, ...]], Any] = {}
+
+
+def _shape(plant: AugmentedPlant) -> tuple[int, ...]:
+    return (plant.A.shape[0], plant.B.shape[1], plant.R.shape[1], plant.E.shape[1], plant.C.shape[0],
+            plant.H.shape[0])
+
+
+def _solve(problem: Any, solver: str) -> str:
+    import cvxpy as cp
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            problem.solve(solver=solver)
+    except cp.error.SolverError as exc:
+        raise SynthesisError(f"solver {solver} failed on the LMI: {exc}") from None
+    return str(problem.status)
+
+
+def _status_error(status: str, plant: AugmentedPlant, solver: str) -> SynthesisError:
+    h = float(np.abs(plant.H).max())
+    cause = ("the LMI has no solution: the closed loop cannot be made stable with the sector bound "
+             f"|phi| <= {h:.4g} |x| of the region |x^p - x*| <= {plant.region.p:g} mm")
+    hint = "hint: shrink synthesis.region_p (smaller H), or check the aperture model is stable (|a_l| < 1)"
+    if status in ("optimal_inaccurate", "infeasible_inaccurate", "unbounded_inaccurate"):
+        cause = "the solver stopped without the requested accuracy (the problem is badly conditioned)"
+        hint = "hint: rescale the scenario (I0, r_l, region) so the matrices have comparable magnitudes"
+    return SynthesisError(f"H-infinity synthesis failed: solver {solver} returned status '{status}'; {cause}; "
+                          f"{hint}")
+
+
+def synthesize(plant: AugmentedPlant, solver: str = "CLARABEL", verify_result: bool = True) -> HinfResult:
+    """Globally optimal epsilon, K and delta of Theorem 1 (joint convex form).
+
+    Raises
+    ------
+    SynthesisError
+        On an unstabilisable plant, a solver status other than optimal, or a
+        result that fails the independent verification.
+    """
+    start = time.perf_counter()
+    _require_solver(solver)
+    check_stabilisable(plant)
+    key = ("joint", _shape(plant))
+    if key not in _CACHE:
+        _CACHE[key] = _JointProblem(*_shape(plant))
+    lmi: _JointProblem = _CACHE[key]
+    lmi.A.value, lmi.B.value, lmi.R.value = plant.A, plant.B, plant.R
+    lmi.EEt.value = plant.E @ plant.E.T
+    lmi.C.value, lmi.H.value = plant.C, plant.H
+    status = _solve(lmi.problem, solver)
+    if status != "optimal":
+        raise _status_error(status, plant, solver)
+    Y = np.asarray(lmi.Y.value)
+    S = np.asarray(lmi.S.value)
+    t = float(lmi.t.value)
+    mu = float(lmi.mu.value)
+    K = np.linalg.solve(Y.T, S.T).T
+    epsilon = math.sqrt(t)
+    delta = 1.0 / mu if mu > 0 else math.inf
+    return _finish(plant, K, epsilon, delta, Y, status, solver, start, verify_result)
+
+
+def _finish(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float, Y: FloatArray, status: str,
+            solver: str, start: float, verify_result: bool) -> HinfResult:
+    verification = verify(plant, K, epsilon, delta, Y)
+    if verify_result:
+        if not verification.lmi_max_eigenvalue < 0.0:
+            raise SynthesisError(
+                f"the solver's result fails the independent check: eq-proof16 assembled from K, P = Y^-1 has "
+                f"eigenvalue {verification.lmi_max_eigenvalue:.3g} >= 0 (numerically marginal problem)")
+        if verification.closed_loop_spectral_radius >= 1.0:
+            raise SynthesisError(f"the synthesised K leaves A - BK unstable (spectral radius "
+                                 f"{verification.closed_loop_spectral_radius:.6g})")
+        if verification.scaled_hinf_norm > 1.0 + NORM_TOLERANCE:
+            raise SynthesisError(f"the scaled H-infinity norm {verification.scaled_hinf_norm:.8g} exceeds 1: the "
+                                 "solver's epsilon is not certified")
+    return HinfResult(epsilon=epsilon, K=K.reshape(1, -1), delta=delta, Y=Y, status=status, solver=solver,
+                      verification=verification, time_s=time.perf_counter() - start)
+
+
+def solve_fixed_delta(plant: AugmentedPlant, delta: float, solver: str = "CLARABEL") -> tuple[float, FloatArray,
+                                                                                               FloatArray] | None:
+    """Minimal epsilon of the paper's six-block LMI (typos fixed) for a fixed ``delta``.
+
+    Returns ``(epsilon, K, Y)``, or ``None`` if the LMI is infeasible for this delta.
+    """
+    _require_solver(solver)
+    key = ("fixed", _shape(plant))
+    if key not in _CACHE:
+        _CACHE[key] = _FixedDeltaProblem(*_shape(plant))
+    lmi: _FixedDeltaProblem = _CACHE[key]
+    lmi.A.value, lmi.B.value, lmi.E.value, lmi.R.value = plant.A, plant.B, plant.E, plant.R
+    lmi.C.value, lmi.H.value = plant.C, plant.H
+    lmi.delta.value = delta
+    lmi.inv_delta.value = 1.0 / delta
+    status = _solve(lmi.problem, solver)
+    if status != "optimal":
+        return None
+    Y = np.asarray(lmi.Y.value)
+    K = np.linalg.solve(Y.T, np.asarray(lmi.S.value).T).T
+    return math.sqrt(float(lmi.t.value)), K, Y
+
+
+def synthesize_line_search(plant: AugmentedPlant, solver: str = "CLARABEL", mu_bounds: tuple[float, float] = (
+        1e-8, 1e4), tolerance: float = 1e-9) -> HinfResult:
+    """The cross-check: the paper's fixed-delta LMI minimised over ``mu = 1/delta``.
+
+    ``t*(mu)`` is convex in ``mu`` (a partial minimum of the joint convex
+    problem), so a log-grid bracket followed by a bounded golden-section search
+    finds its minimum.
+    """
+    start = time.perf_counter()
+    check_stabilisable(plant)
+
+    def cost(mu: float) -> float:
+        result = solve_fixed_delta(plant, 1.0 / mu, solver)
+        return math.inf if result is None else result[0] ** 2
+
+    grid = np.geomspace(mu_bounds[0], mu_bounds[1], 25)
+    costs = np.array([cost(float(mu)) for mu in grid])
+    if not np.isfinite(costs).any():
+        raise SynthesisError("the fixed-delta LMI is infeasible for every delta tried "
+                             f"(1/delta in [{mu_bounds[0]:g}, {mu_bounds[1]:g}]); hint: shrink synthesis.region_p")
+    best = int(np.argmin(costs))
+    lo = grid[max(best - 1, 0)]
+    hi = grid[min(best + 1, len(grid) - 1)]
+    search = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": tolerance * hi})
+    mu = float(search.x) if search.fun <= costs[best] else float(grid[best])
+    found = solve_fixed_delta(plant, 1.0 / mu, solver)
+    if found is None:
+        raise SynthesisError("the fixed-delta LMI became infeasible at the line-search optimum")
+    epsilon, K, Y = found
+    return _finish(plant, K, epsilon, 1.0 / mu, Y, "optimal", solver, start, verify_result=True)
+
+
+def hinf_norm(A: FloatArray, B: FloatArray, C: FloatArray, points: int = 2048) -> float:
+    r"""H-infinity norm :math:`\sup_\theta \sigma_{max}(C(e^{j\theta}I - A)^{-1}B)` of a stable discrete system.
+
+    A dense sweep of :math:`\theta \in [0, \pi]` (real system: the spectrum is
+    symmetric), linear plus geometric near :math:`\theta = 0` where lightly damped
+    poles near :math:`z = 1` peak, followed by a bounded scalar refinement around
+    the three best grid points. :math:`\sigma_{max}^2` is the largest eigenvalue
+    of :math:`G G^H`.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    C = np.asarray(C, dtype=float)
+    n = A.shape[0]
+    eye = np.eye(n)
+
+    def gain(theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        z = np.exp(1j * theta)[:, None, None]
+        G = C @ np.linalg.solve(z * eye - A, np.broadcast_to(B, (theta.size,) + B.shape))
+        GGh = G @ np.conj(np.swapaxes(G, 1, 2))
+        if GGh.shape[1] == 1:
+            return np.sqrt(np.abs(GGh[:, 0, 0]))
+        return np.sqrt(np.maximum(np.linalg.eigvalsh(GGh)[:, -1], 0.0))
+
+    thetas = np.unique(np.concatenate([np.linspace(0.0, math.pi, points), np.geomspace(1e-7, 0.2, points // 4)]))
+    gains = gain(thetas)
+    best = float(gains.max())
+    for index in np.argsort(gains)[-3:]:
+        lo = thetas[max(index - 1, 0)]
+        hi = thetas[min(index + 1, thetas.size - 1)]
+        if hi <= lo:
+            continue
+        refined = minimize_scalar(lambda th: -float(gain(np.array([th]))[0]), bounds=(lo, hi), method="bounded",
+                                  options={"xatol": 1e-13})
+        best = max(best, -float(refined.fun))
+    return best
+
+
+def verify(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float,
+           Y: FloatArray | None = None) -> Verification:
+    """Independent checks of ``(K, epsilon, delta)`` with numpy only.
+
+    ``lmi_max_eigenvalue`` is the largest eigenvalue of eq-proof16 (typos fixed)
+    assembled from ``K``, ``P = Y^{-1}``, ``epsilon`` and ``delta`` (nan without ``Y``).
+    """
+    A, B, E, R, C, H = plant.A, plant.B, plant.E, plant.R, plant.C, plant.H
+    K = np.asarray(K, dtype=float).reshape(B.shape[1], A.shape[0])
+    Acl = A - B @ K
+    radius = float(np.max(np.abs(np.linalg.eigvals(Acl))))
+    if radius >= 1.0:
+        return Verification(math.nan, math.inf, radius, math.inf)
+    closed_norm = hinf_norm(Acl, R, C)
+    finite_delta = math.isfinite(delta) and delta > 0
+    if finite_delta:
+        Bz = np.hstack([R / epsilon, E / math.sqrt(delta)])
+        Cz = np.vstack([C, math.sqrt(delta) * H])
+        scaled = hinf_norm(Acl, Bz, Cz)
+    else:
+        scaled = closed_norm / epsilon if not np.any(H) else math.inf
+    max_eig = math.nan
+    if Y is not None and finite_delta:
+        P = np.linalg.inv(Y)
+        n, nw, nphi, ny, nh = A.shape[0], R.shape[1], E.shape[1], C.shape[0], H.shape[0]
+        Z = np.zeros
+        M = np.block([
+            [-P, Z((n, nw)), Z((n, nphi)), Acl.T @ P, C.T, H.T],
+            [Z((nw, n)), -epsilon**2 * np.eye(nw), Z((nw, nphi)), R.T @ P, Z((nw, ny)), Z((nw, nh))],
+            [Z((nphi, n)), Z((nphi, nw)), -delta * np.eye(nphi), E.T @ P, Z((nphi, ny)), Z((nphi, nh))],
+            [P @ Acl, P @ R, P @ E, -P, Z((n, ny)), Z((n, nh))],
+            [C, Z((ny, nw)), Z((ny, nphi)), Z((ny, n)), -np.eye(ny), Z((ny, nh))],
+            [H, Z((nh, nw)), Z((nh, nphi)), Z((nh, n)), Z((nh, ny)), -np.eye(nh) / delta],
+        ])
+        max_eig = float(np.linalg.eigvalsh((M + M.T) / 2).max())
+    return Verification(lmi_max_eigenvalue=max_eig, scaled_hinf_norm=float(scaled),
+                        closed_loop_spectral_radius=radius, closed_loop_hinf_norm=float(closed_norm))
