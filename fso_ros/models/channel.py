@@ -84,16 +84,19 @@ def step_implicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
     c = params.drift_gain
     m = params.log_center
     s = np.log(np.maximum(x, 1e-300))
+    # Each element stops at its own convergence, so a run's result never depends on the other runs
+    # of a vectorised batch (a node stepping one run alone gets the same bits).
+    active = np.ones(s.shape, dtype=bool)
     for _ in range(_NEWTON_MAX_ITERATIONS):
         es = np.exp(s)
         ems = 1.0 / es
         f = es + c * (s - m) * ems - rhs
         fprime = es + c * ems * (1.0 - (s - m))
-        ds = f / fprime
-        # Damp large steps: F is increasing and convex for s below m + 2, Newton may overshoot above.
-        ds = np.clip(ds, -2.0, 2.0)
-        s = s - ds
-        if np.all(np.abs(ds) <= _NEWTON_TOLERANCE * np.maximum(1.0, np.abs(s))):
+        # Damp large steps: F is increasing but Newton may overshoot far from the root.
+        ds = np.clip(f / fprime, -2.0, 2.0)
+        s = np.where(active, s - ds, s)
+        active &= ~(np.abs(ds) <= _NEWTON_TOLERANCE * np.maximum(1.0, np.abs(s)))
+        if not active.any():
             return np.exp(s)
     raise SimulationError(
         f"drift-implicit Newton solve did not converge in {_NEWTON_MAX_ITERATIONS} iterations "

@@ -1,0 +1,491 @@
+"""``fso launch``: start the node graph as separate OS processes, run it, stop it, summarise.
+
+There is no ``ros2 launch`` on this machine, so this is the project's launcher
+(also ``python -m fso_ros.launch``). It
+
+1. validates the scenario and the synthesis before starting anything (exit 2 / 3);
+2. leases a free ``ROS_DOMAIN_ID`` (or takes ``--domain-id``) and starts every node,
+   plus the recorder with ``--bag``, as its own process with
+   ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, per-process logs in the run directory,
+   and a parent-death signal so that no child outlives the launcher;
+3. waits until the ROS graph shows every expected endpoint (timeout: clear error),
+   then publishes ``fso/start``;
+4. watches the children: a child that dies is noticed within a second, the others
+   are stopped, and the launcher exits non-zero naming it and its exit status;
+5. when every node reports its run done (and the recorder has every message that
+   was published), stops every process with SIGINT (then SIGTERM, SIGKILL) and prints
+   the summary: steps, steps/s, late/missed periods, dropped feedback samples and the
+   statistics of the pointing error actually exchanged on ``fso/pointing_error``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from fso_ros.errors import FsoError, GraphError, ParameterError
+
+NODE_EXECUTABLES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
+RECORDER = "mcap_recorder"
+_PR_SET_PDEATHSIG = 1
+
+
+@dataclass
+class LaunchOptions:
+    params: Path
+    mode: str = "lockstep"
+    steps: int | None = None
+    duration: float | None = None
+    seed: int | None = None
+    open_loop: bool = False
+    bag: Path | None = None
+    domain_id: int | None = None
+    run_dir: Path | None = None
+    match_timeout_s: float = 60.0
+    stall_timeout_s: float = 30.0
+    overrides: dict[str, Any] = field(default_factory=dict)
+    quiet: bool = False
+
+
+@dataclass
+class Child:
+    name: str
+    process: subprocess.Popen[bytes]
+    stats_file: Path
+    log_file: Path
+
+    def report(self) -> dict[str, Any] | None:
+        try:
+            return json.loads(self.stats_file.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+
+def _set_parent_death_signal() -> None:
+    """In the child: receive SIGTERM if the launcher dies (no orphaned node processes)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def _exit_text(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+def _ros_arg(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_ros_arg(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+class Graph:
+    """The running graph: child processes plus the launcher's own monitor node."""
+
+    def __init__(self, options: LaunchOptions, scenario: Any) -> None:
+        self.options = options
+        self.scenario = scenario
+        self.children: list[Child] = []
+        self.lease: Any = None
+        self.domain_id = -1
+        self.node: Any = None
+        self.executor: Any = None
+        self.pointing_error: list[float] = []
+        self.t_start = math.nan
+        self.t_done = math.nan
+
+    # ----- processes --------------------------------------------------------------------
+    def start_processes(self) -> None:
+        from fso_ros.rosutil import choose_free_domain_id, ros_environment
+
+        opts = self.options
+        if opts.domain_id is None:
+            self.lease = choose_free_domain_id()
+            self.domain_id = self.lease.domain_id
+        else:
+            self.domain_id = opts.domain_id
+        env = ros_environment(self.domain_id)
+        run_dir = opts.run_dir
+        assert run_dir is not None
+        (run_dir / "ros_logs").mkdir(parents=True, exist_ok=True)
+        env["ROS_LOG_DIR"] = str(run_dir / "ros_logs")
+        overrides = {
+            "run.mode": self.scenario.mode, "run.steps": self.scenario.steps, "run.seed": self.scenario.seed,
+            "control.open_loop": self.scenario.open_loop, **opts.overrides,
+        }
+        names = list(NODE_EXECUTABLES) + ([RECORDER] if opts.bag is not None else [])
+        for name in names:
+            stats = run_dir / f"{name}.json"
+            log = run_dir / f"{name}.log"
+            cmd = [sys.executable, "-m", f"fso_ros.nodes.{name}", "--ros-args", "--params-file", str(opts.params)]
+            for key, value in overrides.items():
+                cmd += ["-p", f"{key}:={_ros_arg(value)}"]
+            cmd += ["-p", "wait_for_start:=true", "-p", f"stats_file:={stats}"]
+            if name == RECORDER:
+                cmd += ["-p", f"bag_dir:={opts.bag}"]
+            with open(log, "wb") as log_handle:
+                process = subprocess.Popen(cmd, stdout=log_handle, stderr=subprocess.STDOUT, env=env,
+                                           start_new_session=True, preexec_fn=_set_parent_death_signal)
+            self.children.append(Child(name, process, stats, log))
+
+    def check_children(self, allow_exit: bool = False) -> None:
+        for child in self.children:
+            code = child.process.poll()
+            if code is not None and not allow_exit:
+                tail = ""
+                try:
+                    lines = child.log_file.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+                    tail = next((ln for ln in reversed(lines) if "error" in ln.lower()), lines[-1] if lines else "")
+                except OSError:
+                    pass
+                raise GraphError(f"node '{child.name}' (pid {child.process.pid}) died: {_exit_text(code)}"
+                                 + (f"; last log line: {tail.strip()}" if tail else "")
+                                 + f"; log: {child.log_file}")
+
+    def stop_processes(self, timeout_s: float = 10.0) -> None:
+        """SIGINT every child, then SIGTERM, then SIGKILL; always reaps every child."""
+        for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            alive = [c for c in self.children if c.process.poll() is None]
+            if not alive:
+                break
+            for child in alive:
+                try:
+                    os.killpg(child.process.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            for child in alive:
+                try:
+                    child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        for child in self.children:
+            if child.process.poll() is None:
+                child.process.kill()
+                child.process.wait()
+
+    # ----- monitor node -----------------------------------------------------------------
+    def start_monitor(self) -> None:
+        import rclpy
+        from std_msgs.msg import Float64
+
+        from fso_ros.nodes.common import TOPICS
+        from fso_ros.rosutil import fso_qos, make_executor
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.domain_id, signal_handler_options=(
+            rclpy.signals.SignalHandlerOptions.NO))
+        self.node = rclpy.create_node("fso_launch_monitor", context=self.context)
+        qos = fso_qos()
+        self.start_pub = self.node.create_publisher(Float64, TOPICS["start"], qos)
+        self.node.create_subscription(Float64, TOPICS["pointing_error"],
+                                      lambda msg: self.pointing_error.append(msg.data), qos)
+        self.executor = make_executor(self.scenario.executor, context=self.context)
+        self.executor.add_node(self.node)
+
+    def expected_endpoints(self) -> dict[str, tuple[int, int]]:
+        """Topic -> (publishers, subscriptions) the complete graph must show."""
+        from fso_ros.nodes.common import TOPICS
+
+        rec = 1 if self.options.bag is not None else 0
+        lossy = not self.scenario.feedback.ideal
+        expected = {
+            TOPICS["beam_position"]: (1, 1 + rec),
+            TOPICS["aperture_position"]: (1, 1 + rec),
+            TOPICS["pointing_error"]: (1, 1 + rec),
+            TOPICS["irradiance"]: (1, rec),
+            TOPICS["feedback_beam_position"]: (1, 1 + rec),
+            TOPICS["feedback_aperture_position"]: (1, 1 + rec),
+            TOPICS["control"]: (1, 2 + rec),
+            TOPICS["start"]: (1, len(self.children)),
+        }
+        if lossy:
+            expected[TOPICS["feedback_delivered"]] = (1, 1 + rec)
+        return {"/" + name: counts for name, counts in expected.items()}
+
+    def wait_for_graph(self) -> None:
+        deadline = time.monotonic() + self.options.match_timeout_s
+        expected = self.expected_endpoints()
+        while True:
+            self.check_children()
+            seen = {topic: (self.node.count_publishers(topic), self.node.count_subscribers(topic))
+                    for topic in expected}
+            short = {t: (seen[t], want) for t, want in expected.items()
+                     if seen[t][0] < want[0] or seen[t][1] < want[1]}
+            if not short:
+                return
+            if time.monotonic() > deadline:
+                detail = "; ".join(f"{t}: {s[0]} publisher(s)/{s[1]} subscription(s), expected {w[0]}/{w[1]}"
+                                   for t, (s, w) in sorted(short.items()))
+                raise GraphError(f"the graph did not match within {self.options.match_timeout_s:g} s "
+                                 f"(domain {self.domain_id}): {detail}; logs in {self.options.run_dir}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _reports(self) -> dict[str, dict[str, Any] | None]:
+        return {child.name: child.report() for child in self.children}
+
+    def run(self) -> None:
+        from std_msgs.msg import Float64
+
+        self.wait_for_graph()
+        self.t_start = time.monotonic()
+        msg = Float64()
+        msg.data = 1.0
+        self.start_pub.publish(msg)
+        last_progress = (0, time.monotonic())
+        next_poll = 0.0
+        while True:
+            self.executor.spin_once(timeout_sec=0.05)
+            now = time.monotonic()
+            if now < next_poll:
+                continue
+            next_poll = now + 0.2
+            self.check_children()
+            count = len(self.pointing_error)
+            if count != last_progress[0]:
+                last_progress = (count, now)
+            reports = self._reports()
+            nodes_done = all(reports.get(n) and reports[n]["done"] for n in NODE_EXECUTABLES)  # type: ignore[index]
+            if nodes_done and count >= self.scenario.steps:
+                if math.isnan(self.t_done):
+                    self.t_done = now
+                if self.options.bag is None or self._recorder_complete(reports):
+                    return
+            if now - last_progress[1] > self.options.stall_timeout_s:
+                raise GraphError(f"no progress for {self.options.stall_timeout_s:g} s at step {count} of "
+                                 f"{self.scenario.steps}; node reports: {json.dumps(reports)}")
+
+    def _recorder_complete(self, reports: dict[str, dict[str, Any] | None]) -> bool:
+        recorder = reports.get(RECORDER)
+        if not recorder:
+            return False
+        published: dict[str, int] = {}
+        for name in NODE_EXECUTABLES:
+            report = reports[name] or {}
+            for key, n in report.get("published", {}).items():
+                published[key] = published.get(key, 0) + n
+        received = recorder.get("received", {})
+        return all(received.get(key, 0) >= n for key, n in published.items())
+
+    def close_monitor(self) -> None:
+        if self.node is not None:
+            import rclpy
+
+            self.executor.remove_node(self.node)
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+            self.node = None
+
+
+def _summary(graph: Graph) -> dict[str, Any]:
+    import numpy as np
+
+    reports = {c.name: c.report() or {} for c in graph.children}
+    elapsed = graph.t_done - graph.t_start
+    steps = len(graph.pointing_error)
+    y = np.asarray(graph.pointing_error, dtype=float)
+    stats = {"mean": float(y.mean()), "var": float(y.var()), "std": float(y.std()), "min": float(y.min()),
+             "max": float(y.max())} if y.size else {k: None for k in ("mean", "var", "std", "min", "max")}
+    late = sum(int(r.get("late_periods", 0) or 0) for r in reports.values())
+    missed = sum(int(r.get("missed_periods", 0) or 0) for r in reports.values())
+    controller = reports.get("hinf_controller", {})
+    photodetector = reports.get("photodetector_feedback", {})
+    return {
+        "mode": graph.scenario.mode, "steps": steps, "elapsed_s": elapsed,
+        "steps_per_s": steps / elapsed if elapsed > 0 else None,
+        "late_periods": late, "missed_periods": missed,
+        "dropped_feedback": int(photodetector.get("feedback_lost", 0)),
+        "held_measurements": int(controller.get("held_measurements", 0)),
+        "epsilon": controller.get("epsilon"), "K": controller.get("K"),
+        "open_loop": graph.scenario.open_loop,
+        "pointing_error": stats, "bag": str(graph.options.bag) if graph.options.bag is not None else None,
+        "domain_id": graph.domain_id, "run_dir": str(graph.options.run_dir),
+        "rejected_nonfinite": {n: r.get("rejected_nonfinite", {}) for n, r in reports.items()},
+        "nodes": reports,
+    }
+
+
+def launch(options: LaunchOptions) -> dict[str, Any]:
+    """Run the graph once and return the summary (raises :class:`FsoError` subclasses)."""
+    from fso_ros.config import load_scenario
+    from fso_ros.models.plant import augmented_plant
+
+    overrides: dict[str, Any] = {"run.mode": options.mode}
+    scenario = load_scenario(options.params)
+    if options.duration is not None:
+        if not (math.isfinite(options.duration) and options.duration > 0):
+            raise ParameterError(f"--duration {options.duration!r} is invalid: expected seconds > 0")
+        overrides["run.steps"] = max(1, int(round(options.duration / scenario.dt)))
+    if options.steps is not None:
+        overrides["run.steps"] = options.steps
+    if options.seed is not None:
+        overrides["run.seed"] = options.seed
+    if options.open_loop:
+        overrides["control.open_loop"] = True
+    for key, value in options.overrides.items():
+        overrides[key] = value
+    scenario = load_scenario(options.params, overrides=overrides)
+    if not scenario.open_loop and scenario.gain_source == "synthesize":
+        from fso_ros.synthesis import synthesize
+
+        synthesize(augmented_plant(scenario), scenario.solver)  # fail fast (exit 3) before any process starts
+    if options.domain_id is not None and not 0 <= options.domain_id <= 101:
+        raise ParameterError(f"--domain-id {options.domain_id} is invalid: expected an integer in 0..101")
+    if options.bag is not None and options.bag.exists() and any(options.bag.iterdir()):
+        raise ParameterError(f"--bag {options.bag}: directory exists and is not empty")
+    if options.run_dir is None:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        options.run_dir = Path("runs") / f"{stamp}-{os.getpid()}"
+    options.run_dir.mkdir(parents=True, exist_ok=True)
+    options.overrides = {k: v for k, v in overrides.items() if k not in ("run.mode", "run.steps", "run.seed",
+                                                                          "control.open_loop")}
+    graph = Graph(options, scenario)
+    interrupted = False
+    try:
+        graph.start_processes()
+        graph.start_monitor()
+        graph.run()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        try:
+            graph.stop_processes()
+        finally:
+            graph.close_monitor()
+            if graph.lease is not None:
+                graph.lease.release()
+    if math.isnan(graph.t_done):
+        graph.t_done = time.monotonic()
+    summary = _summary(graph)
+    (options.run_dir / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    if interrupted:
+        summary["interrupted"] = True
+        raise _Interrupted(summary)
+    return summary
+
+
+class _Interrupted(FsoError):
+    exit_code = 130
+
+    def __init__(self, summary: dict[str, Any]) -> None:
+        super().__init__(f"interrupted after {summary['steps']} steps; the graph was stopped cleanly"
+                         + (f", bag finalised in {summary['bag']}" if summary.get("bag") else ""))
+        self.summary = summary
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    pe = summary["pointing_error"]
+    print(f"fso launch: {summary['mode']} {'open' if summary['open_loop'] else 'closed'} loop, "
+          f"{summary['steps']} steps in {summary['elapsed_s']:.2f} s = {summary['steps_per_s'] or 0:.0f} steps/s "
+          f"(domain {summary['domain_id']})")
+    if summary["K"] is not None:
+        print(f"  controller: K = {summary['K']}, epsilon = {summary['epsilon']}")
+    print(f"  late periods {summary['late_periods']}, missed periods {summary['missed_periods']}, dropped feedback "
+          f"{summary['dropped_feedback']}, held measurements {summary['held_measurements']}")
+    if pe["mean"] is not None:
+        print(f"  pointing error exchanged on fso/pointing_error [mm]: mean {pe['mean']:.6g}, var {pe['var']:.6g}, "
+              f"std {pe['std']:.6g}, range [{pe['min']:.4g}, {pe['max']:.4g}]")
+    print(f"  bag: {summary['bag']}   logs: {summary['run_dir']}")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", help="ROS 2 parameters file (default config/paper.yaml)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--steps", type=int)
+    group.add_argument("--duration", type=float, help="seconds of simulated (lockstep) or wall (realtime) time")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--open-loop", action="store_true")
+    p.add_argument("--bag", help="record every fso topic to this rosbag2 (MCAP) directory")
+    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a free one is leased)")
+    p.add_argument("--run-dir", help="directory for per-process logs and reports (default runs/<stamp>)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a scenario parameter, e.g. --set feedback.drop_probability=0.2")
+    p.add_argument("--match-timeout", type=float, default=60.0, help="seconds to wait for the graph to match")
+    p.add_argument("--json", action="store_true")
+
+
+def parse_set(items: Sequence[str]) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ParameterError(f"--set {item!r}: expected NAME=VALUE")
+        key, text = item.split("=", 1)
+        out[key.strip()] = yaml.safe_load(text)
+    return out
+
+
+def options_from_args(args: argparse.Namespace) -> LaunchOptions:
+    from fso_ros.config import default_params_file
+
+    return LaunchOptions(
+        params=Path(args.params) if args.params else default_params_file(), mode=args.mode, steps=args.steps,
+        duration=args.duration, seed=args.seed, open_loop=args.open_loop,
+        bag=Path(args.bag) if args.bag else None, domain_id=args.domain_id,
+        run_dir=Path(args.run_dir) if args.run_dir else None, match_timeout_s=args.match_timeout,
+        overrides=parse_set(args.set),
+    )
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    try:
+        summary = launch(options_from_args(args))
+    except _Interrupted as exc:
+        if args.json:
+            from fso_ros.cli import print_json
+
+            print_json(exc.summary)
+        raise
+    if args.json:
+        from fso_ros.cli import print_json
+
+        print_json(summary)
+    else:
+        print_summary(summary)
+    return 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("launch", help="run the node graph as separate processes")
+    add_arguments(p)
+    p.set_defaults(func=cmd_launch)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m fso_ros.launch", description="start the fso_ros node graph")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return cmd_launch(args)
+    except FsoError as exc:
+        print(f"fso launch: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,333 @@
+"""What every fso_ros node shares: scenario parameters, QoS, input sanitising, timing, run reports.
+
+Every node declares the whole scenario schema of :mod:`fso_ros.config` as ROS
+parameters (typed descriptors with the description, source and range), so one
+``--params-file config/paper.yaml`` configures the graph. Values are validated at
+start-up (a bad file stops the node with exit code 2 and one line naming the
+parameter) and on every ``set_parameters`` (rejected with the reason; the node
+keeps running).
+
+Topics carry ``std_msgs/msg/Float64`` with :func:`fso_ros.rosutil.fso_qos`:
+reliable (lockstep loses nothing), transient-local (a late subscriber still gets
+what was published), keep-last 1000.
+
+Modes (``run.mode``):
+
+* ``lockstep``: a node computes sample ``k`` only when it has every input of
+  sample ``k`` (reliable topics keep order, so the ``k``-th message of a topic
+  is sample ``k``); the graph is then deterministic and equals the reference
+  simulator number for number.
+* ``realtime``: a steady-clock timer at ``1/dt`` with zero-order hold on the
+  latest inputs; each node counts late and missed periods.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, \
+    SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from fso_ros import config
+from fso_ros.errors import FsoError, ParameterError
+from fso_ros.rosutil import fso_qos, spin_until_shutdown
+
+#: Topic names (relative, so ``--ros-args -r __ns:=/rig1`` namespaces the whole graph).
+TOPICS = {
+    "beam_position": "fso/beam_position",
+    "aperture_position": "fso/aperture_position",
+    "pointing_error": "fso/pointing_error",
+    "irradiance": "fso/irradiance",
+    "feedback_beam_position": "fso/feedback/beam_position",
+    "feedback_aperture_position": "fso/feedback/aperture_position",
+    "feedback_delivered": "fso/feedback/delivered",
+    "control": "fso/control",
+    "start": "fso/start",
+}
+
+_ROS_TYPES = {
+    "float": ParameterType.PARAMETER_DOUBLE,
+    "int": ParameterType.PARAMETER_INTEGER,
+    "bool": ParameterType.PARAMETER_BOOL,
+    "str": ParameterType.PARAMETER_STRING,
+    "float_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
+}
+
+
+def _descriptor(spec: config.ParameterSpec) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(
+        name=spec.name, type=_ROS_TYPES[spec.kind],
+        description=f"{spec.description} [{spec.unit or '-'}]; source: {spec.source}",
+        additional_constraints=f"allowed: {spec.range_text()}",
+    )
+    if spec.low is not None and spec.high is not None:
+        if spec.kind == "float":
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
+                                                                  to_value=float(spec.high), step=0.0)]
+        elif spec.kind == "int" and spec.high < 2**63:
+            descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    return descriptor
+
+
+class RunClock:
+    """Slot accounting of a real-time timer: late and missed periods, lateness samples.
+
+    Timers never fire early, so a callback at time ``t`` serves the slot
+    ``n = floor((t - t0) / dt)``; the slots skipped since the previous callback are
+    *missed*, a callback more than ``dt / 2`` after its slot time is *late*.
+    """
+
+    def __init__(self, dt: float, capacity: int) -> None:
+        self.dt = dt
+        self.t0 = time.monotonic()
+        self.last_slot = 0
+        self.late = 0
+        self.missed = 0
+        self.callbacks = 0
+        self.lateness = np.empty(max(capacity, 1))
+
+    def tick(self) -> int:
+        """Account one timer callback; return the number of slots it advances (1 + missed)."""
+        now = time.monotonic()
+        slot = int((now - self.t0) / self.dt)
+        if slot <= self.last_slot:
+            slot = self.last_slot + 1
+        advanced = slot - self.last_slot
+        self.missed += advanced - 1
+        self.last_slot = slot
+        lateness = now - (self.t0 + slot * self.dt)
+        if lateness > 0.5 * self.dt:
+            self.late += 1
+        if self.callbacks < self.lateness.size:
+            self.lateness[self.callbacks] = max(lateness, 0.0)
+        self.callbacks += 1
+        return advanced
+
+    def report(self) -> dict[str, Any]:
+        samples = self.lateness[: min(self.callbacks, self.lateness.size)]
+        return {
+            "timer_callbacks": self.callbacks, "late_periods": self.late, "missed_periods": self.missed,
+            "lateness_p50_ms": float(np.percentile(samples, 50) * 1e3) if samples.size else None,
+            "lateness_p99_ms": float(np.percentile(samples, 99) * 1e3) if samples.size else None,
+            "lateness_max_ms": float(samples.max() * 1e3) if samples.size else None,
+        }
+
+
+class FsoNode(Node):
+    """Base class: scenario parameters, publishers/subscriptions with the package QoS, reports."""
+
+    def __init__(self, node_name: str) -> None:
+        super().__init__(node_name)
+        self.qos = fso_qos()
+        self._declare_scenario()
+        self.run_index = self._declare_extra("run_index", 0, "index of the run whose noise streams this node "
+                                             "draws (simulation run j)", ParameterType.PARAMETER_INTEGER)
+        self.wait_for_start = self._declare_extra(
+            "wait_for_start", False, "hold the first sample until a message on fso/start (set by the launcher)",
+            ParameterType.PARAMETER_BOOL)
+        self.stats_file = self._declare_extra("stats_file", "", "write the run report (JSON) to this file when "
+                                              "the run is done and at shutdown", ParameterType.PARAMETER_STRING)
+        if self.run_index < 0:
+            raise ParameterError(f"parameter 'run_index' = {self.run_index} is invalid: expected an integer >= 0")
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.published: dict[str, int] = {}
+        self.received: dict[str, int] = {}
+        self.rejected: dict[str, int] = {}
+        self._rejecting: set[str] = set()
+        self._last_valid: dict[str, float] = {}
+        self._fso_publishers: dict[str, Any] = {}
+        self.done = False
+        self.started = False
+        self.run_clock: RunClock | None = None
+        self.extra_report: dict[str, Any] = {}
+        self._start_sub = None
+        if self.wait_for_start:
+            self._start_sub = self.create_subscription(Float64, TOPICS["start"], self._on_start, self.qos)
+
+    # ----- parameters -------------------------------------------------------------------
+    def _declare_scenario(self) -> None:
+        values = {}
+        for spec in config.PARAMETERS.values():
+            try:
+                param = self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+            except Exception as exc:  # rclpy raises several types for a bad override
+                raise ParameterError(f"parameter '{spec.name}': {exc}; expected {spec.range_text()}") from None
+            value = param.value
+            if spec.kind == "float_array":
+                value = list(value)
+            values[spec.name] = value
+        self.scenario = config.scenario_from_values(values)
+
+    def _declare_extra(self, name: str, default: Any, description: str, ros_type: int) -> Any:
+        try:
+            return self.declare_parameter(name, default, ParameterDescriptor(
+                name=name, type=ros_type, description=description)).value
+        except Exception as exc:
+            raise ParameterError(f"parameter '{name}': {exc}") from None
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        values = dict(self.scenario.values)
+        for param in params:
+            if param.name not in config.PARAMETERS:
+                continue
+            value = param.value
+            if config.PARAMETERS[param.name].kind == "float_array" and value is not None:
+                value = list(value)
+            try:
+                values[param.name] = config.validate_value(param.name, value)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            scenario = config.scenario_from_values(values)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        reason = self.on_scenario_change(scenario)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        self.scenario = scenario
+        return SetParametersResult(successful=True)
+
+    def on_scenario_change(self, scenario: config.Scenario) -> str | None:
+        """Hook: return a reason to refuse a valid scenario change at run time (default: accept)."""
+        del scenario
+        return None
+
+    # ----- topics -----------------------------------------------------------------------
+    def publisher(self, key: str) -> Any:
+        pub = self.create_publisher(Float64, TOPICS[key], self.qos)
+        self._fso_publishers[key] = pub
+        self.published[key] = 0
+        return pub
+
+    def publish(self, key: str, value: float) -> None:
+        msg = Float64()
+        msg.data = float(value)
+        self._fso_publishers[key].publish(msg)
+        self.published[key] += 1
+
+    def subscribe(self, key: str, callback: Callable[[float], None], initial: float = 0.0) -> Any:
+        self.received[key] = 0
+        self.rejected[key] = 0
+        self._last_valid[key] = initial
+
+        def on_message(msg: Float64) -> None:
+            self.received[key] += 1
+            callback(self.sanitize(key, msg.data))
+
+        return self.create_subscription(Float64, TOPICS[key], on_message, self.qos)
+
+    def sanitize(self, key: str, value: float) -> float:
+        """A finite input passes; NaN/inf is counted, logged once per burst, and the last valid value held."""
+        if math.isfinite(value):
+            if key in self._rejecting:
+                self._rejecting.discard(key)
+                self.get_logger().warning(f"{TOPICS[key]}: finite values again after a burst of rejected ones "
+                                          f"({self.rejected[key]} rejected so far)")
+            self._last_valid[key] = value
+            return value
+        self.rejected[key] += 1
+        if key not in self._rejecting:
+            self._rejecting.add(key)
+            self.get_logger().error(f"{TOPICS[key]}: rejected non-finite value {value!r}; holding the last valid "
+                                    f"value {self._last_valid[key]!r}")
+        return self._last_valid[key]
+
+    # ----- start, timing, reports -------------------------------------------------------
+    def _on_start(self, msg: Float64) -> None:
+        del msg
+        if not self.started:
+            self.begin()
+
+    def begin(self) -> None:
+        """Start the run (first sample of a source node, timers in real-time mode)."""
+        self.started = True
+        if self._start_sub is not None:
+            self.destroy_subscription(self._start_sub)
+            self._start_sub = None
+        if self.scenario.mode == "realtime":
+            self.run_clock = RunClock(self.scenario.dt, self.scenario.steps)
+            self.create_timer(self.scenario.dt, self._on_period, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.on_begin()
+
+    def on_begin(self) -> None:
+        """Hook: called when the run starts."""
+
+    def _on_period(self) -> None:
+        if self.done or self.run_clock is None:
+            return
+        self.run_clock.tick()
+        self.on_period()
+
+    def on_period(self) -> None:
+        """Hook: one real-time period (zero-order hold on the latest inputs)."""
+
+    def finish(self) -> None:
+        """Mark the run done and write the report."""
+        if not self.done:
+            self.done = True
+            self.write_report()
+            self.get_logger().info(f"run done: {self.summary_line()}")
+
+    def report(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "node": self.get_name(), "pid": os.getpid(), "done": self.done, "mode": self.scenario.mode,
+            "published": dict(self.published), "received": dict(self.received),
+            "rejected_nonfinite": dict(self.rejected),
+        }
+        if self.run_clock is not None:
+            out.update(self.run_clock.report())
+        out.update(self.extra_report)
+        return out
+
+    def summary_line(self) -> str:
+        r = self.report()
+        parts = [f"published {r['published']}", f"received {r['received']}"]
+        if any(r["rejected_nonfinite"].values()):
+            parts.append(f"rejected non-finite {r['rejected_nonfinite']}")
+        if self.run_clock is not None:
+            parts.append(f"late periods {r['late_periods']}, missed periods {r['missed_periods']}")
+        parts.extend(f"{k} {v}" for k, v in self.extra_report.items())
+        return "; ".join(parts)
+
+    def write_report(self) -> None:
+        if not self.stats_file:
+            return
+        path = Path(self.stats_file)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.report(), indent=1), encoding="utf-8")
+        os.replace(tmp, path)
+
+
+def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None) -> int:
+    """``main()`` of every node: init, build (clear one-line errors), spin until shutdown, report, clean up."""
+    rclpy.init(args=args)
+    node: FsoNode | None = None
+    code = 0
+    try:
+        node = factory()
+        spin_until_shutdown(node, node.scenario.executor)
+    except FsoError as exc:
+        print(f"{sys.argv[0].rsplit('/', 1)[-1]}: error: {exc}", file=sys.stderr)
+        code = exc.exit_code
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if node is not None:
+            try:
+                node.write_report()
+                node.get_logger().info(f"shutting down: {node.summary_line()}")
+            finally:
+                node.destroy_node()
+        rclpy.try_shutdown()
+    return code

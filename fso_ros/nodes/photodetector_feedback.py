@@ -1,0 +1,102 @@
+"""``photodetector_feedback``: pointing error, received irradiance, and the emulated feedback link.
+
+Subscribes ``fso/beam_position`` and ``fso/aperture_position``; publishes
+``fso/pointing_error`` (y_k = d(theta_k - alpha_k - theta*)), ``fso/irradiance``
+(turbulence fading x^p/I0 times the fraction of the Gaussian beam on the detector)
+and relays (theta_k, alpha_k) over the feedback link (latency ``feedback.latency_steps``,
+seeded losses ``feedback.drop_probability``) as ``fso/feedback/beam_position`` and
+``fso/feedback/aperture_position``. Unless the link is ideal it also publishes
+``fso/feedback/delivered``, the running count of delivered samples, after each
+sample, so the controller in lockstep knows what to wait for.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from fso_ros import noise
+from fso_ros.models.feedback_link import FeedbackLink
+from fso_ros.models.photodetector import received_irradiance
+from fso_ros.models.plant import pointing_error
+from fso_ros.nodes.common import FsoNode, run_node
+
+
+class PhotodetectorFeedback(FsoNode):
+    def __init__(self) -> None:
+        super().__init__("photodetector_feedback")
+        sc = self.scenario
+        self.theta_star = sc.channel.c_p * sc.channel.operating_point
+        self.link = FeedbackLink(sc.feedback, runs=1)
+        self.link_rng = noise.stream(sc.seed, noise.FEEDBACK_STREAM, self.run_index)
+        self.delivered = 0
+        self.k = 0
+        self.thetas: deque[float] = deque()
+        self.alphas: deque[float] = deque()
+        self.theta_latest = self.theta_star
+        self.alpha_latest = 0.0
+        for key in ("pointing_error", "irradiance", "feedback_beam_position", "feedback_aperture_position"):
+            self.publisher(key)
+        self.ticks = not sc.feedback.ideal
+        if self.ticks:
+            self.publisher("feedback_delivered")
+        self.subscribe("beam_position", self.on_theta, initial=self.theta_star)
+        self.subscribe("aperture_position", self.on_alpha, initial=0.0)
+        self.get_logger().info(
+            f"photodetector: radius {sc.detector_radius:g} mm, waist {sc.detector_waist:g} mm, d={sc.d:g}; "
+            f"feedback link latency {sc.feedback.latency_steps} samples, drop probability "
+            f"{sc.feedback.drop_probability:g}")
+        if not self.wait_for_start:
+            self.begin()
+
+    def on_scenario_change(self, scenario: object) -> str | None:
+        return "the photodetector's parameters are fixed for a run; restart the node to change them"
+
+    def on_theta(self, theta: float) -> None:
+        self.theta_latest = theta
+        if self.scenario.mode == "lockstep":
+            self.thetas.append(theta)
+            self.drain()
+
+    def on_alpha(self, alpha: float) -> None:
+        self.alpha_latest = alpha
+        if self.scenario.mode == "lockstep":
+            self.alphas.append(alpha)
+            self.drain()
+
+    def drain(self) -> None:
+        while self.thetas and self.alphas and not self.done:
+            self.process(self.thetas.popleft(), self.alphas.popleft())
+
+    def process(self, theta: float, alpha: float) -> None:
+        sc = self.scenario
+        y = float(pointing_error(theta, alpha, sc))
+        gain = theta / (sc.channel.c_p * sc.channel.I0)
+        irradiance = float(received_irradiance(gain, abs(y), sc.detector_radius, sc.detector_waist))
+        self.publish("pointing_error", y)
+        self.publish("irradiance", irradiance)
+        uniform = np.array([self.link_rng.random()]) if sc.feedback.drop_probability > 0.0 else None
+        delivered, theta_out, alpha_out = self.link.transmit(np.array([theta]), np.array([alpha]), uniform)
+        if delivered[0]:
+            self.publish("feedback_beam_position", float(theta_out[0]))
+            self.publish("feedback_aperture_position", float(alpha_out[0]))
+            self.delivered += 1
+        if self.ticks:
+            self.publish("feedback_delivered", float(self.delivered))
+        self.k += 1
+        self.extra_report = {"feedback_sent": self.link.sent, "feedback_lost": int(self.link.lost[0]),
+                             "feedback_delivered": self.delivered}
+        if self.k >= sc.steps:
+            self.finish()
+
+    def on_period(self) -> None:
+        self.process(self.theta_latest, self.alpha_latest)
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run_node(PhotodetectorFeedback, args))
+
+
+if __name__ == "__main__":
+    main()

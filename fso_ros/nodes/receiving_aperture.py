@@ -1,0 +1,58 @@
+"""``receiving_aperture``: the Brownian receiving-aperture motion of RAperture-eq2.
+
+Publishes ``fso/aperture_position`` (alpha_k = c^l x^l_k). In lockstep it uses
+``fso/control`` only as the step clock (sample k is complete when u_k exists).
+"""
+
+from __future__ import annotations
+
+from fso_ros import noise
+from fso_ros.models.aperture import aperture_step
+from fso_ros.nodes.common import FsoNode, run_node
+
+
+class ReceivingAperture(FsoNode):
+    def __init__(self) -> None:
+        super().__init__("receiving_aperture")
+        self.rng = noise.stream(self.scenario.seed, noise.APERTURE_STREAM, self.run_index)
+        self.x_l = 0.0
+        self.k = 0
+        self.publisher("aperture_position")
+        self.subscribe("control", self.on_control, initial=0.0)
+        ap = self.scenario.aperture
+        self.get_logger().info(f"aperture: a_l={ap.a_l:g}, r_l={ap.r_l:g}, c_l={ap.c_l:g}, "
+                               f"mode '{self.scenario.mode}'")
+        if not self.wait_for_start:
+            self.begin()
+
+    def on_begin(self) -> None:
+        if self.scenario.mode == "lockstep":
+            self.publish("aperture_position", self.scenario.aperture.c_l * self.x_l)
+
+    def advance(self) -> None:
+        self.x_l = float(aperture_step(self.x_l, self.rng.standard_normal(), self.scenario.aperture))
+        self.k += 1
+
+    def on_control(self, u: float) -> None:
+        del u
+        if self.scenario.mode != "lockstep" or self.done or not self.started:
+            return
+        self.advance()
+        if self.k < self.scenario.steps:
+            self.publish("aperture_position", self.scenario.aperture.c_l * self.x_l)
+        else:
+            self.finish()
+
+    def on_period(self) -> None:
+        self.publish("aperture_position", self.scenario.aperture.c_l * self.x_l)
+        self.advance()
+        if self.k >= self.scenario.steps:
+            self.finish()
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run_node(ReceivingAperture, args))
+
+
+if __name__ == "__main__":
+    main()
