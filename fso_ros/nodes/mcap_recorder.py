@@ -1,0 +1,98 @@
+"""``mcap_recorder``: record every fso topic to a rosbag2-layout MCAP bag.
+
+Subscribes every ``fso/*`` data topic with the package QoS (so it receives what
+was published before it matched, up to the transient-local depth) and writes
+``bag_dir/metadata.yaml`` + ``bag_dir/<name>_0.mcap`` (profile ``ros2``, ``cdr``,
+``ros2msg`` schema). Log time = receive time, publish time = the sample's source
+timestamp. Non-finite values are not written (counted and logged once per burst).
+
+Crash safety: 64 KiB chunks go to disk as soon as they fill, and every
+``flush_period_s`` the chunk being filled is written too, so a SIGKILL loses at
+most the messages of the last ``flush_period_s`` (and never more than one
+chunk, 1,524 messages); ``fso bag recover DIR`` rebuilds a finished bag from
+what reached the disk. SIGINT/SIGTERM finalise the bag normally.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from std_msgs.msg import Float64
+
+from fso_ros.bag import BagWriter
+from fso_ros.errors import ParameterError
+from fso_ros.nodes.common import TOPICS, FsoNode, run_node
+
+RECORDED = tuple(key for key in TOPICS if key != "start")
+
+
+class McapRecorder(FsoNode):
+    def __init__(self) -> None:
+        super().__init__("mcap_recorder")
+        bag_dir = self.declare_parameter("bag_dir", "", ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING, description="bag directory to create (must not exist or be "
+            "empty)")).value
+        self.flush_period_s = self.declare_parameter("flush_period_s", 0.25, ParameterDescriptor(
+            type=ParameterType.PARAMETER_DOUBLE, description="seconds between flushes of the open chunk "
+            "(bounds what a SIGKILL can lose)")).value
+        if not bag_dir:
+            raise ParameterError("parameter 'bag_dir' is required: the directory of the bag to write")
+        if not (math.isfinite(self.flush_period_s) and self.flush_period_s > 0):
+            raise ParameterError(f"parameter 'flush_period_s' = {self.flush_period_s!r} is invalid: expected > 0")
+        self.writer = BagWriter(bag_dir, custom_data={"recorded_by": "fso_ros mcap_recorder",
+                                                      "scenario_seed": str(self.scenario.seed)})
+        self.bag_dir = bag_dir
+        self._subs = []
+        for key in RECORDED:
+            self.received[key] = 0
+            self.rejected[key] = 0
+            self._last_valid[key] = math.nan
+            sub = self.create_subscription(Float64, TOPICS[key], self._callback(key), self.qos)
+            self.writer.add_topic(sub.topic_name)
+            self._subs.append(sub)
+        self.create_timer(self.flush_period_s, self._flush)
+        self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_dir}")
+
+    def _callback(self, key: str) -> Any:
+        topic = self.resolve_topic_name(TOPICS[key])
+        write = self.writer.write
+        received = self.received
+
+        def on_message(msg: Float64, info: dict[str, int]) -> None:
+            value = msg.data
+            received[key] += 1
+            if not math.isfinite(value):
+                self.sanitize(key, value)  # counted and logged once per burst; nothing is written
+                return
+            write(topic, value, info["received_timestamp"], info["source_timestamp"])
+
+        return on_message
+
+    def _flush(self) -> None:
+        self.writer.flush()
+        self.write_report()
+
+    def report(self) -> dict[str, Any]:
+        out = super().report()
+        out["bag"] = self.bag_dir
+        out["messages_written"] = self.writer.message_count
+        return out
+
+    def destroy_node(self) -> None:
+        try:
+            self.writer.close()
+            self.get_logger().info(f"bag finalised: {self.bag_dir} ({self.writer.message_count} messages)")
+        finally:
+            super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    # The EventsExecutor of these wheels cannot call subscription callbacks that take the message
+    # info (SystemError: null argument to internal routine), and the publish time is in the info.
+    raise SystemExit(run_node(McapRecorder, args, executor_kind="single"))
+
+
+if __name__ == "__main__":
+    main()
