@@ -113,6 +113,20 @@ class Graph:
         self.pointing_error: list[float] = []
         self.t_start = math.nan
         self.t_done = math.nan
+        self.stop_signal: int | None = None
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        del frame
+        self.stop_signal = signum
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT/SIGTERM only set a flag: raising inside an executor callback would abort rclpy."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def check_stop(self) -> None:
+        if self.stop_signal is not None:
+            raise KeyboardInterrupt
 
     # ----- processes --------------------------------------------------------------------
     def start_processes(self) -> None:
@@ -229,6 +243,7 @@ class Graph:
         deadline = time.monotonic() + self.options.match_timeout_s
         expected = self.expected_endpoints()
         while True:
+            self.check_stop()
             self.check_children()
             seen = {topic: (self.node.count_publishers(topic), self.node.count_subscribers(topic))
                     for topic in expected}
@@ -255,9 +270,11 @@ class Graph:
         msg.data = 1.0
         self.start_pub.publish(msg)
         last_progress = (0, time.monotonic())
+        last_recorded = (-1, time.monotonic())
         next_poll = 0.0
         while True:
             self.executor.spin_once(timeout_sec=0.05)
+            self.check_stop()
             now = time.monotonic()
             if now < next_poll:
                 continue
@@ -268,26 +285,32 @@ class Graph:
                 last_progress = (count, now)
             reports = self._reports()
             nodes_done = all(reports.get(n) and reports[n]["done"] for n in NODE_EXECUTABLES)  # type: ignore[index]
-            if nodes_done and count >= self.scenario.steps:
+            # Lockstep delivers every sample, so wait for all of them; in real time a sample can be
+            # overwritten before it is read, so "done" is when the counts stop growing.
+            settled = count >= self.scenario.steps or (self.scenario.mode == "realtime"
+                                                       and now - last_progress[1] > 0.5)
+            if nodes_done and settled:
                 if math.isnan(self.t_done):
-                    self.t_done = now
-                if self.options.bag is None or self._recorder_complete(reports):
+                    self.t_done = min(now, last_progress[1]) if self.scenario.mode == "realtime" else now
+                if self.options.bag is None:
+                    return
+                complete, recorded = self._recorder_complete(reports)
+                if recorded != last_recorded[0]:
+                    last_recorded = (recorded, now)
+                if complete or now - last_recorded[1] > 2.0:
                     return
             if now - last_progress[1] > self.options.stall_timeout_s:
                 raise GraphError(f"no progress for {self.options.stall_timeout_s:g} s at step {count} of "
                                  f"{self.scenario.steps}; node reports: {json.dumps(reports)}")
 
-    def _recorder_complete(self, reports: dict[str, dict[str, Any] | None]) -> bool:
+    def _recorder_complete(self, reports: dict[str, dict[str, Any] | None]) -> tuple[bool, int]:
+        """Whether the recorder received every published message, and how many it received."""
         recorder = reports.get(RECORDER)
         if not recorder:
-            return False
-        published: dict[str, int] = {}
-        for name in NODE_EXECUTABLES:
-            report = reports[name] or {}
-            for key, n in report.get("published", {}).items():
-                published[key] = published.get(key, 0) + n
+            return False, 0
         received = recorder.get("received", {})
-        return all(received.get(key, 0) >= n for key, n in published.items())
+        published = _published_totals(reports)
+        return all(received.get(key, 0) >= n for key, n in published.items()), sum(received.values())
 
     def close_monitor(self) -> None:
         if self.node is not None:
@@ -298,6 +321,14 @@ class Graph:
             self.node.destroy_node()
             rclpy.try_shutdown(context=self.context)
             self.node = None
+
+
+def _published_totals(reports: dict[str, dict[str, Any] | None]) -> dict[str, int]:
+    published: dict[str, int] = {}
+    for name in NODE_EXECUTABLES:
+        for key, n in ((reports.get(name) or {}).get("published", {})).items():
+            published[key] = published.get(key, 0) + n
+    return published
 
 
 def _summary(graph: Graph) -> dict[str, Any]:
@@ -322,6 +353,8 @@ def _summary(graph: Graph) -> dict[str, Any]:
         "epsilon": controller.get("epsilon"), "K": controller.get("K"),
         "open_loop": graph.scenario.open_loop,
         "pointing_error": stats, "bag": str(graph.options.bag) if graph.options.bag is not None else None,
+        "published": _published_totals(reports),
+        "recorded": reports.get(RECORDER, {}).get("received") if graph.options.bag is not None else None,
         "domain_id": graph.domain_id, "run_dir": str(graph.options.run_dir),
         "rejected_nonfinite": {n: r.get("rejected_nonfinite", {}) for n, r in reports.items()},
         "nodes": reports,
@@ -364,6 +397,7 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
                                                                           "control.open_loop")}
     graph = Graph(options, scenario)
     interrupted = False
+    graph.install_signal_handlers()
     try:
         graph.start_processes()
         graph.start_monitor()

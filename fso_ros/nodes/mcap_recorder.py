@@ -70,6 +70,10 @@ class McapRecorder(FsoNode):
 
         return on_message
 
+    def begin(self) -> None:
+        # The recorder has no sample period: it records whatever arrives, in every mode.
+        self.started = True
+
     def _flush(self) -> None:
         self.writer.flush()
         self.write_report()

@@ -1,0 +1,195 @@
+"""The real node graph in separate processes: lockstep equivalence, faults, shutdown, isolation.
+
+Reference values come from the in-process simulator (:func:`fso_ros.simulation.simulate`)
+run with the same scenario and seed: the graph must reproduce it to 1e-9 (it does
+bit for bit, since every node calls the same step functions on the same streams).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+from conftest import PAPER, REPO, fso_processes, run_launch
+from numpy.testing import assert_allclose
+
+from fso_ros import noise
+from fso_ros.bag import read_bag
+from fso_ros.config import load_scenario
+from fso_ros.simulation import simulate
+
+STEPS = 1200
+
+
+def _reference(steps: int, seed: int, open_loop: bool, **overrides: object):
+    scenario = load_scenario(PAPER, overrides=overrides)
+    return simulate(scenario, steps=steps, seed=seed, open_loop=open_loop, record=True).traces
+
+
+def _sets(overrides: dict[str, object]) -> list[str]:
+    out: list[str] = []
+    for key, value in overrides.items():
+        out += ["--set", f"{key}={value}"]
+    return out
+
+
+@pytest.mark.parametrize("open_loop,overrides", [
+    (False, {}),
+    (True, {}),
+    (False, {"feedback.latency_steps": 3, "feedback.drop_probability": 0.3}),
+], ids=["closed", "open", "closed-lossy-link"])
+def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool,
+                                             overrides: dict[str, object]) -> None:
+    seed = 7
+    bag = no_leftovers / "bag"
+    args = ["--steps", str(STEPS), "--seed", str(seed), "--bag", str(bag), *_sets(overrides)]
+    if open_loop:
+        args.append("--open-loop")
+    code, summary, stderr = run_launch(no_leftovers, *args)
+    assert code == 0, stderr
+    ref = _reference(STEPS, seed, open_loop, **overrides)
+    data = read_bag(bag)
+    for topic, column in (("/fso/pointing_error", "pointing_error"), ("/fso/beam_position", "beam_position"),
+                          ("/fso/aperture_position", "aperture_position"), ("/fso/control", "control")):
+        values = data.topics[topic].values
+        assert values.size == STEPS, topic
+        assert_allclose(values, ref[column][:, 0], rtol=0, atol=1e-9, err_msg=topic)
+    # irradiance: same function, same inputs
+    assert_allclose(data.topics["/fso/irradiance"].values, ref["irradiance"][:, 0], rtol=1e-12, atol=0)
+    # the launcher's own statistics are those of the exchanged messages
+    y = ref["pointing_error"][:, 0]
+    assert summary["steps"] == STEPS
+    assert_allclose(summary["pointing_error"]["var"], y.var(), rtol=1e-12)
+    assert_allclose(summary["pointing_error"]["max"], y.max(), rtol=0, atol=0)
+    # nothing lost: the bag holds every published message of every topic
+    for key, n in summary["published"].items():
+        assert summary["recorded"][key] == n, key
+    if overrides:
+        q = float(overrides["feedback.drop_probability"])
+        latency = int(overrides["feedback.latency_steps"])
+        uniforms = noise.stream(seed, noise.FEEDBACK_STREAM, 0).random(STEPS)
+        lost = uniforms < q
+        assert summary["dropped_feedback"] == int(lost.sum())
+        # a sample k is delivered at step k + latency unless lost; the last `latency` are still in flight
+        delivered = int((~lost[: STEPS - latency]).sum())
+        assert data.topics["/fso/feedback/beam_position"].values.size == delivered
+        assert summary["held_measurements"] == STEPS - delivered
+
+
+def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
+    run_dir = no_leftovers / "run"
+    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
+           "--steps", "10000000"]
+    launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        victim = None
+        deadline = time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+            assert launcher.poll() is None, launcher.communicate()
+            for proc in psutil.Process(launcher.pid).children():
+                try:
+                    cmdline = " ".join(proc.cmdline())
+                except psutil.Error:  # a zombie or a process that just ended
+                    continue
+                if "fso_ros.nodes.photodetector_feedback" in cmdline:
+                    # wait until the loop is running (the controller has synthesised and published)
+                    if (run_dir / "photodetector_feedback.log").exists() and "photodetector:" in (
+                            run_dir / "photodetector_feedback.log").read_text():
+                        victim = proc
+        assert victim is not None, "the photodetector never started"
+        time.sleep(3.0)
+        assert launcher.poll() is None
+        killed_at = time.monotonic()
+        victim.send_signal(signal.SIGKILL)
+        out, err = launcher.communicate(timeout=30)
+        elapsed = time.monotonic() - killed_at
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 6, err
+    assert "photodetector_feedback" in err and "SIGKILL" in err, err
+    assert "Traceback" not in err
+    # noticed within a second; stopping the other nodes cleanly takes a little longer
+    assert elapsed < 4.0, elapsed
+
+
+def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path) -> None:
+    run_dir = no_leftovers / "run"
+    bag = no_leftovers / "bag"
+    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
+           "--steps", "10000000", "--bag", str(bag)]
+    launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            time.sleep(0.5)
+            assert launcher.poll() is None, launcher.communicate()
+            report = run_dir / "mcap_recorder.json"
+            if report.exists() and '"control": 0' not in report.read_text():
+                break
+        time.sleep(1.0)
+        launcher.send_signal(signal.SIGINT)
+        out, err = launcher.communicate(timeout=30)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 130, err
+    assert (bag / "metadata.yaml").is_file()
+    data = read_bag(bag)
+    counts = {t: d.values.size for t, d in data.topics.items()}
+    assert counts["/fso/pointing_error"] > 100
+    # lockstep: every topic of the loop advanced together (within the few samples in flight)
+    assert abs(counts["/fso/beam_position"] - counts["/fso/control"]) <= 2
+
+
+def test_two_graphs_at_once_never_hear_each_other(no_leftovers: Path) -> None:
+    results: dict[int, tuple[int, object, str]] = {}
+
+    def run(seed: int) -> None:
+        results[seed] = run_launch(no_leftovers, "--steps", "800", "--seed", str(seed), "--bag",
+                                   str(no_leftovers / f"bag{seed}"), name=f"run{seed}")
+
+    threads = [threading.Thread(target=run, args=(seed,)) for seed in (11, 12)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    domains = set()
+    for seed in (11, 12):
+        code, summary, stderr = results[seed]
+        assert code == 0, stderr
+        domains.add(summary["domain_id"])
+        y = read_bag(no_leftovers / f"bag{seed}").topics["/fso/pointing_error"].values
+        ref = _reference(800, seed, False)["pointing_error"][:, 0]
+        assert y.size == 800
+        assert_allclose(y, ref, rtol=0, atol=1e-9)
+    assert len(domains) == 2
+
+
+def test_bad_parameters_fail_before_any_process_starts(no_leftovers: Path) -> None:
+    code, _, stderr = run_launch(no_leftovers, "--steps", "10", "--set", "channel.sigma2=-1")
+    assert code == 2
+    assert "channel.sigma2" in stderr and "Traceback" not in stderr
+    assert not fso_processes(str(no_leftovers))
+
+
+def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
+    code, summary, stderr = run_launch(no_leftovers, "--mode", "realtime", "--duration", "1.5")
+    assert code == 0, stderr
+    assert summary["mode"] == "realtime"
+    for name in ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller"):
+        report = summary["nodes"][name]
+        # one sample per timer callback; slots the timer skipped are counted, not silently lost
+        assert report["timer_callbacks"] == 1500, report
+        assert report["missed_periods"] >= 0 and report["late_periods"] >= 0
+        assert 0.0 <= report["lateness_p99_ms"] < 1000.0 * 0.001  # lateness is measured within a period
+    assert summary["steps"] > 0
+    assert np.isfinite(summary["pointing_error"]["var"])
