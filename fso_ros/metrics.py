@@ -1,0 +1,1012 @@
+r"""Communication performance metrics of the FSO link (paper Section 5.2).
+
+Pure numpy/scipy functions that turn either a variance ``sigma^2`` or a record of
+received irradiance into the link metrics of the paper: pointing-error statistics,
+outage probability and power margin (eq-outage1, eq-outage2) and the bit error rate
+of OOK in lognormal fading (eq-ber1 with the PDF eq-aa).
+
+Two routes are offered, and a user can compute both:
+
+1. **The paper's route.** The pointing-error variance is fed into ``sigma^2`` of the
+   lognormal PDF eq-aa as if it were the log-irradiance variance
+   (:func:`link_metrics`).
+2. **From the simulated irradiance.** The received irradiance (turbulence fading times
+   the geometric pointing loss, see :mod:`fso_ros.models.photodetector`) is used
+   directly: ``sigma^2 = var(ln I)`` for the outage formulas and the empirical average
+   of the conditional BER over the samples (:func:`link_metrics_from_irradiance`).
+
+Corrections to the paper applied here (see ``notes/model.md`` section 5):
+
+* The exact outage of eq-outage1 is
+  :math:`P_o(m) = \Phi\big((\ln(1/m) + \sigma^2/2)/\sigma\big)`.
+* eq-outage2 is implemented as printed,
+  :math:`m \approx \exp(\sqrt{-2\sigma^2 \ln(2 P_o)} + \sigma^2/2)`; it is the margin
+  obtained from the bound :math:`Q(x) \le \tfrac12 e^{-x^2/2}` and is therefore never
+  smaller than the exact margin.
+* ``m`` is a power *ratio*, so its natural unit is dB. The paper's "dBm" numbers match
+  ``10 log10(m) + 30``; :func:`db_to_dbm_paper` reproduces that convention only.
+* eq-ber1 prints :math:`Q(x) = \int_x^\infty e^{-t^2/2} dt`, which drops the factor
+  :math:`1/\sqrt{2\pi}`. The standard :math:`Q(x) = \tfrac12 \operatorname{erfc}(x/\sqrt2)`
+  is used.
+
+SNR convention (all BER functions): the electrical SNR is referred to the *mean*
+received irradiance,
+
+.. math:: \mathrm{SNR} = \frac{(\eta\, \mathrm{E}[I])^2}{N_0},
+
+so that the conditional BER of eq-ber1, :math:`Q(\eta I / \sqrt{2 N_0})`, becomes
+:math:`Q\big(\sqrt{\mathrm{SNR}/2}\; I/\mathrm{E}[I]\big)` and the BER without fading is
+:math:`Q(\sqrt{\mathrm{SNR}/2})`. The conditional BER :math:`Q(\eta I/\sqrt{2N_0})` is
+eq-ber1's own (the paper's reference YCT:14; the same IM/DD OOK form is used in the
+lognormal-fading analyses of Zhu & Kahn, IEEE Trans. Commun. 50(8), 2002, and of
+Popoola & Ghassemlooy), and referring the SNR to the mean irradiance is the usual choice
+there. Definitions based on the peak power or on :math:`Q(\sqrt{\mathrm{SNR}})` shift every
+SNR here by a constant number of dB (3 dB for the latter).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import integrate, optimize, special
+
+from fso_ros.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "LinkMetrics",
+    "MonteCarloBer",
+    "PointingStats",
+    "ber_ook_awgn",
+    "ber_ook_from_samples",
+    "ber_ook_lognormal",
+    "ber_ook_lognormal_mc",
+    "compare_link_metrics",
+    "db_to_dbm_paper",
+    "link_metrics",
+    "link_metrics_from_irradiance",
+    "log_irradiance_variance",
+    "lognormal_pdf",
+    "outage_margin_chernoff",
+    "outage_margin_exact",
+    "outage_probability",
+    "outage_probability_quadrature",
+    "pointing_error_stats",
+    "q_function",
+    "ratio_to_db",
+    "scintillation_index",
+    "sigma2_from_scintillation_index",
+    "snr_for_ber",
+]
+
+_LOG_SQRT_PI = 0.5 * math.log(math.pi)
+
+
+# --------------------------------------------------------------------------------------
+# Validation helpers
+# --------------------------------------------------------------------------------------
+def _as_float_array(name: str, value: ArrayLike, *, finite: bool = True) -> FloatArray:
+    """Convert ``value`` to a float array; reject empty, NaN and (optionally) inf."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name} must be a real number or array of real numbers, got {value!r}") from exc
+    if arr.size == 0:
+        raise ParameterError(f"{name} must not be empty (got an array of shape {arr.shape})")
+    if np.isnan(arr).any():
+        raise ParameterError(f"{name} must not contain NaN (allowed: finite real values)")
+    if finite and not np.isfinite(arr).all():
+        raise ParameterError(f"{name} must be finite, got a value of {arr[~np.isfinite(arr)].flat[0]}")
+    return arr
+
+
+def _as_float(name: str, value: float, low: float, high: float, *, low_open: bool, high_open: bool) -> float:
+    """Validate a scalar against an interval and return it as a Python float."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name} must be a real number, got {value!r}") from exc
+    lo_ok = x > low if low_open else x >= low
+    hi_ok = x < high if high_open else x <= high
+    if math.isnan(x) or not (lo_ok and hi_ok):
+        interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        raise ParameterError(f"{name} = {x!r} is outside the allowed range {interval}")
+    return x
+
+
+def _check_sigma2(sigma2: float) -> float:
+    """``sigma2`` must be a finite positive variance."""
+    return _as_float("sigma2", sigma2, 0.0, math.inf, low_open=True, high_open=True)
+
+
+def _check_p_outage(p_outage: float) -> float:
+    """``p_outage`` must lie in the open interval (0, 0.5)."""
+    return _as_float("p_outage", p_outage, 0.0, 0.5, low_open=True, high_open=True)
+
+
+def _check_irradiance(name: str, irradiance: ArrayLike, *, positive: bool) -> FloatArray:
+    """Flatten and validate irradiance samples (finite, >= 0 or > 0, non-zero mean)."""
+    arr = _as_float_array(name, irradiance).ravel()
+    if positive and (arr <= 0.0).any():
+        raise ParameterError(
+            f"{name} must be > 0 everywhere (the logarithm is taken), got minimum {arr.min()!r}"
+        )
+    if (arr < 0.0).any():
+        raise ParameterError(f"{name} must be >= 0 (an irradiance), got minimum {arr.min()!r}")
+    if not arr.mean() > 0.0:
+        raise ParameterError(f"{name} must have a positive mean, got {arr.mean()!r}")
+    return arr
+
+
+# --------------------------------------------------------------------------------------
+# Pointing-error statistics
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PointingStats:
+    """Summary statistics of a pointing-error record.
+
+    Attributes
+    ----------
+    mean, var, std, min, max : float
+        Sample mean, *population* variance (``ddof=0``), its square root, minimum and
+        maximum, in the unit of the record (mm in fso_ros).
+    n : int
+        Number of samples.
+    """
+
+    mean: float
+    var: float
+    std: float
+    min: float
+    max: float
+    n: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        """Return the statistics as a JSON-friendly ``dict`` (str keys, float/int values)."""
+        return dict(asdict(self))
+
+
+def pointing_error_stats(y: ArrayLike) -> PointingStats:
+    r"""Mean, variance, extremes of a pointing-error record.
+
+    The variance is the population variance (``ddof=0``),
+
+    .. math:: \sigma^2 = \frac{1}{n} \sum_{k=1}^{n} (y_k - \bar y)^2,
+
+    which is the quantity the paper calls the "output-error variance" (Section 5.1,
+    0.0380 open loop, 0.0231 closed loop) and feeds into eq-outage1 / eq-ber1.
+
+    Parameters
+    ----------
+    y : array_like
+        Pointing-error samples (any shape; flattened). Must be non-empty and finite.
+
+    Returns
+    -------
+    PointingStats
+
+    Raises
+    ------
+    ParameterError
+        If ``y`` is empty or contains NaN or inf.
+    """
+    arr = _as_float_array("y", y).ravel()
+    var = float(np.var(arr, ddof=0))
+    return PointingStats(
+        mean=float(np.mean(arr)),
+        var=var,
+        std=math.sqrt(var),
+        min=float(np.min(arr)),
+        max=float(np.max(arr)),
+        n=int(arr.size),
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Lognormal PDF and outage probability
+# --------------------------------------------------------------------------------------
+def lognormal_pdf(irradiance: ArrayLike, sigma2: float, i0: float = 1.0) -> FloatArray:
+    r"""Lognormal PDF of the received irradiance (paper eq-aa).
+
+    .. math::
+        p(I) = \frac{1}{\sqrt{2\pi\sigma^2}} \frac{1}{I}
+               \exp\left\{-\frac{(\ln(I/I_0) + \sigma^2/2)^2}{2\sigma^2}\right\},
+        \qquad I > 0,
+
+    so that :math:`\ln(I/I_0) \sim \mathcal N(-\sigma^2/2, \sigma^2)` and
+    :math:`\mathrm E[I] = I_0`.
+
+    Parameters
+    ----------
+    irradiance : array_like
+        Irradiance values ``I >= 0`` (the PDF is 0 at ``I = 0``).
+    sigma2 : float
+        Log-irradiance variance, ``> 0``.
+    i0 : float, optional
+        Irradiance without turbulence (the mean), ``> 0``. Default 1.
+
+    Returns
+    -------
+    ndarray
+        ``p(I)``, same shape as ``irradiance``.
+    """
+    s2 = _check_sigma2(sigma2)
+    i0f = _as_float("i0", i0, 0.0, math.inf, low_open=True, high_open=True)
+    x = _as_float_array("irradiance", irradiance)
+    if (x < 0.0).any():
+        raise ParameterError(f"irradiance must be >= 0, got minimum {x.min()!r}")
+    out = np.zeros_like(x)
+    pos = x > 0.0
+    xp = x[pos]
+    out[pos] = np.exp(-((np.log(xp / i0f) + s2 / 2.0) ** 2) / (2.0 * s2)) / (xp * math.sqrt(2.0 * math.pi * s2))
+    return out
+
+
+def outage_probability(margin: ArrayLike, sigma2: float) -> FloatArray:
+    r"""Exact outage probability for a power margin ``m`` (closed form of eq-outage1).
+
+    eq-outage1 integrates the lognormal PDF eq-aa over :math:`[0, I_0/m]`. With
+    :math:`\ln(I/I_0) \sim \mathcal N(-\sigma^2/2, \sigma^2)` this is
+
+    .. math::
+        P_o(m) = \int_0^{I_0/m} p(I)\, dI
+               = \Phi\left(\frac{\ln(1/m) + \sigma^2/2}{\sigma}\right),
+
+    evaluated with :func:`scipy.special.ndtr` (accurate far into the tail).
+
+    Parameters
+    ----------
+    margin : array_like
+        Power margin ``m`` as a ratio (not dB), ``> 0``.
+    sigma2 : float
+        Log-irradiance variance :math:`\sigma^2 > 0`.
+
+    Returns
+    -------
+    ndarray
+        :math:`P_o(m)`, same shape as ``margin``.
+
+    Raises
+    ------
+    ParameterError
+        If ``sigma2 <= 0``, ``margin <= 0``, NaN or empty input.
+    """
+    s2 = _check_sigma2(sigma2)
+    m = _as_float_array("margin", margin, finite=False)
+    if (m <= 0.0).any():
+        raise ParameterError(f"margin must be > 0 (a power ratio, not dB), got minimum {m.min()!r}")
+    s = math.sqrt(s2)
+    return np.asarray(special.ndtr((s2 / 2.0 - np.log(m)) / s), dtype=np.float64)
+
+
+def outage_probability_quadrature(margin: ArrayLike, sigma2: float) -> FloatArray:
+    r"""Outage probability by direct numerical integration of eq-outage1.
+
+    .. math::
+        P_o(m) = \int_0^{I_0/m} \frac{1}{\sqrt{2\pi\sigma^2}} \frac{1}{I}
+                 \exp\left\{-\frac{(\ln(I/I_0)+\sigma^2/2)^2}{2\sigma^2}\right\} dI
+
+    integrated in the variable ``I`` with :func:`scipy.integrate.quad` (``I_0 = 1``; the
+    result does not depend on ``I_0``). Slow; meant as an independent check of
+    :func:`outage_probability`.
+
+    Parameters
+    ----------
+    margin : array_like
+        Power margin ``m`` (ratio), ``> 0`` and finite.
+    sigma2 : float
+        Log-irradiance variance, ``> 0``.
+
+    Returns
+    -------
+    ndarray
+        :math:`P_o(m)`, same shape as ``margin``.
+    """
+    s2 = _check_sigma2(sigma2)
+    m = _as_float_array("margin", margin)
+    if (m <= 0.0).any():
+        raise ParameterError(f"margin must be > 0 (a power ratio, not dB), got minimum {m.min()!r}")
+    norm = 1.0 / math.sqrt(2.0 * math.pi * s2)
+
+    def pdf(i: float) -> float:
+        if i <= 0.0:
+            return 0.0
+        return norm / i * math.exp(-((math.log(i) + s2 / 2.0) ** 2) / (2.0 * s2))
+
+    # Mode of eq-aa, I_mode = I0 exp(-3 sigma^2/2): a breakpoint helps quad if it lies inside.
+    mode = math.exp(-1.5 * s2)
+    out = np.empty_like(m)
+    for idx, mk in np.ndenumerate(m):
+        upper = 1.0 / float(mk)
+        points = [mode] if mode < upper else None
+        val, _ = integrate.quad(pdf, 0.0, upper, points=points, epsabs=0.0, epsrel=1e-13, limit=500)
+        out[idx] = val
+    return out
+
+
+def outage_margin_exact(p_outage: float, sigma2: float) -> float:
+    r"""Exact power margin for a target outage probability (inverse of eq-outage1).
+
+    Inverting :func:`outage_probability` in closed form,
+
+    .. math:: m = \exp\left(\frac{\sigma^2}{2} - \sigma\, \Phi^{-1}(P_o)\right),
+
+    with :math:`\Phi^{-1}` = :func:`scipy.special.ndtri`.
+
+    Parameters
+    ----------
+    p_outage : float
+        Target outage probability, in (0, 0.5).
+    sigma2 : float
+        Log-irradiance variance, ``> 0``.
+
+    Returns
+    -------
+    float
+        Margin ``m`` as a ratio (> 1). Use :func:`ratio_to_db` for dB.
+    """
+    p = _check_p_outage(p_outage)
+    s2 = _check_sigma2(sigma2)
+    return math.exp(s2 / 2.0 - math.sqrt(s2) * float(special.ndtri(p)))
+
+
+def outage_margin_chernoff(p_outage: float, sigma2: float) -> float:
+    r"""Approximate power margin of eq-outage2, implemented as printed in the paper.
+
+    .. math:: m \approx \exp\left(\sqrt{-2\sigma^2 \ln(2 P_o)} + \frac{\sigma^2}{2}\right)
+
+    This is what one gets by replacing the Gaussian tail in the exact outage
+    :math:`P_o = Q(x)`, :math:`x = (\ln m - \sigma^2/2)/\sigma`, by the bound
+    :math:`Q(x) \le \tfrac12 e^{-x^2/2}` (valid for :math:`x \ge 0`) and solving
+    :math:`\tfrac12 e^{-x^2/2} = P_o`. Because it bounds the outage from above, the
+    resulting margin is an upper bound of (never smaller than)
+    :func:`outage_margin_exact`; it is conservative by a fraction of a dB for weak
+    turbulence.
+
+    Parameters
+    ----------
+    p_outage : float
+        Target outage probability, in (0, 0.5) (so that :math:`\ln(2 P_o) < 0`).
+    sigma2 : float
+        Log-irradiance variance, ``> 0``.
+
+    Returns
+    -------
+    float
+        Margin ``m`` as a ratio.
+    """
+    p = _check_p_outage(p_outage)
+    s2 = _check_sigma2(sigma2)
+    return math.exp(math.sqrt(-2.0 * s2 * math.log(2.0 * p)) + s2 / 2.0)
+
+
+def ratio_to_db(m: ArrayLike) -> FloatArray:
+    r"""Convert a power ratio to decibels.
+
+    .. math:: m_{\mathrm{dB}} = 10 \log_{10} m
+
+    Parameters
+    ----------
+    m : array_like
+        Power ratio, ``> 0``.
+
+    Returns
+    -------
+    ndarray
+        Same shape as ``m`` (0-d for a scalar; use ``float(...)``).
+    """
+    arr = _as_float_array("m", m)
+    if (arr <= 0.0).any():
+        raise ParameterError(f"m must be > 0 (a power ratio), got minimum {arr.min()!r}")
+    return np.asarray(10.0 * np.log10(arr), dtype=np.float64)
+
+
+def db_to_dbm_paper(db: ArrayLike) -> FloatArray:
+    r"""Add 30 dB: the unit convention under which the paper reports margins in "dBm".
+
+    .. math:: m_{\text{paper dBm}} = m_{\mathrm{dB}} + 30
+
+    The margin ``m`` of eq-outage1/eq-outage2 is a dimensionless power ratio, so dB is
+    its proper unit; the paper's "dBm" figures (e.g. 34.3 and 33.2 "dBm" at
+    :math:`P_o = 10^{-6}`) match ``10 log10(m) + 30``, i.e. the margin read as a power
+    relative to 1 W expressed in dBm. This function only reproduces that convention for
+    comparison with the paper; it has no physical meaning of its own.
+
+    Parameters
+    ----------
+    db : array_like
+        Value in dB.
+
+    Returns
+    -------
+    ndarray
+        ``db + 30``.
+    """
+    return np.asarray(_as_float_array("db", db) + 30.0, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------
+# OOK bit error rate
+# --------------------------------------------------------------------------------------
+def q_function(x: ArrayLike) -> FloatArray:
+    r"""Gaussian tail function.
+
+    .. math:: Q(x) = \frac{1}{\sqrt{2\pi}} \int_x^\infty e^{-t^2/2} dt
+                   = \tfrac12 \operatorname{erfc}(x/\sqrt2)
+
+    eq-ber1 of the paper prints the integral without :math:`1/\sqrt{2\pi}`; this is the
+    standard, normalised definition.
+    """
+    return np.asarray(special.ndtr(-_as_float_array("x", x, finite=False)), dtype=np.float64)
+
+
+def _snr_amplitude(snr_db: ArrayLike) -> FloatArray:
+    """``sqrt(SNR/2)`` for an SNR in dB: the argument of Q for ``I = E[I]``."""
+    s = _as_float_array("snr_db", snr_db, finite=False)
+    return np.asarray(np.sqrt(10.0 ** (s / 10.0) / 2.0), dtype=np.float64)
+
+
+@lru_cache(maxsize=32)
+def _hermgauss(n_nodes: int) -> tuple[FloatArray, FloatArray]:
+    """Gauss–Hermite nodes and log-weights (weight ``exp(-z^2)``), cached."""
+    z, w = np.polynomial.hermite.hermgauss(n_nodes)
+    with np.errstate(divide="ignore"):
+        logw = np.log(w)
+    z.setflags(write=False)
+    logw.setflags(write=False)
+    return z, logw
+
+
+def _check_n_nodes(n_nodes: int) -> int:
+    if isinstance(n_nodes, bool) or not isinstance(n_nodes, (int, np.integer)) or not 1 <= int(n_nodes) <= 500:
+        raise ParameterError(f"n_nodes = {n_nodes!r} must be an integer in [1, 500]")
+    return int(n_nodes)
+
+
+def _log_ber_lognormal(amp: FloatArray, sigma2: float, n_nodes: int) -> FloatArray:
+    """log BER by Gauss–Hermite for an array of Q amplitudes ``sqrt(SNR/2)``."""
+    z, logw = _hermgauss(n_nodes)
+    s = math.sqrt(sigma2)
+    h = np.exp(math.sqrt(2.0) * s * z - sigma2 / 2.0)  # I / E[I] at the nodes
+    logq = special.log_ndtr(-amp[..., None] * h)
+    return np.asarray(special.logsumexp(logw + logq, axis=-1) - _LOG_SQRT_PI, dtype=np.float64)
+
+
+def _log_ber_samples(amp: FloatArray, h: FloatArray) -> FloatArray:
+    """log of the sample mean of Q(amp * h) for normalised irradiance samples ``h``."""
+    out = np.empty(amp.shape, dtype=np.float64)
+    log_n = math.log(h.size)
+    for idx, a in np.ndenumerate(amp):
+        out[idx] = special.logsumexp(special.log_ndtr(-float(a) * h)) - log_n
+    return out
+
+
+def ber_ook_awgn(snr_db: ArrayLike) -> FloatArray:
+    r"""BER of OOK without fading (the limit :math:`\sigma^2 \to 0` of eq-ber1).
+
+    .. math:: \mathrm{BER} = Q\left(\sqrt{\mathrm{SNR}/2}\right),
+              \qquad \mathrm{SNR} = (\eta I_0)^2 / N_0 .
+
+    Parameters
+    ----------
+    snr_db : array_like
+        Electrical SNR in dB (definition in the module docstring).
+
+    Returns
+    -------
+    ndarray
+        BER, same shape as ``snr_db``.
+    """
+    return np.asarray(special.ndtr(-_snr_amplitude(snr_db)), dtype=np.float64)
+
+
+def ber_ook_lognormal(snr_db: ArrayLike, sigma2: float, n_nodes: int = 30) -> FloatArray:
+    r"""Average BER of OOK in lognormal fading (eq-ber1 with eq-aa), Gauss–Hermite.
+
+    .. math::
+        \mathrm{BER} = \int_0^\infty p(I)\, Q\left(\frac{\eta I}{\sqrt{2 N_0}}\right) dI
+        = \int_0^\infty p(I)\, Q\left(\sqrt{\tfrac{\mathrm{SNR}}{2}}\,\frac{I}{I_0}\right) dI,
+        \qquad \mathrm{SNR} = \frac{(\eta\, \mathrm E[I])^2}{N_0}, \; \mathrm E[I] = I_0 .
+
+    With :math:`I/I_0 = \exp(\sqrt2\,\sigma z - \sigma^2/2)` the integral becomes
+    :math:`\pi^{-1/2} \int e^{-z^2} Q(\cdot)\, dz`, evaluated as
+
+    .. math::
+        \mathrm{BER} \approx \frac{1}{\sqrt\pi} \sum_{i=1}^{n} w_i\,
+        Q\left(\sqrt{\tfrac{\mathrm{SNR}}{2}}\, e^{\sqrt2 \sigma z_i - \sigma^2/2}\right)
+
+    (nodes/weights from :func:`numpy.polynomial.hermite.hermgauss`), summed in the log
+    domain so that very small BERs do not underflow. Accuracy: with 30 nodes and
+    :math:`\sigma^2 \le 0.06`, relative error below ``1e-9`` for BER down to ~``1e-7``;
+    the quadrature degrades at very high SNR (BER far below that) — raise ``n_nodes``.
+
+    Parameters
+    ----------
+    snr_db : array_like
+        Electrical SNR in dB.
+    sigma2 : float
+        Log-irradiance variance :math:`\sigma^2 > 0` of eq-aa.
+    n_nodes : int, optional
+        Number of Gauss–Hermite nodes, in [1, 500]. Default 30.
+
+    Returns
+    -------
+    ndarray
+        Average BER, same shape as ``snr_db``.
+    """
+    s2 = _check_sigma2(sigma2)
+    n = _check_n_nodes(n_nodes)
+    return np.asarray(np.exp(_log_ber_lognormal(_snr_amplitude(snr_db), s2, n)), dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloBer:
+    """Monte Carlo estimate of an average BER.
+
+    Attributes
+    ----------
+    ber : ndarray
+        Sample mean of the conditional BER, shape of ``snr_db``.
+    stderr : ndarray
+        Standard error of that mean (sample std with ``ddof=1`` over ``sqrt(n)``).
+    n_samples : int
+        Number of fading samples.
+    """
+
+    ber: FloatArray
+    stderr: FloatArray
+    n_samples: int
+
+
+def _make_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)):
+        return np.random.default_rng(rng)
+    raise ParameterError(f"rng must be a numpy.random.Generator, an int seed or None, got {rng!r}")
+
+
+def ber_ook_lognormal_mc(
+    snr_db: ArrayLike,
+    sigma2: float,
+    n_samples: int,
+    rng: np.random.Generator | int | None = None,
+) -> MonteCarloBer:
+    r"""Average BER of OOK in lognormal fading by Monte Carlo (independent check of eq-ber1).
+
+    Draws :math:`I/I_0 = \exp(\sigma Z - \sigma^2/2)`, :math:`Z \sim \mathcal N(0,1)`
+    (eq-aa) and averages the conditional BER,
+
+    .. math::
+        \widehat{\mathrm{BER}} = \frac1n \sum_{k=1}^{n}
+        Q\left(\sqrt{\tfrac{\mathrm{SNR}}{2}}\, \frac{I_k}{I_0}\right),
+
+    with the same SNR definition as :func:`ber_ook_lognormal`. The same fading samples
+    are used for every SNR.
+
+    Parameters
+    ----------
+    snr_db : array_like
+        Electrical SNR in dB.
+    sigma2 : float
+        Log-irradiance variance, ``> 0``.
+    n_samples : int
+        Number of fading samples, ``>= 2``.
+    rng : numpy.random.Generator or int or None
+        Random generator or seed.
+
+    Returns
+    -------
+    MonteCarloBer
+        Estimate and its standard error.
+    """
+    s2 = _check_sigma2(sigma2)
+    if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 2:
+        raise ParameterError(f"n_samples = {n_samples!r} must be an integer >= 2")
+    amp = _snr_amplitude(snr_db)
+    gen = _make_rng(rng)
+    h = np.exp(math.sqrt(s2) * gen.standard_normal(int(n_samples)) - s2 / 2.0)
+    ber = np.empty(amp.shape, dtype=np.float64)
+    err = np.empty(amp.shape, dtype=np.float64)
+    for idx, a in np.ndenumerate(amp):
+        q = special.ndtr(-float(a) * h)
+        ber[idx] = q.mean()
+        err[idx] = q.std(ddof=1) / math.sqrt(q.size)
+    return MonteCarloBer(ber=ber, stderr=err, n_samples=int(n_samples))
+
+
+def ber_ook_from_samples(snr_db: ArrayLike, irradiance_samples: ArrayLike) -> FloatArray:
+    r"""Average OOK BER over measured/simulated irradiance samples (eq-ber1, empirical).
+
+    The samples are normalised by their own mean, so the SNR keeps its definition
+    :math:`\mathrm{SNR} = (\eta\,\mathrm E[I])^2/N_0` with :math:`\mathrm E[I] = \bar I`:
+
+    .. math::
+        \widehat{\mathrm{BER}} = \frac1n \sum_{k=1}^{n}
+        Q\left(\sqrt{\tfrac{\mathrm{SNR}}{2}}\, \frac{I_k}{\bar I}\right),
+        \qquad \bar I = \frac1n \sum_k I_k .
+
+    No distribution is assumed: this is the "from the simulated irradiance" route
+    (turbulence fading times geometric pointing loss). Samples with ``I = 0`` contribute
+    ``Q(0) = 1/2`` at every SNR (a BER floor).
+
+    Parameters
+    ----------
+    snr_db : array_like
+        Electrical SNR in dB.
+    irradiance_samples : array_like
+        Received irradiance samples, finite, ``>= 0``, with positive mean (any unit).
+
+    Returns
+    -------
+    ndarray
+        Average BER, same shape as ``snr_db``.
+    """
+    samples = _check_irradiance("irradiance_samples", irradiance_samples, positive=False)
+    h = samples / samples.mean()
+    return np.asarray(np.exp(_log_ber_samples(_snr_amplitude(snr_db), h)), dtype=np.float64)
+
+
+def snr_for_ber(
+    target_ber: float,
+    sigma2: float | None = None,
+    samples: ArrayLike | None = None,
+    *,
+    n_nodes: int = 30,
+) -> float:
+    r"""Electrical SNR (dB) that achieves a target average BER.
+
+    Solves :math:`\log \mathrm{BER}(\mathrm{SNR_{dB}}) = \log \mathrm{BER}_{target}` by
+    :func:`scipy.optimize.brentq` on a bracket that is widened until it contains the
+    root. Which BER model is inverted depends on the arguments:
+
+    * neither ``sigma2`` nor ``samples``: no fading, :func:`ber_ook_awgn`, closed form
+      :math:`\mathrm{SNR} = 2\,[Q^{-1}(\mathrm{BER})]^2`;
+    * ``sigma2``: lognormal fading, :func:`ber_ook_lognormal` (eq-ber1);
+    * ``samples``: empirical, :func:`ber_ook_from_samples`.
+
+    Parameters
+    ----------
+    target_ber : float
+        Target BER, in (0, 0.5).
+    sigma2 : float, optional
+        Log-irradiance variance, ``> 0``.
+    samples : array_like, optional
+        Irradiance samples (``>= 0``, positive mean).
+    n_nodes : int, optional
+        Gauss–Hermite nodes for the lognormal model.
+
+    Returns
+    -------
+    float
+        SNR in dB.
+
+    Raises
+    ------
+    ParameterError
+        If the target is outside (0, 0.5), if both ``sigma2`` and ``samples`` are given,
+        or if the target is unreachable (e.g. below the BER floor of samples with zeros).
+    """
+    t = _as_float("target_ber", target_ber, 0.0, 0.5, low_open=True, high_open=True)
+    if sigma2 is not None and samples is not None:
+        raise ParameterError("give at most one of sigma2 and samples to snr_for_ber, not both")
+    if sigma2 is None and samples is None:
+        return 10.0 * math.log10(2.0 * float(special.ndtri(t)) ** 2)
+
+    if sigma2 is not None:
+        s2 = _check_sigma2(sigma2)
+        n = _check_n_nodes(n_nodes)
+
+        def log_ber(snr: float) -> float:
+            return float(_log_ber_lognormal(_snr_amplitude(snr), s2, n))
+
+    else:
+        assert samples is not None
+        arr = _check_irradiance("samples", samples, positive=False)
+        h = arr / arr.mean()
+
+        def log_ber(snr: float) -> float:
+            return float(_log_ber_samples(_snr_amplitude(snr), h))
+
+    log_t = math.log(t)
+
+    def f(snr: float) -> float:
+        return log_ber(snr) - log_t
+
+    lo, hi, limit = -20.0, 60.0, 300.0
+    while f(lo) <= 0.0:
+        lo -= 40.0
+        if lo < -limit:
+            raise ParameterError(
+                f"target_ber = {t!r} is unreachable: BER stays below it down to SNR = {-limit:g} dB "
+                "(targets must be < 0.5)"
+            )
+    while f(hi) >= 0.0:
+        hi += 40.0
+        if hi > limit:
+            floor = math.exp(log_ber(limit))
+            raise ParameterError(
+                f"target_ber = {t!r} is unreachable: BER is still {floor:.3g} at SNR = {limit:g} dB "
+                "(a BER floor, e.g. irradiance samples at or near zero)"
+            )
+    return float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=4.0 * np.finfo(float).eps, maxiter=200))
+
+
+# --------------------------------------------------------------------------------------
+# Irradiance statistics (route 2)
+# --------------------------------------------------------------------------------------
+def scintillation_index(irradiance: ArrayLike) -> float:
+    r"""Scintillation index of an irradiance record.
+
+    .. math:: \sigma_I^2 = \frac{\operatorname{var}(I)}{\mathrm E[I]^2}
+
+    with the population variance (``ddof=0``). For the lognormal eq-aa,
+    :math:`\sigma_I^2 = e^{\sigma^2} - 1`.
+
+    Parameters
+    ----------
+    irradiance : array_like
+        Samples, finite, ``>= 0``, positive mean.
+
+    Returns
+    -------
+    float
+    """
+    arr = _check_irradiance("irradiance", irradiance, positive=False)
+    mean = float(arr.mean())
+    return float(np.var(arr, ddof=0)) / mean**2
+
+
+def log_irradiance_variance(irradiance: ArrayLike) -> float:
+    r"""Variance of the log-irradiance: the :math:`\sigma^2` of a lognormal fit (eq-aa).
+
+    .. math:: \hat\sigma^2 = \operatorname{var}(\ln I)
+
+    (population variance, ``ddof=0``; the maximum-likelihood estimate of :math:`\sigma^2`
+    for lognormal samples; the scale of ``I`` does not matter).
+
+    Parameters
+    ----------
+    irradiance : array_like
+        Samples, finite and ``> 0``.
+
+    Returns
+    -------
+    float
+    """
+    arr = _check_irradiance("irradiance", irradiance, positive=True)
+    return float(np.var(np.log(arr), ddof=0))
+
+
+def sigma2_from_scintillation_index(si: float) -> float:
+    r"""Log-irradiance variance that gives a scintillation index under eq-aa.
+
+    .. math:: \sigma^2 = \ln(1 + \sigma_I^2)
+
+    (moment matching; inverse of :math:`\sigma_I^2 = e^{\sigma^2} - 1`).
+    """
+    s = _as_float("si", si, 0.0, math.inf, low_open=True, high_open=True)
+    return math.log1p(s)
+
+
+# --------------------------------------------------------------------------------------
+# Link metrics summary
+# --------------------------------------------------------------------------------------
+def _ber_key(target: float) -> str:
+    return f"{target:.6g}"
+
+
+@dataclass(frozen=True)
+class LinkMetrics:
+    r"""Outage margins and required SNRs of the link for one value of :math:`\sigma^2`.
+
+    Attributes
+    ----------
+    sigma2 : float
+        Variance used in eq-aa.
+    p_outage : float
+        Target outage probability of the margins.
+    margin_exact_ratio, margin_exact_db, margin_exact_dbm_paper : float
+        Exact margin (:func:`outage_margin_exact`) as ratio, dB, and dB + 30 (the
+        paper's "dBm").
+    margin_chernoff_ratio, margin_chernoff_db, margin_chernoff_dbm_paper : float
+        Same for eq-outage2 as printed (:func:`outage_margin_chernoff`).
+    ber_targets : tuple of float
+        BER targets.
+    snr_db : tuple of float
+        Required electrical SNR (dB) for each BER target.
+    """
+
+    sigma2: float
+    p_outage: float
+    margin_exact_ratio: float
+    margin_exact_db: float
+    margin_exact_dbm_paper: float
+    margin_chernoff_ratio: float
+    margin_chernoff_db: float
+    margin_chernoff_dbm_paper: float
+    ber_targets: tuple[float, ...]
+    snr_db: tuple[float, ...]
+
+    def as_dict(self) -> dict[str, float]:
+        """Flat JSON-friendly dict: str keys, float values.
+
+        The SNRs appear as ``"snr_db_at_ber_<target>"``, e.g. ``"snr_db_at_ber_0.001"``.
+        """
+        out: dict[str, float] = {
+            "sigma2": self.sigma2,
+            "p_outage": self.p_outage,
+            "margin_exact_ratio": self.margin_exact_ratio,
+            "margin_exact_db": self.margin_exact_db,
+            "margin_exact_dbm_paper": self.margin_exact_dbm_paper,
+            "margin_chernoff_ratio": self.margin_chernoff_ratio,
+            "margin_chernoff_db": self.margin_chernoff_db,
+            "margin_chernoff_dbm_paper": self.margin_chernoff_dbm_paper,
+        }
+        for t, s in zip(self.ber_targets, self.snr_db):
+            out[f"snr_db_at_ber_{_ber_key(t)}"] = float(s)
+        return out
+
+
+def _check_ber_targets(ber_targets: Sequence[float]) -> tuple[float, ...]:
+    try:
+        targets = tuple(float(t) for t in ber_targets)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"ber_targets must be a sequence of numbers, got {ber_targets!r}") from exc
+    if not targets:
+        raise ParameterError("ber_targets must not be empty")
+    for t in targets:
+        _as_float("ber_targets element", t, 0.0, 0.5, low_open=True, high_open=True)
+    return targets
+
+
+def _build_link_metrics(
+    sigma2: float,
+    p_outage: float,
+    targets: tuple[float, ...],
+    snr_of: Callable[[float], float],
+) -> LinkMetrics:
+    m_exact = outage_margin_exact(p_outage, sigma2)
+    m_cher = outage_margin_chernoff(p_outage, sigma2)
+    db_exact = float(ratio_to_db(m_exact))
+    db_cher = float(ratio_to_db(m_cher))
+    return LinkMetrics(
+        sigma2=float(sigma2),
+        p_outage=float(p_outage),
+        margin_exact_ratio=m_exact,
+        margin_exact_db=db_exact,
+        margin_exact_dbm_paper=float(db_to_dbm_paper(db_exact)),
+        margin_chernoff_ratio=m_cher,
+        margin_chernoff_db=db_cher,
+        margin_chernoff_dbm_paper=float(db_to_dbm_paper(db_cher)),
+        ber_targets=targets,
+        snr_db=tuple(snr_of(t) for t in targets),
+    )
+
+
+def link_metrics(
+    sigma2: float,
+    p_outage: float = 1e-6,
+    ber_targets: Sequence[float] = (1e-1, 1e-3),
+    *,
+    n_nodes: int = 30,
+) -> LinkMetrics:
+    r"""Link metrics for a variance :math:`\sigma^2` (the paper's route).
+
+    The paper feeds the pointing-error variance (0.0380 open loop, 0.0231 closed loop)
+    into :math:`\sigma^2` of eq-aa and reads off the outage margin (eq-outage1,
+    eq-outage2) and the SNR needed for a BER (eq-ber1). Both margins are returned:
+
+    .. math::
+        m_{exact} = e^{\sigma^2/2 - \sigma \Phi^{-1}(P_o)}, \qquad
+        m_{Chernoff} = e^{\sqrt{-2\sigma^2 \ln(2P_o)} + \sigma^2/2},
+
+    and :math:`\mathrm{SNR_{dB}}` solves :math:`\mathrm{BER}(\mathrm{SNR}) = `
+    target for each target (:func:`snr_for_ber` with ``sigma2``).
+
+    Parameters
+    ----------
+    sigma2 : float
+        Variance, ``> 0``.
+    p_outage : float, optional
+        Target outage probability in (0, 0.5). Default ``1e-6`` (the paper's example).
+    ber_targets : sequence of float, optional
+        BER targets in (0, 0.5). Default ``(1e-1, 1e-3)``.
+    n_nodes : int, optional
+        Gauss–Hermite nodes.
+
+    Returns
+    -------
+    LinkMetrics
+    """
+    s2 = _check_sigma2(sigma2)
+    p = _check_p_outage(p_outage)
+    targets = _check_ber_targets(ber_targets)
+    n = _check_n_nodes(n_nodes)
+    return _build_link_metrics(s2, p, targets, lambda t: snr_for_ber(t, sigma2=s2, n_nodes=n))
+
+
+def link_metrics_from_irradiance(
+    irradiance: ArrayLike,
+    p_outage: float = 1e-6,
+    ber_targets: Sequence[float] = (1e-1, 1e-3),
+) -> LinkMetrics:
+    r"""Link metrics from a record of received irradiance (route 2).
+
+    * :math:`\sigma^2 = \operatorname{var}(\ln I)` (:func:`log_irradiance_variance`), the
+      lognormal fit, is used for the outage margins: an outage of ``1e-6`` cannot be
+      resolved empirically from a finite record, so the tail is the lognormal one.
+    * The SNRs are solved against the *empirical* BER average
+      (:func:`ber_ook_from_samples`), with no distributional assumption.
+
+    Parameters
+    ----------
+    irradiance : array_like
+        Received irradiance samples, finite and ``> 0``.
+    p_outage : float, optional
+        Target outage probability in (0, 0.5).
+    ber_targets : sequence of float, optional
+        BER targets in (0, 0.5).
+
+    Returns
+    -------
+    LinkMetrics
+        With ``sigma2`` the fitted log-irradiance variance.
+    """
+    arr = _check_irradiance("irradiance", irradiance, positive=True)
+    s2 = log_irradiance_variance(arr)
+    if not s2 > 0.0:
+        raise ParameterError("irradiance must not be constant (var(ln I) = 0, sigma2 must be > 0)")
+    p = _check_p_outage(p_outage)
+    targets = _check_ber_targets(ber_targets)
+    return _build_link_metrics(s2, p, targets, lambda t: snr_for_ber(t, samples=arr))
+
+
+def compare_link_metrics(open_loop: LinkMetrics, closed_loop: LinkMetrics) -> dict[str, float]:
+    r"""Gains of the closed loop over the open loop.
+
+    .. math::
+        \Delta\sigma^2_{\%} = 100\, \frac{\sigma^2_{OL} - \sigma^2_{CL}}{\sigma^2_{OL}},\quad
+        \Delta m_{\mathrm{dB}} = m_{\mathrm{dB},OL} - m_{\mathrm{dB},CL},\quad
+        \Delta\mathrm{SNR_{dB}} = \mathrm{SNR}_{\mathrm{dB},OL} - \mathrm{SNR}_{\mathrm{dB},CL}
+
+    (positive = the closed loop needs less). The paper reports a 39 % variance
+    reduction (0.0380 to 0.0231) and a 1.5 "dBm" margin reduction at ``P_o = 1e-6``.
+
+    Parameters
+    ----------
+    open_loop, closed_loop : LinkMetrics
+        Must share ``p_outage`` and ``ber_targets``.
+
+    Returns
+    -------
+    dict
+        ``sigma2_open_loop``, ``sigma2_closed_loop``, ``variance_reduction_pct``,
+        ``margin_gain_exact_db``, ``margin_gain_chernoff_db`` and
+        ``snr_gain_db_at_ber_<target>`` per target (str keys, float values).
+    """
+    if open_loop.p_outage != closed_loop.p_outage:
+        raise ParameterError(
+            f"p_outage differs: open loop {open_loop.p_outage!r}, closed loop {closed_loop.p_outage!r}; "
+            "compare metrics computed for the same outage target"
+        )
+    if open_loop.ber_targets != closed_loop.ber_targets:
+        raise ParameterError(
+            f"ber_targets differ: open loop {open_loop.ber_targets!r}, closed loop {closed_loop.ber_targets!r}"
+        )
+    out: dict[str, float] = {
+        "sigma2_open_loop": open_loop.sigma2,
+        "sigma2_closed_loop": closed_loop.sigma2,
+        "variance_reduction_pct": 100.0 * (open_loop.sigma2 - closed_loop.sigma2) / open_loop.sigma2,
+        "margin_gain_exact_db": open_loop.margin_exact_db - closed_loop.margin_exact_db,
+        "margin_gain_chernoff_db": open_loop.margin_chernoff_db - closed_loop.margin_chernoff_db,
+    }
+    for t, s_ol, s_cl in zip(open_loop.ber_targets, open_loop.snr_db, closed_loop.snr_db):
+        out[f"snr_gain_db_at_ber_{_ber_key(t)}"] = float(s_ol - s_cl)
+    return out
