@@ -103,6 +103,36 @@ def step_implicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
         f"(sigma2={params.sigma2:g}, tau_c={params.tau_c:g}, dt={params.dt:g})")
 
 
+def step_scalar(x: float, u: float, w: float, params: ChannelParams) -> float:
+    """:func:`step_explicit` / :func:`step_implicit` for one run, in plain floats.
+
+    The ROS node steps one sample at a time; numpy's per-call overhead would
+    dominate there (about 140 us per implicit step against 10 us). Same
+    arithmetic in the same order, so it agrees with the array functions to a few
+    ulp (``math`` and numpy's vectorised ``log``/``exp`` may round differently);
+    test/models/test_channel.py checks that.
+    """
+    c = params.drift_gain
+    m = params.log_center
+    if params.scheme == "explicit":
+        drift = c * (math.log(x) - m) / x
+        return params.a_p * x - drift + params.b_p * u + params.r_p * w
+    rhs = params.a_p * x + params.b_p * u + params.r_p * w
+    s = math.log(max(x, 1e-300))
+    for _ in range(_NEWTON_MAX_ITERATIONS):
+        es = math.exp(s)
+        ems = 1.0 / es
+        f = es + c * (s - m) * ems - rhs
+        fprime = es + c * ems * (1.0 - (s - m))
+        ds = min(max(f / fprime, -2.0), 2.0)
+        s = s - ds
+        if abs(ds) <= _NEWTON_TOLERANCE * max(1.0, abs(s)):
+            return math.exp(s)
+    raise SimulationError(
+        f"drift-implicit Newton solve did not converge in {_NEWTON_MAX_ITERATIONS} iterations "
+        f"(sigma2={params.sigma2:g}, tau_c={params.tau_c:g}, dt={params.dt:g})")
+
+
 def channel_step(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
                  params: ChannelParams) -> FloatArray:
     """One step of the scheme selected by ``params.scheme`` (``explicit`` or ``implicit``)."""

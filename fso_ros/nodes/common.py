@@ -309,14 +309,17 @@ class FsoNode(Node):
         os.replace(tmp, path)
 
 
-def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, executor_kind: str | None = None) -> int:
+def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, executor_kind: str | None = None,
+             stop_when: Callable[[Any], bool] | None = None) -> int:
     """``main()`` of every node: init, build (clear one-line errors), spin until shutdown, report, clean up."""
     rclpy.init(args=args)
     node: FsoNode | None = None
     code = 0
     try:
         node = factory()
-        spin_until_shutdown(node, executor_kind or node.scenario.executor)
+        built = node
+        spin_until_shutdown(node, executor_kind or node.scenario.executor,
+                            should_stop=None if stop_when is None else (lambda: stop_when(built)))
     except FsoError as exc:
         print(f"{sys.argv[0].rsplit('/', 1)[-1]}: error: {exc}", file=sys.stderr)
         code = exc.exit_code

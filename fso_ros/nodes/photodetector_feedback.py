@@ -71,11 +71,7 @@ class PhotodetectorFeedback(FsoNode):
 
     def process(self, theta: float, alpha: float) -> None:
         sc = self.scenario
-        y = float(pointing_error(theta, alpha, sc))
-        gain = theta / (sc.channel.c_p * sc.channel.I0)
-        irradiance = float(received_irradiance(gain, abs(y), sc.detector_radius, sc.detector_waist))
-        self.publish("pointing_error", y)
-        self.publish("irradiance", irradiance)
+        # The feedback goes first: it is the only output on the loop's critical path.
         uniform = np.array([self.link_rng.random()]) if sc.feedback.drop_probability > 0.0 else None
         delivered, theta_out, alpha_out = self.link.transmit(np.array([theta]), np.array([alpha]), uniform)
         if delivered[0]:
@@ -84,6 +80,11 @@ class PhotodetectorFeedback(FsoNode):
             self.delivered += 1
         if self.ticks:
             self.publish("feedback_delivered", float(self.delivered))
+        y = float(pointing_error(theta, alpha, sc))
+        gain = theta / (sc.channel.c_p * sc.channel.I0)
+        irradiance = float(received_irradiance(gain, abs(y), sc.detector_radius, sc.detector_waist))
+        self.publish("pointing_error", y)
+        self.publish("irradiance", irradiance)
         self.k += 1
         self.extra_report = {"feedback_sent": self.link.sent, "feedback_lost": int(self.link.lost[0]),
                              "feedback_delivered": self.delivered}

@@ -7,11 +7,13 @@ period publishes theta_k and steps with the latest u (zero-order hold).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fso_ros import noise
 from fso_ros.errors import SimulationError
-from fso_ros.models.channel import channel_step, check_positive
+from fso_ros.models.channel import check_positive, step_scalar
 from fso_ros.nodes.common import FsoNode, run_node
 
 
@@ -20,7 +22,7 @@ class TransmitterChannel(FsoNode):
         super().__init__("transmitter_channel")
         ch = self.scenario.channel
         self.rng = noise.stream(self.scenario.seed, noise.CHANNEL_STREAM, self.run_index)
-        self.x_p = np.array([ch.operating_point])
+        self.x_p = ch.operating_point
         self.k = 0
         self.u_latest = 0.0
         self.pub = self.publisher("beam_position")
@@ -33,17 +35,18 @@ class TransmitterChannel(FsoNode):
 
     def on_begin(self) -> None:
         if self.scenario.mode == "lockstep":
-            self.publish("beam_position", self.scenario.channel.c_p * float(self.x_p[0]))
+            self.publish("beam_position", self.scenario.channel.c_p * self.x_p)
 
     def advance(self, u: float) -> None:
         ch = self.scenario.channel
-        self.x_p = channel_step(self.x_p, u, self.rng.standard_normal(), ch)
+        self.x_p = step_scalar(self.x_p, u, float(self.rng.standard_normal()), ch)
         self.k += 1
-        try:
-            check_positive(self.x_p, self.k, ch)
-        except SimulationError as exc:
-            self.get_logger().fatal(str(exc))
-            raise
+        if not (self.x_p > 0.0 and math.isfinite(self.x_p)):
+            try:
+                check_positive(np.array([self.x_p]), self.k, ch)
+            except SimulationError as exc:
+                self.get_logger().fatal(str(exc))
+                raise
 
     def on_control(self, u: float) -> None:
         self.u_latest = u
@@ -51,12 +54,12 @@ class TransmitterChannel(FsoNode):
             return
         self.advance(u)
         if self.k < self.scenario.steps:
-            self.publish("beam_position", self.scenario.channel.c_p * float(self.x_p[0]))
+            self.publish("beam_position", self.scenario.channel.c_p * self.x_p)
         else:
             self.finish()
 
     def on_period(self) -> None:
-        self.publish("beam_position", self.scenario.channel.c_p * float(self.x_p[0]))
+        self.publish("beam_position", self.scenario.channel.c_p * self.x_p)
         self.advance(self.u_latest)
         if self.k >= self.scenario.steps:
             self.finish()

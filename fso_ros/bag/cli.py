@@ -1,0 +1,86 @@
+"""``fso bag info|recover`` and ``fso replay``: command-line access to bags."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Any
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from fso_ros.bag import bag_info
+    from fso_ros.cli import print_json
+
+    info = bag_info(args.bag)
+    if args.json:
+        print_json(info)
+    else:
+        for key, value in info.items():
+            print(f"{key}: {value}")
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from fso_ros.bag import recover_bag
+    from fso_ros.cli import print_json
+
+    report = recover_bag(args.bag)
+    out = {"bag": args.bag, "action": report.action, "messages_recovered": report.messages_recovered,
+           "total": report.total, "note": report.lost_window_note}
+    if args.json:
+        print_json(out)
+    else:
+        print(f"fso bag recover: {args.bag}: {report.action}; {report.total} messages "
+              f"({', '.join(f'{t} {n}' for t, n in report.messages_recovered.items())})")
+        print(f"  {report.lost_window_note}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from fso_ros.errors import ParameterError
+    from fso_ros.launch import _ros_arg
+    from fso_ros.nodes import bag_replay
+
+    if not args.rate > 0:
+        raise ParameterError(f"--rate {args.rate!r} is invalid: expected a number > 0")
+    # Discovery never leaves this machine, whatever the caller's environment says.
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ros_args = ["--ros-args", "-p", f"bag:={args.bag}", "-p", f"rate:={_ros_arg(float(args.rate))}",
+                "-p", f"loop:={_ros_arg(args.loop)}", "-p", f"wait_for_subscribers:={args.wait_for_subscribers}"]
+    if args.topics:
+        ros_args += ["-p", "topics:=[" + ",".join(args.topics) + "]"]
+    if args.topic_prefix:
+        ros_args += ["-p", f"topic_prefix:={args.topic_prefix}"]
+    # Validate the bag before starting ROS, so a bad path is one line and exit 5.
+    from fso_ros.bag import bag_info
+
+    bag_info(args.bag)
+    try:
+        bag_replay.main([sys.argv[0], *ros_args])
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("bag", help="inspect or recover a bag")
+    bag_sub = p.add_subparsers(dest="bag_command", required=True)
+    q = bag_sub.add_parser("info", help="topics, counts and duration of a bag")
+    q.add_argument("bag")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_info)
+    q = bag_sub.add_parser("recover", help="rebuild a finished, indexed bag after a crash of the recorder")
+    q.add_argument("bag")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("replay", help="re-publish a bag's topics with their recorded timing")
+    p.add_argument("bag")
+    p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--topics", nargs="+")
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--topic-prefix", default="")
+    p.add_argument("--wait-for-subscribers", type=int, default=1,
+                   help="start when every topic has this many subscribers (0: at once)")
+    p.set_defaults(func=cmd_replay)

@@ -1,0 +1,116 @@
+"""``bag_replay``: re-publish the Float64 topics of a recorded bag with their original timing.
+
+Like ``ros2 bag play``: every message is published at its recorded log time
+(relative to the first one) divided by ``rate``, on its recorded topic name (or
+``topic_prefix`` + name, to keep a replay apart from a live graph), with the
+package QoS. ``topics`` restricts the replay (default: every topic in the bag);
+``loop`` starts over at the end. The documented use: replay the recorded beam and
+aperture motion into a controller under test and record its response::
+
+    fso replay runs/bag_open --topics /fso/beam_position /fso/aperture_position
+
+with ``photodetector_feedback``, ``hinf_controller`` and ``mcap_recorder``
+running (the photodetector forms the pointing error from the replayed motion,
+the controller answers on ``/fso/control``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType
+from std_msgs.msg import Float64
+
+from fso_ros.bag import merged_order, read_bag, replay_schedule
+from fso_ros.errors import BagError, ParameterError
+from fso_ros.nodes.common import FsoNode, run_node
+
+
+class BagReplay(FsoNode):
+    def __init__(self) -> None:
+        super().__init__("bag_replay")
+        string = ParameterType.PARAMETER_STRING
+        self.bag = self.declare_parameter("bag", "", ParameterDescriptor(type=string,
+                                          description="bag directory to replay")).value
+        self.rate = self.declare_parameter("rate", 1.0, ParameterDescriptor(
+            type=ParameterType.PARAMETER_DOUBLE, description="playback rate (2 = twice as fast)")).value
+        topics = self.declare_parameter("topics", [""], ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, description="topics to replay (default: all)")).value
+        self.loop = self.declare_parameter("loop", False, ParameterDescriptor(
+            type=ParameterType.PARAMETER_BOOL, description="start over at the end")).value
+        prefix = self.declare_parameter("topic_prefix", "", ParameterDescriptor(
+            type=string, description="prefix added to every replayed topic name")).value
+        self.wait_subscribers = self.declare_parameter("wait_for_subscribers", 1, ParameterDescriptor(
+            type=ParameterType.PARAMETER_INTEGER, description="start once every publisher has this many "
+            "matched subscriptions (0: start at once)")).value
+        if not self.bag:
+            raise ParameterError("parameter 'bag' is required: the bag directory to replay")
+        if not (isinstance(self.rate, float) and np.isfinite(self.rate) and self.rate > 0):
+            raise ParameterError(f"parameter 'rate' = {self.rate!r} is invalid: expected a finite number > 0")
+        data = read_bag(self.bag)
+        wanted = [t for t in topics if t] or list(data.topics)
+        missing = [t for t in wanted if t not in data.topics]
+        if missing:
+            raise BagError(f"{self.bag}: no topic {', '.join(missing)} in the bag (it has "
+                           f"{', '.join(sorted(data.topics))})")
+        self.values = {t: data.topics[t].values for t in wanted}
+        order = merged_order({t: data.topics[t].log_time_ns for t in wanted})
+        self.order = order
+        self.offsets = replay_schedule(order.log_time_ns, self.rate)
+        self.pubs = [self.create_publisher(Float64, prefix + t, self.qos) for t in order.topics]
+        self.position = 0
+        self.cycles = 0
+        self.t0: float | None = None
+        self.done_at: float | None = None
+        for t in order.topics:
+            self.published[t] = 0
+        self.get_logger().info(f"replaying {len(order)} messages of {len(wanted)} topics from {self.bag} at rate "
+                               f"{self.rate:g}" + (" (loop)" if self.loop else ""))
+        self.create_timer(0.0005, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _tick(self) -> None:
+        if self.done:
+            return
+        if self.t0 is None:
+            if any(p.get_subscription_count() < self.wait_subscribers for p in self.pubs):
+                return
+            self.t0 = time.monotonic()
+        elapsed = time.monotonic() - self.t0
+        n = len(self.order)
+        msg = Float64()
+        while self.position < n and self.offsets[self.position] <= elapsed:
+            topic_index = int(self.order.topic_index[self.position])
+            msg.data = float(self.values[self.order.topics[topic_index]][self.order.message_index[self.position]])
+            self.pubs[topic_index].publish(msg)
+            self.published[self.order.topics[topic_index]] += 1
+            self.position += 1
+        if self.position >= n:
+            self.cycles += 1
+            if self.loop and n:
+                self.position = 0
+                self.t0 = time.monotonic()
+            else:
+                self.extra_report = {"cycles": self.cycles}
+                self.finish()
+                self.done_at = time.monotonic()
+
+    def finished_and_flushed(self) -> bool:
+        """Done, and given the subscribers half a second to acknowledge the last messages."""
+        return self.done_at is not None and time.monotonic() - self.done_at > 0.5
+
+    def report(self) -> dict[str, Any]:
+        out = super().report()
+        out["bag"] = self.bag
+        out["rate"] = self.rate
+        return out
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run_node(BagReplay, args, stop_when=lambda node: node.finished_and_flushed()))
+
+
+if __name__ == "__main__":
+    main()
