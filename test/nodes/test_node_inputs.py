@@ -1,0 +1,139 @@
+"""Single nodes under hostile input: runtime set_parameters and non-finite values on topics."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import PAPER, REPO
+
+rclpy = pytest.importorskip("rclpy")
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import DescribeParameters, SetParameters  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from fso_ros.rosutil import choose_free_domain_id, fso_qos, ros_environment  # noqa: E402
+
+
+class Harness:
+    """One node in a subprocess on a leased domain, and a client node in this process."""
+
+    def __init__(self, node: str, tmp_path: Path, *params: str) -> None:
+        self.lease = choose_free_domain_id()
+        self.stats = tmp_path / f"{node}.json"
+        cmd = [sys.executable, "-m", f"fso_ros.nodes.{node}", "--ros-args", "--params-file", str(PAPER),
+               "-p", f"stats_file:={self.stats}", *params]
+        self.log = open(tmp_path / f"{node}.log", "wb")
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=ros_environment(self.lease.domain_id), stdout=self.log,
+                                     stderr=subprocess.STDOUT)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.lease.domain_id)
+        self.node = rclpy.create_node("test_client", context=self.context)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition: Any, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            assert self.proc.poll() is None, f"node died: {self.proc.returncode}"
+            assert time.monotonic() < deadline, "timed out"
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def call(self, client: Any, request: Any) -> Any:
+        self.spin_until(lambda: client.service_is_ready())
+        future = client.call_async(request)
+        self.spin_until(future.done)
+        return future.result()
+
+    def close(self) -> dict[str, Any]:
+        try:
+            if self.proc.poll() is None:
+                self.proc.send_signal(signal.SIGINT)
+                self.proc.wait(timeout=15)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait()
+            self.executor.shutdown()
+            self.node.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+            self.lease.release()
+            self.log.close()
+        return json.loads(self.stats.read_text())
+
+
+def _double(name: str, value: float) -> Parameter:
+    return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+
+
+def test_runtime_set_parameters_rejects_invalid_values_and_keeps_running(tmp_path: Path) -> None:
+    h = Harness("transmitter_channel", tmp_path)
+    try:
+        client = h.node.create_client(SetParameters, "/transmitter_channel/set_parameters")
+        bad = h.call(client, SetParameters.Request(parameters=[_double("channel.sigma2", -0.5)]))
+        assert not bad.results[0].successful
+        # outside the descriptor's closed range: rclpy's own check names the parameter and the range
+        assert "channel.sigma2" in bad.results[0].reason and "Max: 1.0" in bad.results[0].reason
+        # on the open end of the range (sigma2 > 0) the package's validator answers
+        bad = h.call(client, SetParameters.Request(parameters=[_double("channel.sigma2", 0.0)]))
+        assert not bad.results[0].successful
+        assert "channel.sigma2" in bad.results[0].reason and "(0, 1]" in bad.results[0].reason
+        bad = h.call(client, SetParameters.Request(parameters=[_double("aperture.a_l", 1.0)]))
+        assert not bad.results[0].successful
+        good = h.call(client, SetParameters.Request(parameters=[_double("channel.sigma2", 0.05)]))
+        assert good.results[0].successful, good.results[0].reason
+        # the descriptor carries the range and the source
+        describe = h.node.create_client(DescribeParameters, "/transmitter_channel/describe_parameters")
+        desc = h.call(describe, DescribeParameters.Request(names=["aperture.a_l"])).descriptors[0]
+        assert desc.floating_point_range[0].from_value == -1.0 and desc.floating_point_range[0].to_value == 1.0
+        assert "source:" in desc.description
+        assert h.proc.poll() is None
+    finally:
+        h.close()
+
+
+def test_non_finite_inputs_are_rejected_counted_and_never_propagated(tmp_path: Path) -> None:
+    h = Harness("photodetector_feedback", tmp_path, "-p", "run.steps:=6")
+    try:
+        qos = fso_qos()
+        theta_pub = h.node.create_publisher(Float64, "/fso/beam_position", qos)
+        alpha_pub = h.node.create_publisher(Float64, "/fso/aperture_position", qos)
+        errors: list[float] = []
+        feedback: list[float] = []
+        h.node.create_subscription(Float64, "/fso/pointing_error", lambda m: errors.append(m.data), qos)
+        h.node.create_subscription(Float64, "/fso/feedback/beam_position", lambda m: feedback.append(m.data), qos)
+        h.spin_until(lambda: theta_pub.get_subscription_count() >= 1 and alpha_pub.get_subscription_count() >= 1)
+        thetas = [4.1, math.nan, math.inf, 4.2, -math.inf, 4.3]
+        for value in thetas:
+            theta_pub.publish(Float64(data=value))
+            alpha_pub.publish(Float64(data=0.01))
+        h.spin_until(lambda: len(errors) == 6 and len(feedback) == 6)
+    finally:
+        report = h.close()
+    assert all(math.isfinite(v) for v in errors + feedback)
+    # the last valid beam position is held through a burst: 4.1, 4.1, 4.1, 4.2, 4.2, 4.3
+    held = [4.1, 4.1, 4.1, 4.2, 4.2, 4.3]
+    assert feedback == pytest.approx(held, abs=0, rel=0)
+    assert errors == pytest.approx([t - 0.01 - 4.0 for t in held], abs=1e-15)
+    assert report["rejected_nonfinite"]["beam_position"] == 3
+    assert report["rejected_nonfinite"]["aperture_position"] == 0
+    log = (tmp_path / "photodetector_feedback.log").read_text()
+    # logged once per burst (two bursts), not once per value
+    assert log.count("rejected non-finite value") == 2
+
+
+def test_bad_parameter_file_stops_a_node_with_a_clear_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(PAPER.read_text().replace("sigma2: 0.0380", "sigma2: -0.2"))
+    proc = subprocess.run([sys.executable, "-m", "fso_ros.nodes.hinf_controller", "--ros-args", "--params-file",
+                           str(bad)], cwd=REPO, env=ros_environment(99), capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert "channel.sigma2" in proc.stderr and "Traceback" not in proc.stderr
