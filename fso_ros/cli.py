@@ -116,6 +116,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_params(args: argparse.Namespace) -> int:
+    from fso_ros.config import PARAMETERS, parameter_table_markdown
+
+    if args.json:
+        print_json({name: {"type": spec.kind, "allowed": spec.range_text(), "default": spec.default,
+                           "unit": spec.unit, "description": spec.description, "source": spec.source}
+                    for name, spec in PARAMETERS.items()})
+    else:
+        print(parameter_table_markdown())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fso", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -136,6 +148,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.add_argument("--csv", help="write per-step columns of the single run to this CSV file")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("params", help="the table of every scenario parameter: range, default, source")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_params)
 
     _register_extensions(sub)
     return parser
