@@ -170,18 +170,21 @@ def validate_value(name: str, value: Any) -> Any:
             raise ParameterError(bad)
         out = []
         for item in value:
-            if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
+            if not isinstance(item, float) or not math.isfinite(item):
                 raise ParameterError(bad)
             out.append(float(item))
         return out
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(bad)
     if spec.kind == "int":
+        # A float, even 2.0, is refused: ROS 2 refuses a double for an integer parameter, so the nodes
+        # would reject a file that the command-line tools accepted.
         if isinstance(value, float):
-            if not value.is_integer():
-                raise ParameterError(bad)
-            value = int(value)
+            raise ParameterError(bad)
     else:
+        if isinstance(value, int):
+            # ROS 2 refuses an integer for a double parameter: say so here rather than in a node.
+            raise ParameterError(bad + f" (write {value}.0: ROS 2 parameters are typed)")
         value = float(value)
         if not math.isfinite(value):
             raise ParameterError(bad)

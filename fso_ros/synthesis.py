@@ -261,7 +261,12 @@ def solve_fixed_delta(plant: AugmentedPlant, delta: float, solver: str = "CLARAB
     lmi.C.value, lmi.H.value = plant.C, plant.H
     lmi.delta.value = delta
     lmi.inv_delta.value = 1.0 / delta
-    status = _solve(lmi.problem, solver)
+    try:
+        status = _solve(lmi.problem, solver)
+    except SynthesisError:
+        # The solver gave up (e.g. Clarabel "InsufficientProgress" at an extreme delta of the line-search
+        # grid): no certified solution for this delta, like an infeasible one.
+        return None
     if status != "optimal":
         return None
     Y = np.asarray(lmi.Y.value)

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import REPO
+from fso_testutil import REPO
 
 NODES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller",
          "mcap_recorder", "bag_replay")

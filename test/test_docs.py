@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from conftest import REPO
+from fso_testutil import REPO
 
 from fso_ros.config import PARAMETERS, parameter_table_markdown
 

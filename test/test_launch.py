@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
-from conftest import PAPER, REPO, fso_processes, run_launch
+from fso_testutil import PAPER, REPO, fso_processes, run_launch
 from numpy.testing import assert_allclose
 
 from fso_ros import noise

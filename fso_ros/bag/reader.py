@@ -1,0 +1,510 @@
+"""Read rosbag2 MCAP bags of ``std_msgs/msg/Float64`` topics into numpy arrays.
+
+:func:`read_bag` checks everything it reads: the MCAP magic, header, footer and
+summary CRC, every chunk's CRC, the data-section CRC, that the summary
+(statistics, channels, chunk indexes) describes what the data section holds, and
+that ``metadata.yaml`` agrees with the MCAP (topic set, types, QoS, message
+counts, start time and duration). Any failure raises
+:class:`~fso_ros.errors.BagError` with a one-line message; a bag that was never
+closed (no footer, no ``metadata.yaml``) is reported as such, pointing at
+:func:`fso_ros.bag.recover_bag`.
+
+Chunks made only of 43-byte Float64 message records (what
+:class:`~fso_ros.bag.BagWriter` writes) are decoded as one numpy structured array
+each; other chunks are walked record by record.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fso_ros.bag import _mcap
+from fso_ros.bag._metadata import (
+    FLOAT64_TYPE,
+    METADATA_FILE,
+    ParsedMetadata,
+    read_metadata_file,
+)
+from fso_ros.bag.qos import QosProfile, parse_qos_profiles
+from fso_ros.errors import BagError
+
+ProgressCallback = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class TopicData:
+    """The messages of one topic, sorted by log time (stable).
+
+    Attributes
+    ----------
+    name : str
+        Topic name.
+    type : str
+        Message type (``std_msgs/msg/Float64``).
+    log_time_ns : numpy.ndarray of int64
+        Log (receive) times in ns.
+    publish_time_ns : numpy.ndarray of int64
+        Publish times in ns.
+    values : numpy.ndarray of float64
+        The ``data`` fields.
+    qos : tuple of QosProfile
+        The offered QoS recorded for the topic.
+    """
+
+    name: str
+    type: str
+    log_time_ns: np.ndarray
+    publish_time_ns: np.ndarray
+    values: np.ndarray
+    qos: tuple[QosProfile, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+
+@dataclass(frozen=True)
+class BagData:
+    """A bag read by :func:`read_bag`.
+
+    Attributes
+    ----------
+    metadata : dict
+        The parsed ``rosbag2_bagfile_information`` mapping of ``metadata.yaml``.
+    topics : dict of str to TopicData
+        The topics read, by name.
+    directory : Path
+        The bag directory.
+    """
+
+    metadata: dict[str, Any]
+    topics: dict[str, TopicData]
+    directory: Path = field(default_factory=Path)
+
+    @property
+    def message_count(self) -> int:
+        """Messages read (over the selected topics)."""
+        return sum(len(t) for t in self.topics.values())
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def bag_directory(directory: str | os.PathLike[str]) -> Path:
+    """Check that ``directory`` is a directory and return it as a Path.
+
+    Raises
+    ------
+    BagError
+        If it is missing or not a directory.
+    """
+    try:
+        path = Path(directory)
+    except TypeError:
+        raise BagError(f"bag path must be a path, got {directory!r}") from None
+    if not path.exists():
+        raise BagError(f"bag directory {path} does not exist")
+    if not path.is_dir():
+        raise BagError(
+            f"{path} is not a bag directory (it is a file; a bag is a directory with metadata.yaml)"
+        )
+    return path
+
+
+def _load_metadata(bag_dir: Path) -> ParsedMetadata:
+    meta_path = bag_dir / METADATA_FILE
+    if not meta_path.is_file():
+        mcaps = sorted(p.name for p in bag_dir.glob("*.mcap"))
+        if mcaps:
+            raise BagError(
+                f"{bag_dir} has {mcaps[0]} but no metadata.yaml: the recording was not closed "
+                f"(run fso_ros.bag.recover_bag on it)"
+            )
+        raise BagError(f"{bag_dir} is not a bag: it has neither metadata.yaml nor an .mcap file")
+    return read_metadata_file(meta_path)
+
+
+def _mcap_paths(bag_dir: Path, meta: ParsedMetadata) -> list[Path]:
+    paths = []
+    for rel in meta.relative_file_paths:
+        path = bag_dir / Path(rel).name
+        if not path.is_file():
+            raise BagError(f"{bag_dir}: metadata.yaml lists {rel!r}, which does not exist")
+        paths.append(path)
+    return paths
+
+
+@dataclass
+class _FileContent:
+    path: Path
+    channels: dict[int, _mcap.ChannelInfo]
+    schemas: dict[int, _mcap.SchemaInfo]
+    channel_id: np.ndarray
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    value: np.ndarray
+    undecodable: set[int]
+    #: message count per channel id (from decoded messages or from the statistics)
+    counts: dict[int, int]
+    start: int
+    end: int
+
+
+def _corrupt(path: Path, exc: _mcap._Corrupt, *, finished: bool = False) -> BagError:
+    if isinstance(exc, _mcap._Truncated) and not finished:
+        return BagError(
+            f"{path} is truncated ({exc}); the recording was interrupted — "
+            f"run fso_ros.bag.recover_bag on the bag directory"
+        )
+    return BagError(f"{path} is corrupted: {exc} (byte {exc.offset})")
+
+
+def _check_summary(scan: _mcap.ScanResult, summary: _mcap.Summary) -> None:
+    """Check that the summary describes the data section exactly."""
+    at = summary.summary_start
+    if scan.data_end_offset is None or scan.data_end_offset + 13 != summary.summary_start:
+        raise _mcap._Corrupt("the data section does not end where the summary starts", at)
+    stats = summary.statistics
+    if stats is None:
+        raise _mcap._Corrupt("the summary has no Statistics record", at)
+    ids = np.concatenate([b.channel_id for b in scan.blocks]) if scan.blocks else np.empty(0, np.uint16)
+    counts = np.bincount(ids, minlength=1) if len(ids) else np.zeros(1, np.int64)
+    decoded = {int(i): int(c) for i, c in enumerate(counts) if c}
+    claimed = {k: v for k, v in stats.channel_counts.items() if v}
+    if stats.message_count != len(ids) or claimed != decoded:
+        raise _mcap._Corrupt(
+            f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at
+        )
+    if stats.chunk_count != len(scan.chunks):
+        raise _mcap._Corrupt("statistics chunk count differs from the data section", at)
+    if len(ids):
+        logs = [b.log_time for b in scan.blocks if len(b.log_time)]
+        lo, hi = min(int(x.min()) for x in logs), max(int(x.max()) for x in logs)
+        if (stats.start, stats.end) != (lo, hi):
+            raise _mcap._Corrupt("statistics time range differs from the messages", at)
+    # Writers may put a channel (schema) in the data section only once it has a
+    # message, but the summary, when it repeats them, must agree with the data.
+    for kind, in_summary, in_data in (
+        ("channel", summary.channels, scan.channels),
+        ("schema", summary.schemas, scan.schemas),
+    ):
+        if in_summary and any(in_summary.get(k) != v for k, v in in_data.items()):
+            raise _mcap._Corrupt(f"summary {kind}s differ from the data section", at)
+    if summary.chunk_indexes:
+        indexed = sorted(
+            (c.offset, c.length, c.start, c.end, c.compression, c.compressed_size, c.uncompressed_size)
+            for c in summary.chunk_indexes
+        )
+        found = sorted(
+            (c.offset, c.length, c.start, c.end, c.compression, c.compressed_size, c.uncompressed_size)
+            for c in scan.chunks
+        )
+        if indexed != found:
+            raise _mcap._Corrupt("chunk indexes do not match the chunks of the data section", at)
+
+
+def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> _FileContent:
+    """Read one MCAP file: summary only (``decode=False``) or every message."""
+    try:
+        with open(path, "rb") as stream:
+            size = os.fstat(stream.fileno()).st_size
+            try:
+                summary = _mcap.read_summary(stream, size)
+                if not decode:
+                    stats = summary.statistics
+                    if stats is None:
+                        raise _mcap._Corrupt("the summary has no Statistics record", summary.summary_start)
+                    return _FileContent(
+                        path,
+                        summary.channels,
+                        summary.schemas,
+                        np.empty(0, np.uint16),
+                        np.empty(0, np.int64),
+                        np.empty(0, np.int64),
+                        np.empty(0, np.float64),
+                        set(),
+                        dict(stats.channel_counts),
+                        stats.start,
+                        stats.end,
+                    )
+            except _mcap._Corrupt as exc:
+                raise _corrupt(path, exc) from None
+            try:
+                stream.seek(0)
+                scan = _mcap.scan_data_section(
+                    stream, size, strict=True, progress=progress, chunk_crcs=not summary.data_crc
+                )
+                _check_summary(scan, summary)
+            except _mcap._Corrupt as exc:  # the footer was fine: a cut record is corruption
+                raise _corrupt(path, exc, finished=True) from None
+    except OSError as exc:
+        raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
+    blocks = scan.blocks
+    if blocks:
+        ids = np.concatenate([b.channel_id for b in blocks])
+        logs = np.concatenate([b.log_time for b in blocks])
+        pubs = np.concatenate([b.publish_time for b in blocks])
+        vals = np.concatenate([b.value for b in blocks])
+    else:
+        ids, logs = np.empty(0, np.uint16), np.empty(0, np.int64)
+        pubs, vals = np.empty(0, np.int64), np.empty(0, np.float64)
+    undecodable: set[int] = set().union(*(b.undecodable for b in blocks)) if blocks else set()
+    counts = {int(i): int(c) for i, c in zip(*np.unique(ids, return_counts=True))}
+    return _FileContent(
+        path,
+        {**scan.channels, **summary.channels},
+        {**scan.schemas, **summary.schemas},
+        ids,
+        logs,
+        pubs,
+        vals,
+        undecodable,
+        counts,
+        int(logs.min()) if len(logs) else 0,
+        int(logs.max()) if len(logs) else 0,
+    )
+
+
+def _channel_qos(channel: _mcap.ChannelInfo, path: Path) -> tuple[QosProfile, ...]:
+    try:
+        return parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
+    except BagError as exc:
+        raise BagError(f"{path}: channel {channel.topic!r}: {exc}") from None
+
+
+def _check_against_metadata(
+    bag_dir: Path, meta: ParsedMetadata, files: list[_FileContent]
+) -> dict[str, tuple[QosProfile, ...]]:
+    """Check metadata.yaml against the MCAP files; return the QoS of each topic."""
+    where = f"{bag_dir}: metadata.yaml disagrees with the MCAP"
+    topic_types: dict[str, str] = {}
+    topic_qos: dict[str, tuple[QosProfile, ...]] = {}
+    topic_counts: dict[str, int] = {}
+    for content in files:
+        for channel_id, channel in content.channels.items():
+            schema = content.schemas.get(channel.schema_id)
+            type_name = schema.name if schema is not None else ""
+            qos = _channel_qos(channel, content.path)
+            if channel.topic in topic_types and (
+                topic_types[channel.topic] != type_name or topic_qos[channel.topic] != qos
+            ):
+                raise BagError(
+                    f"{content.path}: topic {channel.topic!r} has channels of different type or QoS"
+                )
+            topic_types[channel.topic] = type_name
+            topic_qos[channel.topic] = qos
+            count = content.counts.get(channel_id, 0)
+            topic_counts[channel.topic] = topic_counts.get(channel.topic, 0) + count
+            record = meta.topics.get(channel.topic)
+            if record is not None:
+                if channel.message_encoding != record.serialization_format:
+                    raise BagError(
+                        f"{where}: topic {channel.topic!r} is {channel.message_encoding!r} in the MCAP "
+                        f"but {record.serialization_format!r} in metadata.yaml"
+                    )
+                hash_mcap = channel.metadata.get("topic_type_hash", "")
+                if hash_mcap and record.type_description_hash and hash_mcap != record.type_description_hash:
+                    raise BagError(f"{where}: topic {channel.topic!r} has a different type hash")
+        unknown = set(content.counts) - set(content.channels)
+        if unknown:
+            raise BagError(f"{content.path} is corrupted: messages on undeclared channel {min(unknown)}")
+    missing = sorted(set(meta.topics) - set(topic_types))
+    if missing:
+        raise BagError(f"{where}: topics {missing} are in metadata.yaml but not in the MCAP")
+    extra = sorted(set(topic_types) - set(meta.topics))
+    if extra:
+        raise BagError(f"{where}: topics {extra} are in the MCAP but not in metadata.yaml")
+    for name, record in meta.topics.items():
+        if record.type != topic_types[name]:
+            raise BagError(
+                f"{where}: topic {name!r} is {topic_types[name]!r} in the MCAP "
+                f"but {record.type!r} in metadata.yaml"
+            )
+        if record.qos != topic_qos[name]:
+            raise BagError(f"{where}: offered_qos_profiles of topic {name!r} differ")
+        if record.message_count != topic_counts[name]:
+            raise BagError(
+                f"{where}: topic {name!r} has {record.message_count} messages in metadata.yaml "
+                f"but {topic_counts[name]} in the MCAP"
+            )
+    total = sum(topic_counts.values())
+    if meta.message_count != total:
+        raise BagError(f"{where}: message_count {meta.message_count} but the MCAP holds {total}")
+    with_messages = [c for c in files if sum(c.counts.values())]
+    if total:
+        start = min(c.start for c in with_messages)
+        end = max(c.end for c in with_messages)
+        if meta.starting_time_ns != start or meta.duration_ns != end - start:
+            raise BagError(
+                f"{where}: starting_time/duration {meta.starting_time_ns}/{meta.duration_ns} ns "
+                f"but the messages span {start}..{end} ns"
+            )
+    by_name = {c.path.name: c for c in files}
+    for rec in meta.files:
+        content = by_name.get(Path(rec.path).name)
+        if content is None:
+            raise BagError(f"{where}: files lists {rec.path!r}, which is not in relative_file_paths")
+        count = sum(content.counts.values())
+        if rec.message_count != count:
+            raise BagError(
+                f"{where}: files entry {rec.path!r} has {rec.message_count} messages "
+                f"but the file {count}"
+            )
+        span = (content.start, content.end - content.start)
+        if count and (rec.starting_time_ns, rec.duration_ns) != span:
+            raise BagError(f"{where}: files entry {rec.path!r} has a wrong starting_time/duration")
+    return topic_qos
+
+
+def _selected(topics: str | Iterable[str] | None, meta: ParsedMetadata, bag_dir: Path) -> list[str]:
+    if topics is None:
+        return list(meta.topics)
+    names = [topics] if isinstance(topics, str) else list(topics)
+    if not all(isinstance(n, str) for n in names):
+        raise BagError(f"topics must be topic names, got {topics!r}")
+    unknown = [n for n in names if n not in meta.topics]
+    if unknown:
+        raise BagError(f"{bag_dir}: no topic {unknown[0]!r} in the bag (it has {sorted(meta.topics)})")
+    return list(dict.fromkeys(names))
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr.flags.writeable = False
+    return arr
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def read_bag(
+    directory: str | os.PathLike[str],
+    topics: str | Iterable[str] | None = None,
+    *,
+    progress: ProgressCallback | None = None,
+) -> BagData:
+    """Read the Float64 topics of a bag.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The bag directory (``metadata.yaml`` + MCAP file).
+    topics : str or iterable of str, optional
+        Topics to return; all by default. Every topic is still checked.
+    progress : callable, optional
+        ``progress(done, total)`` in messages, called after each chunk and once at
+        the end.
+
+    Returns
+    -------
+    BagData
+        Metadata and, per topic, read-only arrays sorted by log time.
+
+    Raises
+    ------
+    BagError
+        If the bag is missing, not a bag, truncated, corrupted, inconsistent with
+        its metadata.yaml, or a selected topic is not ``std_msgs/msg/Float64``.
+    """
+    bag_dir = bag_directory(directory)
+    meta = _load_metadata(bag_dir)
+    wanted = _selected(topics, meta, bag_dir)
+    total = meta.message_count
+    files: list[_FileContent] = []
+    done_before = 0
+
+    for path in _mcap_paths(bag_dir, meta):
+        report = None
+        if progress is not None:
+            base = done_before
+
+            def report(n: int, base: int = base) -> None:
+                progress(min(base + n, total), total)
+
+        content = _read_file(path, decode=True, progress=report)
+        done_before += len(content.log_time)
+        files.append(content)
+    topic_qos = _check_against_metadata(bag_dir, meta, files)
+
+    result: dict[str, TopicData] = {}
+    for name in wanted:
+        record = meta.topics[name]
+        if record.type != FLOAT64_TYPE:
+            raise BagError(
+                f"{bag_dir}: topic {name!r} is {record.type!r}; read_bag reads {FLOAT64_TYPE} only"
+            )
+        logs, pubs, vals = [], [], []
+        for content in files:
+            ids = [cid for cid, ch in content.channels.items() if ch.topic == name]
+            if any(cid in content.undecodable for cid in ids):
+                raise BagError(f"{content.path}: topic {name!r} has messages that are not CDR Float64")
+            if len(ids) == 1:
+                mask = content.channel_id == ids[0]
+            else:
+                mask = np.isin(content.channel_id, np.array(ids, dtype=np.uint16))
+            logs.append(content.log_time[mask])
+            pubs.append(content.publish_time[mask])
+            vals.append(content.value[mask])
+        log, pub, val = (x[0] if len(x) == 1 else np.concatenate(x) for x in (logs, pubs, vals))
+        if len(log) > 1 and not bool((log[1:] >= log[:-1]).all()):
+            order = np.argsort(log, kind="stable")
+            log, pub, val = log[order], pub[order], val[order]
+        result[name] = TopicData(
+            name=name,
+            type=record.type,
+            log_time_ns=_readonly(log),
+            publish_time_ns=_readonly(pub),
+            values=_readonly(val),
+            qos=topic_qos[name],
+        )
+    if progress is not None:
+        progress(total, total)
+    return BagData(metadata=meta.raw, topics=result, directory=bag_dir)
+
+
+def bag_info(directory: str | os.PathLike[str]) -> dict[str, Any]:
+    """Summarise a bag from metadata.yaml and the MCAP summaries (no message is decoded).
+
+    The MCAP footers, summary CRCs and statistics are checked against
+    ``metadata.yaml``; chunks are not read (use :func:`read_bag` for a full check).
+
+    Returns
+    -------
+    dict
+        ``directory``, ``files``, ``size_bytes``, ``ros_distro``, ``version``,
+        ``message_count``, ``starting_time_ns``, ``duration_ns``, ``end_time_ns`` and
+        ``topics``: ``{name: {type, message_count, qos}}``.
+
+    Raises
+    ------
+    BagError
+        As :func:`read_bag`.
+    """
+    bag_dir = bag_directory(directory)
+    meta = _load_metadata(bag_dir)
+    paths = _mcap_paths(bag_dir, meta)
+    files = [_read_file(path, decode=False, progress=None) for path in paths]
+    topic_qos = _check_against_metadata(bag_dir, meta, files)
+    return {
+        "directory": str(bag_dir),
+        "files": [p.name for p in paths],
+        "size_bytes": sum(p.stat().st_size for p in paths),
+        "ros_distro": meta.ros_distro,
+        "version": meta.version,
+        "message_count": meta.message_count,
+        "starting_time_ns": meta.starting_time_ns,
+        "duration_ns": meta.duration_ns,
+        "end_time_ns": meta.starting_time_ns + meta.duration_ns,
+        "topics": {
+            name: {
+                "type": rec.type,
+                "message_count": rec.message_count,
+                "qos": [q.to_rosbag2_dict() for q in topic_qos[name]],
+            }
+            for name, rec in meta.topics.items()
+        },
+    }

@@ -1,0 +1,539 @@
+"""Write rosbag2-layout MCAP bags of ``std_msgs/msg/Float64`` topics without rclpy.
+
+A bag is a directory holding ``<name>_0.mcap`` and, once the writer is closed,
+``metadata.yaml`` — the layout ``ros2 bag record -s mcap`` produces on Jazzy, so
+``ros2 bag info``/``play``, the ``mcap`` tools and ``rosbags`` read it.
+
+Messages are packed straight into MCAP Message records with :mod:`struct`
+(CDR of Float64 is the 4-byte encapsulation header ``00 01 00 00`` followed by the
+little-endian double: 12 bytes, exactly what ``rclpy.serialization`` produces).
+Records accumulate in an in-memory chunk; when the chunk reaches ``chunk_size``
+bytes it is written, with its message indexes, in one unbuffered ``write`` to the
+file. Each message record is 43 bytes, so the default 64 KiB chunk holds 1,525
+messages.
+
+**Loss window.** If the process dies (SIGKILL, crash), every chunk already
+written is in the file (the OS holds it) and :func:`fso_ros.bag.recover_bag` gets
+it back; what is lost is the chunk being filled: at most
+``loss_window(chunk_size) = ceil(chunk_size / 43) - 1`` messages (1,524 at 64 KiB,
+about 0.19 s of an 8-topic, 1 kHz recording). Call :meth:`BagWriter.flush`
+periodically to also bound that window in time. Only :meth:`BagWriter.close` and
+``flush(fsync=True)`` force the data onto the disk, so a crash of the whole machine
+can lose more.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import zlib
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from fso_ros.bag import _mcap
+from fso_ros.bag._metadata import (
+    FLOAT64_SCHEMA,
+    FLOAT64_TYPE,
+    FLOAT64_TYPE_HASH,
+    TopicRecord,
+    build_metadata,
+    dump_yaml,
+    write_metadata_file,
+)
+from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, qos_profiles_to_yaml
+from fso_ros.errors import BagError, ParameterError
+
+#: Default chunk size in bytes: small enough that a SIGKILL loses at most
+#: 1,524 Float64 messages, large enough to keep the writer fast.
+DEFAULT_CHUNK_SIZE = 64 * 1024
+MIN_CHUNK_SIZE = 1024
+MAX_CHUNK_SIZE = 64 * 1024 * 1024
+LIBRARY = "fso_ros.bag"
+
+_PACK = _mcap.FLOAT64_RECORD.pack
+_OP = _mcap.OP_MESSAGE
+_LEN = _mcap.FLOAT64_BODY_LENGTH
+_CDR = _mcap.CDR_LE_HEADER
+_RECORD = _mcap.FLOAT64_RECORD_SIZE
+
+
+def messages_per_chunk(chunk_size: int) -> int:
+    """Float64 messages a chunk of ``chunk_size`` bytes holds when it is closed."""
+    return math.ceil(chunk_size / _RECORD)
+
+
+def loss_window(chunk_size: int = DEFAULT_CHUNK_SIZE) -> int:
+    """Most messages a SIGKILL can lose with this chunk size (the unfinished chunk)."""
+    return messages_per_chunk(chunk_size) - 1
+
+
+def _check_chunk_size(chunk_size: int) -> int:
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int):
+        raise ParameterError(f"chunk_size must be an integer number of bytes, got {chunk_size!r}")
+    if not MIN_CHUNK_SIZE <= chunk_size <= MAX_CHUNK_SIZE:
+        raise ParameterError(
+            f"chunk_size must be in [{MIN_CHUNK_SIZE}, {MAX_CHUNK_SIZE}] bytes, got {chunk_size}"
+        )
+    return chunk_size
+
+
+class _McapFile:
+    """An MCAP file being written: chunks, indexes, summary and footer.
+
+    Subclassed by :class:`BagWriter`; used directly by recovery, which needs to
+    copy channel metadata verbatim.
+    """
+
+    def __init__(self, path: Path, *, chunk_size: int) -> None:
+        self._chunk_size = _check_chunk_size(chunk_size)
+        self._path = path
+        try:
+            self._file = open(path, "xb", buffering=0)
+        except OSError as exc:
+            raise BagError(f"cannot create {path}: {exc.strerror or exc}") from None
+        self._closed = False
+        self._offset = 0
+        self._crc = 0
+        self._buf = bytearray()
+        self._channel_ids: dict[str, int] = {}
+        self._topics: dict[int, str] = {}
+        self._types: dict[int, str] = {}
+        self._schema_ids: dict[str, int] = {}
+        self._summary_schemas: list[bytes] = []
+        self._summary_channels: list[bytes] = []
+        self._chunk_indexes: list[bytes] = []
+        self._counts: dict[int, int] = {}
+        self._start: int | None = None
+        self._end: int | None = None
+        self._emit(_mcap.MAGIC + _mcap.header_record("ros2", LIBRARY))
+
+    # ----------------------------------------------------------------- plumbing
+
+    def _emit(self, data: bytes) -> None:
+        view = memoryview(data)
+        try:
+            while view:
+                written = self._file.write(view)
+                if not written:
+                    raise OSError("nothing written")
+                view = view[written:]
+        except OSError as exc:
+            raise BagError(f"cannot write to {self._path}: {exc.strerror or exc}") from None
+        self._crc = zlib.crc32(data, self._crc)
+        self._offset += len(data)
+
+    def _add_channel(
+        self, topic: str, type_name: str, schema: bytes, qos_yaml: str, type_hash: str
+    ) -> int:
+        if self._closed:
+            raise BagError(f"{self._path}: the writer is closed")
+        if topic in self._channel_ids:
+            raise BagError(f"topic {topic!r} was already added")
+        schema_id = self._schema_ids.get(type_name)
+        if schema_id is None:
+            schema_id = len(self._schema_ids) + 1
+            rec = _mcap.schema_record(schema_id, type_name, "ros2msg", schema)
+            self._schema_ids[type_name] = schema_id
+            self._summary_schemas.append(rec)
+            self._emit(rec)
+        channel_id = len(self._channel_ids) + 1
+        metadata = {"offered_qos_profiles": qos_yaml}
+        if type_hash:
+            metadata["topic_type_hash"] = type_hash
+        rec = _mcap.channel_record(channel_id, schema_id, topic, "cdr", metadata)
+        self._summary_channels.append(rec)
+        self._emit(rec)
+        self._channel_ids[topic] = channel_id
+        self._topics[channel_id] = topic
+        self._types[channel_id] = type_name
+        self._counts[channel_id] = 0
+        return channel_id
+
+    def _not_writable(self, topic: Any) -> BagError:
+        if self._closed:
+            return BagError(f"{self._path}: the writer is closed")
+        return BagError(f"topic {topic!r} was not added (call add_topic first)")
+
+    @staticmethod
+    def _bad_message(value: Any, log_time_ns: Any, publish_time_ns: Any) -> ParameterError:
+        for name, stamp in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
+            if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)):
+                return ParameterError(f"{name} must be an integer of nanoseconds, got {stamp!r}")
+            if not 0 <= int(stamp) < 2**63:
+                return ParameterError(f"{name} must be in [0, 2**63) ns, got {stamp!r}")
+        return ParameterError(f"value must be a real number, got {value!r}")
+
+    # ----------------------------------------------------------------- writing
+
+    def write(self, topic: str, value: float, log_time_ns: int, publish_time_ns: int) -> None:
+        """Append one Float64 message.
+
+        Parameters
+        ----------
+        topic : str
+            A topic added with :meth:`BagWriter.add_topic`.
+        value : float
+            The ``data`` field.
+        log_time_ns : int
+            Receive (log) time, ns since the epoch, in ``[0, 2**63)``.
+        publish_time_ns : int
+            Publish time, ns, in ``[0, 2**63)``.
+
+        Raises
+        ------
+        BagError
+            If the topic is unknown or the writer is closed.
+        ParameterError
+            If a time is negative or not an integer, or ``value`` is not a number.
+        """
+        try:
+            if log_time_ns < 0 or publish_time_ns < 0:
+                raise ValueError
+            self._buf += _PACK(
+                _OP, _LEN, self._channel_ids[topic], 0, log_time_ns, publish_time_ns, _CDR, value
+            )
+        except KeyError:
+            raise self._not_writable(topic) from None
+        except (struct.error, TypeError, ValueError):
+            raise self._bad_message(value, log_time_ns, publish_time_ns) from None
+        if len(self._buf) >= self._chunk_size:
+            self._finish_chunk()
+
+    def write_array(
+        self,
+        topic: str,
+        values: ArrayLike,
+        log_time_ns: ArrayLike,
+        publish_time_ns: ArrayLike | None = None,
+    ) -> None:
+        """Append many messages of one topic at once (vectorised :meth:`write`).
+
+        Parameters
+        ----------
+        topic : str
+            A topic added with :meth:`BagWriter.add_topic`.
+        values : array_like of float
+            The ``data`` fields.
+        log_time_ns : array_like of int
+            Log times (same length as ``values``).
+        publish_time_ns : array_like of int, optional
+            Publish times; defaults to ``log_time_ns``.
+        """
+        if self._closed or topic not in self._channel_ids:
+            raise self._not_writable(topic)
+        try:
+            vals = np.asarray(values, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ParameterError("values must be an array of real numbers") from None
+        logs = _stamps(log_time_ns, "log_time_ns")
+        pubs = logs if publish_time_ns is None else _stamps(publish_time_ns, "publish_time_ns")
+        if not len(vals) == len(logs) == len(pubs):
+            raise ParameterError(
+                f"values, log_time_ns and publish_time_ns must have the same length, "
+                f"got {len(vals)}, {len(logs)}, {len(pubs)}"
+            )
+        ids = np.full(len(vals), self._channel_ids[topic], dtype=np.uint16)
+        self._write_block(ids, logs, pubs, vals)
+
+    def _write_block(
+        self, channel_ids: np.ndarray, logs: np.ndarray, pubs: np.ndarray, values: np.ndarray
+    ) -> None:
+        n = len(values)
+        if n == 0:
+            return
+        arr = np.zeros(n, dtype=_mcap.FLOAT64_RECORD_DTYPE)
+        arr["opcode"] = _OP
+        arr["length"] = _LEN
+        arr["channel_id"] = channel_ids
+        arr["log_time"] = logs
+        arr["publish_time"] = pubs
+        arr["encapsulation"] = 1
+        arr["value"] = values
+        data = memoryview(arr.tobytes())
+        done = 0
+        while done < n:
+            room = max(1, math.ceil((self._chunk_size - len(self._buf)) / _RECORD))
+            take = min(room, n - done)
+            self._buf += data[done * _RECORD : (done + take) * _RECORD]
+            done += take
+            if len(self._buf) >= self._chunk_size:
+                self._finish_chunk()
+
+    def _finish_chunk(self) -> None:
+        if not self._buf:
+            return
+        data = bytes(self._buf)
+        self._buf.clear()
+        arr = np.frombuffer(data, _mcap.FLOAT64_RECORD_DTYPE)
+        ids = arr["channel_id"]
+        logs = arr["log_time"]
+        start, end = int(logs.min()), int(logs.max())
+        chunk = _mcap.chunk_record(start, end, data, zlib.crc32(data))
+        chunk_offset = self._offset
+        index_offset = chunk_offset + len(chunk)
+        offsets = np.arange(len(arr), dtype=np.uint64) * np.uint64(_RECORD)
+        order = np.lexsort((logs, ids))
+        sorted_ids = ids[order]
+        cuts = np.flatnonzero(np.diff(sorted_ids)) + 1
+        parts: list[bytes] = []
+        index_offsets: dict[int, int] = {}
+        position = index_offset
+        for group in np.split(order, cuts):
+            channel_id = int(ids[group[0]])
+            pairs = np.empty((len(group), 2), dtype=np.uint64)
+            pairs[:, 0] = logs[group]
+            pairs[:, 1] = offsets[group]
+            rec = _mcap.message_index_record(channel_id, pairs)
+            index_offsets[channel_id] = position
+            position += len(rec)
+            parts.append(rec)
+            self._counts[channel_id] += len(group)
+        indexes = b"".join(parts)
+        self._emit(chunk + indexes)
+        self._chunk_indexes.append(
+            _mcap.chunk_index_record(
+                start,
+                end,
+                chunk_offset,
+                len(chunk),
+                index_offsets,
+                len(indexes),
+                len(data),
+                len(data),
+            )
+        )
+        self._start = start if self._start is None else min(self._start, start)
+        self._end = end if self._end is None else max(self._end, end)
+
+    def flush(self, fsync: bool = False) -> None:
+        """Write the chunk being filled now (shrinks the loss window to zero).
+
+        Parameters
+        ----------
+        fsync : bool
+            Also ask the OS to put the file on disk.
+        """
+        if self._closed:
+            return
+        self._finish_chunk()
+        if fsync:
+            try:
+                os.fsync(self._file.fileno())
+            except OSError as exc:
+                raise BagError(f"cannot write to {self._path}: {exc.strerror or exc}") from None
+
+    def _finish_file(self, serialized_metadata: str | None) -> None:
+        """Write the last chunk, Data End, summary and footer, then close the file."""
+        self._finish_chunk()
+        metadata_indexes: list[bytes] = []
+        if serialized_metadata is not None:
+            rec = _mcap.metadata_record("rosbag2", {"serialized_metadata": serialized_metadata})
+            metadata_indexes.append(_mcap.metadata_index_record(self._offset, len(rec), "rosbag2"))
+            self._emit(rec)
+        self._emit(_mcap.data_end_record(self._crc))
+        summary_start = self._offset
+        groups = [
+            (_mcap.OP_SCHEMA, b"".join(self._summary_schemas)),
+            (_mcap.OP_CHANNEL, b"".join(self._summary_channels)),
+            (_mcap.OP_STATISTICS, self._statistics(len(metadata_indexes))),
+            (_mcap.OP_CHUNK_INDEX, b"".join(self._chunk_indexes)),
+            (_mcap.OP_METADATA_INDEX, b"".join(metadata_indexes)),
+        ]
+        body = bytearray()
+        offsets = bytearray()
+        for opcode, data in groups:
+            if data:
+                offsets += _mcap.summary_offset_record(opcode, summary_start + len(body), len(data))
+                body += data
+        summary_offset_start = summary_start + len(body)
+        summary = bytes(body + offsets)
+        self._emit(summary + _mcap.footer_bytes(summary, summary_start, summary_offset_start))
+        try:
+            os.fsync(self._file.fileno())
+        except OSError as exc:
+            raise BagError(f"cannot write to {self._path}: {exc.strerror or exc}") from None
+        finally:
+            self._file.close()
+
+    def _statistics(self, metadata_count: int) -> bytes:
+        return _mcap.statistics_record(
+            message_count=sum(self._counts.values()),
+            schema_count=len(self._summary_schemas),
+            channel_count=len(self._summary_channels),
+            metadata_count=metadata_count,
+            chunk_count=len(self._chunk_indexes),
+            start=self._start or 0,
+            end=self._end or 0,
+            channel_counts=self._counts,
+        )
+
+
+def _stamps(value: ArrayLike, name: str) -> np.ndarray:
+    arr = np.asarray(value).reshape(-1)
+    if arr.size and arr.dtype.kind not in "iu":
+        raise ParameterError(f"{name} must be integers (ns), got dtype {arr.dtype}")
+    if arr.size and (int(arr.min()) < 0 or int(arr.max()) > 2**63 - 1):
+        raise ParameterError(f"{name} must be in [0, 2**63) ns")
+    return arr.astype(np.int64)
+
+
+class BagWriter(_McapFile):
+    """Write a rosbag2 MCAP bag of ``std_msgs/msg/Float64`` topics.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The bag directory. Created if missing; an existing non-empty directory
+        (or a file) is refused.
+    name : str, optional
+        Stem of the MCAP file, ``<name>_0.mcap``; defaults to the directory name
+        as ``ros2 bag record`` does.
+    chunk_size : int
+        Chunk size in bytes (default 64 KiB: 1,525 messages per chunk; a SIGKILL
+        loses at most ``loss_window(chunk_size)`` = 1,524 messages).
+    custom_data : mapping of str to str, optional
+        Stored as ``custom_data`` in ``metadata.yaml``.
+
+    Notes
+    -----
+    Not thread-safe: call it from one thread (e.g. a single-threaded executor).
+
+    Examples
+    --------
+    >>> with BagWriter("run1") as bag:                       # doctest: +SKIP
+    ...     bag.add_topic("/fso/error")
+    ...     bag.write("/fso/error", 0.25, log_time_ns=t, publish_time_ns=t)
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike[str],
+        *,
+        name: str | None = None,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        custom_data: Mapping[str, str] | None = None,
+    ) -> None:
+        self._closed = True  # until the file exists, close() has nothing to do
+        _check_chunk_size(chunk_size)
+        bag_dir = Path(directory)
+        if bag_dir.exists() or bag_dir.is_symlink():
+            if not bag_dir.is_dir():
+                raise BagError(f"{bag_dir} exists and is not a directory")
+            if any(bag_dir.iterdir()):
+                raise BagError(f"{bag_dir} is not empty; refusing to overwrite an existing bag")
+        stem = bag_dir.resolve().name if name is None else name
+        if not isinstance(stem, str) or not stem or "/" in stem or stem in (".", ".."):
+            raise ParameterError(f"name must be a non-empty file name without '/', got {name!r}")
+        if custom_data is not None and not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in custom_data.items()
+        ):
+            raise ParameterError("custom_data must map strings to strings")
+        try:
+            bag_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BagError(f"cannot create {bag_dir}: {exc.strerror or exc}") from None
+        self._directory = bag_dir
+        self._file_name = f"{stem}_0.mcap"
+        self._custom_data = dict(custom_data) if custom_data else None
+        self._qos: dict[str, tuple[QosProfile, ...]] = {}
+        super().__init__(bag_dir / self._file_name, chunk_size=chunk_size)
+
+    @property
+    def directory(self) -> Path:
+        """The bag directory."""
+        return self._directory
+
+    @property
+    def mcap_path(self) -> Path:
+        """The MCAP file."""
+        return self._path
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has run."""
+        return self._closed
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far (including the chunk being filled)."""
+        return sum(self._counts.values()) + len(self._buf) // _RECORD
+
+    def add_topic(self, name: str, qos: QosProfile | Sequence[QosProfile] = DEFAULT_QOS) -> None:
+        """Declare a ``std_msgs/msg/Float64`` topic.
+
+        Parameters
+        ----------
+        name : str
+            Fully qualified topic name (starts with ``/``).
+        qos : QosProfile or sequence of QosProfile
+            The offered QoS recorded for the topic (one profile per publisher);
+            defaults to reliable, transient local, keep last 1000.
+
+        Raises
+        ------
+        BagError
+            If the topic was already added or the writer is closed.
+        ParameterError
+            If the name or the QoS is not valid.
+        """
+        if not isinstance(name, str) or not name.startswith("/") or len(name) < 2:
+            raise ParameterError(f"topic name must be a string starting with '/', got {name!r}")
+        profiles = (qos,) if isinstance(qos, QosProfile) else tuple(qos)
+        if not all(isinstance(p, QosProfile) for p in profiles):
+            raise ParameterError("qos must be a QosProfile or a sequence of QosProfile")
+        self._add_channel(
+            name, FLOAT64_TYPE, FLOAT64_SCHEMA, qos_profiles_to_yaml(profiles), FLOAT64_TYPE_HASH
+        )
+        self._qos[name] = profiles
+
+    def _metadata(self) -> dict[str, Any]:
+        topics = [
+            TopicRecord(
+                name=topic,
+                type=self._types[channel_id],
+                serialization_format="cdr",
+                qos=self._qos[topic],
+                type_description_hash=FLOAT64_TYPE_HASH,
+                message_count=self._counts[channel_id],
+            )
+            for channel_id, topic in self._topics.items()
+        ]
+        start = self._start or 0
+        return build_metadata(
+            file_name=self._file_name,
+            topics=topics,
+            starting_time_ns=start,
+            duration_ns=(self._end or 0) - start,
+            custom_data=self._custom_data,
+        )
+
+    def close(self) -> None:
+        """Finish the MCAP (summary, indexes, footer) and write ``metadata.yaml``.
+
+        Closing twice is harmless.
+        """
+        if self._closed:
+            return
+        self._finish_chunk()
+        info = self._metadata()
+        self._finish_file(dump_yaml(info))
+        self._closed = True
+        self._channel_ids = {}
+        write_metadata_file(self._directory, info)
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+

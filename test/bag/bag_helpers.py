@@ -1,0 +1,69 @@
+"""Helpers of the bag tests: a deterministic message sequence and its expected content."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fso_ros.bag import BagWriter
+
+TOPICS = ("/fso/error", "/fso/control", "/fso/power")
+T0_NS = 1_700_000_000_000_000_000
+
+
+@dataclass(frozen=True)
+class Expected:
+    """What a test bag holds, per topic, in log-time order."""
+
+    log_time_ns: dict[str, np.ndarray]
+    publish_time_ns: dict[str, np.ndarray]
+    values: dict[str, np.ndarray]
+
+    def counts(self) -> dict[str, int]:
+        return {name: len(v) for name, v in self.values.items()}
+
+
+def message(i: int) -> tuple[str, float, int, int]:
+    """The i-th message of the deterministic test sequence (topic, value, log, publish)."""
+    topic = TOPICS[i % len(TOPICS)]
+    value = float(np.sin(0.001 * i) * 1e3 + i * 1e-7)
+    log = T0_NS + i * 1_000 + (i % 7) * 13
+    return topic, value, log, log - 5_000 - (i % 11)
+
+
+def expected_prefix(n: int) -> Expected:
+    """Expected per-topic content after writing messages 0..n-1."""
+    logs: dict[str, list[int]] = {t: [] for t in TOPICS}
+    pubs: dict[str, list[int]] = {t: [] for t in TOPICS}
+    vals: dict[str, list[float]] = {t: [] for t in TOPICS}
+    for i in range(n):
+        topic, value, log, pub = message(i)
+        logs[topic].append(log)
+        pubs[topic].append(pub)
+        vals[topic].append(value)
+    return Expected(
+        {t: np.array(v, dtype=np.int64) for t, v in logs.items()},
+        {t: np.array(v, dtype=np.int64) for t, v in pubs.items()},
+        {t: np.array(v, dtype=np.float64) for t, v in vals.items()},
+    )
+
+
+def write_bag(directory: Path, n: int, *, chunk_size: int = 4096) -> Expected:
+    """Write messages 0..n-1 over TOPICS to ``directory``."""
+    with BagWriter(directory, chunk_size=chunk_size) as writer:
+        for topic in TOPICS:
+            writer.add_topic(topic)
+        for i in range(n):
+            writer.write(*message(i))
+    return expected_prefix(n)
+
+
+def assert_matches(topics: dict, expected: Expected) -> None:
+    """Assert that read topics (name -> TopicData) equal ``expected`` exactly."""
+    assert set(topics) == set(expected.values)
+    for name, data in topics.items():
+        np.testing.assert_array_equal(data.log_time_ns, expected.log_time_ns[name])
+        np.testing.assert_array_equal(data.publish_time_ns, expected.publish_time_ns[name])
+        np.testing.assert_array_equal(data.values, expected.values[name])

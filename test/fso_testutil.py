@@ -1,0 +1,59 @@
+"""Helpers shared by the tests: paths, leftover-process checks, running the launcher."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = REPO / "config" / "paper.yaml"
+
+
+def fso_processes(marker: str) -> list[Any]:
+    """Live processes whose command line contains ``marker`` (e.g. a test's tmp dir)."""
+    import psutil
+
+    found = []
+    for proc in psutil.process_iter(["pid", "cmdline"]):
+        try:
+            cmdline = " ".join(proc.info["cmdline"] or [])
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            continue
+        if marker in cmdline and proc.pid != os.getpid():
+            found.append(proc)
+    return found
+
+
+@pytest.fixture
+def no_leftovers(tmp_path: Path):
+    """Yield the test's tmp dir; afterwards assert no process mentioning it survived."""
+    yield tmp_path
+    deadline = time.monotonic() + 5.0
+    while fso_processes(str(tmp_path)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = fso_processes(str(tmp_path))
+    for proc in left:
+        proc.kill()
+    assert not left, f"processes left behind: {[p.info['cmdline'] for p in left]}"
+
+
+def run_launch(tmp_path: Path, *args: str, timeout: float = 240.0, name: str = "run") -> tuple[int, Any, str]:
+    """Run ``python -m fso_ros.launch ... --json``; return (exit code, parsed JSON or None, stderr)."""
+    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(tmp_path / name),
+           "--json", *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=REPO)
+    try:
+        data = json.loads(proc.stdout) if proc.stdout.strip() else None
+    except ValueError:
+        data = None
+    return proc.returncode, data, proc.stderr
