@@ -31,7 +31,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from fso_ros.errors import FsoError, GraphError, ParameterError
 
@@ -55,6 +55,8 @@ class LaunchOptions:
     stall_timeout_s: float = 30.0
     overrides: dict[str, Any] = field(default_factory=dict)
     quiet: bool = False
+    #: Called about every 0.2 s while running with (steps exchanged so far, seconds since start, {node: pid}).
+    progress: Callable[[int, float, dict[str, int]], None] | None = None
 
 
 @dataclass
@@ -283,6 +285,8 @@ class Graph:
             count = len(self.pointing_error)
             if count != last_progress[0]:
                 last_progress = (count, now)
+            if self.options.progress is not None:
+                self.options.progress(count, now - self.t_start, {c.name: c.process.pid for c in self.children})
             reports = self._reports()
             nodes_done = all(reports.get(n) and reports[n]["done"] for n in NODE_EXECUTABLES)  # type: ignore[index]
             # Lockstep delivers every sample, so wait for all of them; in real time a sample can be
