@@ -1,0 +1,119 @@
+"""Run every benchmark of the issues in one go, print a table and write bench/results.json.
+
+    .venv/bin/python bench/run.py          (or: fso bench)
+
+Each figure that has a peer is a ratio measured in the same run: Clarabel vs SCS/CVXOPT, vectorised simulator
+vs plain loop, graph vs bare ring, our bag reading vs rosbags. Takes about 2-3 minutes on 2 cores.
+The soak (bench/soak.py) is separate: it takes much longer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Callable
+
+from _common import REPO, machine
+
+RESULTS = REPO / "bench" / "results.json"
+
+
+def _suite() -> list[tuple[str, Callable[[], dict[str, Any]]]]:
+    import bench_design
+    import bench_graph
+    import bench_simulator
+
+    suite: list[tuple[str, Callable[[], dict[str, Any]]]] = [
+        ("design", bench_design.run),
+        ("simulator", bench_simulator.run),
+        ("graph", bench_graph.run),
+    ]
+    try:
+        import bench_bag
+
+        suite.append(("bag", lambda: bench_bag.run()))
+    except ImportError:
+        pass
+    try:
+        import bench_analysis
+
+        suite.append(("analysis", lambda: bench_analysis.run()))
+    except ImportError:
+        pass
+    return suite
+
+
+def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
+    rows: list[tuple[str, str, str]] = []
+
+    def get(*keys: str) -> Any:
+        value: Any = results
+        for key in keys:
+            if not isinstance(value, dict) or key not in value:
+                return None
+            value = value[key]
+        return value
+
+    def fmt(value: Any, spec: str = ".3g") -> str:
+        return "n/a" if value is None else format(value, spec)
+
+    rows.append(("fso design warm (Clarabel)", f"{fmt(get('design', 'CLARABEL', 'median_ms'))} ms", "<= 50 ms"))
+    for solver in ("SCS", "CVXOPT"):
+        if get("design", solver):
+            rows.append((f"  {solver} / Clarabel", f"{fmt(get('design', solver, 'ratio_to_clarabel'))} x", ""))
+    for scheme in ("explicit", "implicit"):
+        rows.append((f"simulator 1000x10000, {scheme}",
+                     f"{fmt(get('simulator', scheme, 'vectorised_msteps_per_s'))} M sample-steps/s", ">= 20"))
+        rows.append((f"  vectorised / plain loop ({scheme})", f"{fmt(get('simulator', scheme, 'ratio'))} x", ">= 50"))
+    rows.append(("bare 4-process ring", f"{fmt(get('graph', 'ring_cycles_per_s'), '.0f')} cycles/s", ""))
+    rows.append(("graph lockstep", f"{fmt(get('graph', 'lockstep', 'steps_per_s'), '.0f')} steps/s", ">= 1500"))
+    rows.append(("  graph / ring", f"{fmt(get('graph', 'lockstep_ratio_to_ring'))} x", ">= 0.6"))
+    rows.append(("graph lockstep + recorder",
+                 f"{fmt(get('graph', 'lockstep_with_recorder', 'steps_per_s'), '.0f')} steps/s", ""))
+    rows.append(("  recorder", f"{fmt(get('graph', 'lockstep_with_recorder', 'recorder_messages_per_s'), '.0f')} "
+                 "msgs/s", "no loss"))
+    rows.append(("real time 1 kHz, worst node on time",
+                 f"{fmt(100 * get('graph', 'realtime', 'worst_on_time_fraction') if get('graph', 'realtime') else None)} %",
+                 ">= 99.5 %"))
+    rows.append(("  worst p99 lateness", f"{fmt(get('graph', 'realtime', 'worst_lateness_p99_ms'))} ms", "<= 0.5 ms"))
+    for key, value in (results.get("bag") or {}).items():
+        if isinstance(value, (int, float)) and ("per_s" in key or "ratio" in key):
+            rows.append((f"bag {key}", fmt(value), ""))
+    for key, value in (results.get("analysis") or {}).items():
+        if isinstance(value, (int, float)) and ("_s" in key or "ratio" in key):
+            rows.append((f"analysis {key}", fmt(value), "< 5 s for 1e6 messages"))
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--only", nargs="+", help="run only these benchmarks")
+    parser.add_argument("--out", default=str(RESULTS))
+    a = parser.parse_args()
+    results: dict[str, Any] = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+                               "command": "bench/run.py"}
+    t0 = time.perf_counter()
+    for name, bench in _suite():
+        if a.only and name not in a.only:
+            continue
+        started = time.perf_counter()
+        print(f"[bench] {name} ...", flush=True)
+        try:
+            results[name] = bench()
+        except Exception as exc:  # a failing benchmark is reported, the others still run
+            results[name] = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+        results[name]["bench_time_s"] = time.perf_counter() - started
+    results["total_time_s"] = time.perf_counter() - t0
+    Path(a.out).write_text(json.dumps(results, indent=1, default=str), encoding="utf-8")
+    width = max(len(r[0]) for r in _rows(results))
+    for label, value, goal in _rows(results):
+        print(f"{label:<{width}}  {value:<28} {goal}")
+    print(f"total {results['total_time_s']:.0f} s; wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
