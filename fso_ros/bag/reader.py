@@ -1,7 +1,8 @@
 """Read rosbag2 MCAP bags of ``std_msgs/msg/Float64`` topics into numpy arrays.
 
 :func:`read_bag` checks everything it reads: the MCAP magic, header, footer and
-summary CRC, every chunk's CRC, the data-section CRC, that the summary
+summary CRC, the data-section CRC (or, in a file without one, each chunk's CRC),
+that the summary
 (statistics, channels, chunk indexes) describes what the data section holds, and
 that ``metadata.yaml`` agrees with the MCAP (topic set, types, QoS, message
 counts, start time and duration). Any failure raises

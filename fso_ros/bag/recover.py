@@ -221,7 +221,8 @@ def recover_bag(directory: str | os.PathLike[str]) -> RecoveryReport:
     channels, counts = _topics_of(scan)
     counts_by_topic: dict[str, int] = {}
     for channel, _type, _schema in channels:
-        counts_by_topic[channel.topic] = counts_by_topic.get(channel.topic, 0) + counts.get(channel.id, 0)
+        count = counts.get(channel.id, 0)
+        counts_by_topic[channel.topic] = counts_by_topic.get(channel.topic, 0) + count
     logs = [b.log_time for b in scan.blocks if len(b.log_time)]
     start = min(int(x.min()) for x in logs) if logs else 0
     end = max(int(x.max()) for x in logs) if logs else 0
@@ -276,10 +277,11 @@ def recover_bag(directory: str | os.PathLike[str]) -> RecoveryReport:
     largest = max((c.uncompressed_size for c in scan.chunks), default=0)
     per_chunk = math.ceil(largest / _mcap.FLOAT64_RECORD_SIZE)
     lost_bytes = scan.file_size - scan.good_until
+    reason = scan.stop_reason or "the summary or footer after the data is cut or damaged"
     dropped = (
-        f"the last {lost_bytes} bytes were dropped ({scan.stop_reason})"
+        f"the last {lost_bytes} bytes were dropped ({reason})"
         if lost_bytes
-        else f"nothing was dropped ({scan.stop_reason})"
+        else f"nothing was dropped ({reason})"
     )
     note = (
         f"kept {total} messages from the first {scan.good_until} of {scan.file_size} bytes "
