@@ -1,0 +1,779 @@
+r"""``fso analyze``: link metrics of recorded bags (paper Section 5), open vs closed loop.
+
+A bag recorded by the graph (``fso launch``/the MCAP recorder) holds ``std_msgs/msg/Float64``
+topics ``/fso/beam_position``, ``/fso/aperture_position``, ``/fso/pointing_error`` (mm),
+``/fso/irradiance`` (normalised), ``/fso/control``, ``/fso/feedback/beam_position``,
+``/fso/feedback/aperture_position`` and optionally ``/fso/feedback/delivered``. Topic
+names may carry a namespace (``/rig1/fso/pointing_error``): they are matched by suffix.
+The bag's ``custom_data`` is not used.
+
+:func:`analyze_bag` computes, from the messages alone:
+
+* the pointing-error statistics (population variance, :func:`fso_ros.metrics.pointing_error_stats`);
+* the outage margins (exact eq-outage1 and eq-outage2 "Chernoff" as printed) and the SNR
+  needed for each BER target (eq-ber1), by **two routes**:
+
+  - ``paper_route``: :math:`\sigma^2 :=` the pointing-error variance, fed into the lognormal
+    eq-aa as if it were the log-irradiance variance — what the paper does (Section 5.2;
+    0.0380 open loop, 0.0231 closed loop). :func:`fso_ros.metrics.link_metrics`.
+  - ``irradiance_route``: from the recorded ``/fso/irradiance`` (turbulence fading times
+    the geometric pointing loss): :math:`\sigma^2 = \operatorname{var}(\ln I)` (lognormal
+    fit) for the margins and the lognormal BER curve, and the SNRs solved against the
+    *empirical* BER average over the samples (:func:`fso_ros.metrics.ber_ook_from_samples`).
+    :func:`fso_ros.metrics.link_metrics_from_irradiance`.
+
+:func:`compare` turns an open-loop and a closed-loop result into the paper's comparison
+(variance reduction, margin and SNR gains). Nothing here imports rclpy.
+
+SNR convention: :math:`\mathrm{SNR} = (\eta\,\mathrm E[I])^2 / N_0` (see :mod:`fso_ros.metrics`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from fso_ros.errors import BagError, ParameterError
+
+__all__ = [
+    "TOPIC_SUFFIXES",
+    "analyze_bag",
+    "analyze_data",
+    "compare",
+    "load_bag",
+    "register",
+    "resolve_topics",
+]
+
+#: Role -> topic-name suffix of the graph's Float64 topics.
+TOPIC_SUFFIXES: dict[str, str] = {
+    "beam_position": "/fso/beam_position",
+    "aperture_position": "/fso/aperture_position",
+    "pointing_error": "/fso/pointing_error",
+    "irradiance": "/fso/irradiance",
+    "control": "/fso/control",
+    "feedback_beam_position": "/fso/feedback/beam_position",
+    "feedback_aperture_position": "/fso/feedback/aperture_position",
+    "feedback_delivered": "/fso/feedback/delivered",
+}
+
+FLOAT64_TYPE = "std_msgs/msg/Float64"
+
+PAPER_ROUTE_NOTE = (
+    "paper route: sigma^2 := the pointing-error variance var(y) (mm^2), fed into the lognormal "
+    "eq-aa as if it were the log-irradiance variance, as the paper does (Sec. 5.2: 0.0380 open loop, "
+    "0.0231 closed loop); it is not a log-irradiance variance, only the paper's convention"
+)
+IRRADIANCE_OUTAGE_NOTE = (
+    "irradiance route: sigma^2 = var(ln I) of the recorded irradiance (lognormal fit of eq-aa); an outage "
+    "of p_outage cannot be resolved empirically from a finite record, so the margins use the fitted tail"
+)
+IRRADIANCE_BER_NOTE = (
+    "irradiance route: SNR solved against the empirical BER mean_k Q(sqrt(SNR/2) I_k / mean(I)) over the "
+    "recorded irradiance samples (no distribution assumed); snr_db_lognormal_fit_at_ber uses eq-ber1 with "
+    "the fitted sigma^2 = var(ln I)"
+)
+SNR_DEFINITION = "SNR = (eta E[I])^2 / N0; BER without fading Q(sqrt(SNR/2)); Q(x) = erfc(x/sqrt(2))/2"
+MARGIN_NOTE = (
+    "margin m is a power ratio: exact = exp(sigma^2/2 - sigma Phi^-1(P_o)) (eq-outage1), chernoff = "
+    "eq-outage2 as printed (an upper bound of the exact margin); dbm_paper = dB + 30, the unit convention "
+    "of the paper's 'dBm' figures"
+)
+
+ProgressCallback = Callable[[int, int], None]
+
+
+# --------------------------------------------------------------------------------------
+# Small helpers
+# --------------------------------------------------------------------------------------
+def _ber_key(target: float) -> str:
+    """Key of a BER target in the result dicts (same as :mod:`fso_ros.metrics`: ``0.001``)."""
+    return f"{target:.6g}"
+
+
+def _clean(value: Any) -> Any:
+    """JSON-friendly copy: str keys, Python floats/ints, NaN/inf -> None."""
+    if isinstance(value, Mapping):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _clean(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    return value
+
+
+def _check_p_outage(p_outage: Any) -> float:
+    try:
+        p = float(p_outage)
+    except (TypeError, ValueError):
+        raise ParameterError(f"p_outage must be a number in (0, 0.5), got {p_outage!r}") from None
+    if not 0.0 < p < 0.5:
+        raise ParameterError(f"p_outage = {p!r} is outside the allowed range (0, 0.5)")
+    return p
+
+
+def _check_ber_targets(ber_targets: Any) -> tuple[float, ...]:
+    try:
+        targets = tuple(float(t) for t in ber_targets)
+    except (TypeError, ValueError):
+        raise ParameterError(f"ber_targets must be a sequence of numbers in (0, 0.5), got {ber_targets!r}") from None
+    if not targets:
+        raise ParameterError("ber_targets must not be empty")
+    for t in targets:
+        if not 0.0 < t < 0.5:
+            raise ParameterError(f"ber target {t!r} is outside the allowed range (0, 0.5)")
+    return targets
+
+
+def resolve_topics(names: Sequence[str], where: str = "bag") -> dict[str, str]:
+    """Map each role of :data:`TOPIC_SUFFIXES` to the bag's topic that ends with its suffix.
+
+    An exact match (``/fso/pointing_error``) wins over namespaced ones; several namespaced
+    candidates for one role are ambiguous (:class:`BagError`). Roles with no topic are left out.
+    """
+    found: dict[str, str] = {}
+    for role, suffix in TOPIC_SUFFIXES.items():
+        if suffix in names:
+            found[role] = suffix
+            continue
+        candidates = sorted(n for n in names if n.endswith(suffix) or n == suffix.lstrip("/"))
+        if len(candidates) > 1:
+            raise BagError(f"{where}: several topics end with {suffix}: {candidates}; analyse one namespace per bag")
+        if candidates:
+            found[role] = candidates[0]
+    return found
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------
+def load_bag(path: str | os.PathLike[str], progress: ProgressCallback | None = None) -> tuple[Any, dict[str, Any]]:
+    """Check and read the fso topics of a bag.
+
+    Returns
+    -------
+    (BagData, info)
+        The data of the resolved fso topics (every topic of the bag is still checked by
+        :func:`fso_ros.bag.read_bag`) and :func:`fso_ros.bag.bag_info` of the bag.
+
+    Raises
+    ------
+    BagError
+        Missing path, not a bag, corrupted bag, no ``/fso/pointing_error`` or an empty one,
+        or an fso topic that is not Float64.
+    """
+    from fso_ros.bag import bag_info, read_bag
+
+    info = bag_info(path)
+    where = str(info["directory"])
+    topic_info = info["topics"]
+    roles = resolve_topics(list(topic_info), where)
+    if "pointing_error" not in roles:
+        raise BagError(
+            f"{where}: no {TOPIC_SUFFIXES['pointing_error']} topic in the bag "
+            f"(it has {sorted(topic_info) or 'no topics'}); is it a bag of the fso graph?"
+        )
+    for role, name in roles.items():
+        if topic_info[name]["type"] != FLOAT64_TYPE:
+            raise BagError(f"{where}: topic {name!r} is {topic_info[name]['type']!r}, expected {FLOAT64_TYPE}")
+    pe_name = roles["pointing_error"]
+    if topic_info[pe_name]["message_count"] == 0:
+        raise BagError(f"{where}: topic {pe_name!r} has no messages; nothing to analyse")
+    data = read_bag(path, topics=list(roles.values()), progress=progress)
+    return data, info
+
+
+# --------------------------------------------------------------------------------------
+# Analysis
+# --------------------------------------------------------------------------------------
+def _margins(lm: Any) -> dict[str, Any]:
+    return {
+        "sigma2": lm.sigma2,
+        "margin_exact": {
+            "ratio": lm.margin_exact_ratio,
+            "db": lm.margin_exact_db,
+            "dbm_paper": lm.margin_exact_dbm_paper,
+        },
+        "margin_chernoff": {
+            "ratio": lm.margin_chernoff_ratio,
+            "db": lm.margin_chernoff_db,
+            "dbm_paper": lm.margin_chernoff_dbm_paper,
+        },
+    }
+
+
+def _no_margins(sigma2: float | None) -> dict[str, Any]:
+    empty = {"ratio": None, "db": None, "dbm_paper": None}
+    return {"sigma2": sigma2, "margin_exact": dict(empty), "margin_chernoff": dict(empty)}
+
+
+_NUMERIC_FAILURES = (ParameterError, OverflowError, ZeroDivisionError, FloatingPointError, ValueError)
+
+
+def _safe(func: Callable[[], float]) -> float | None:
+    """``func()``, or None when it fails numerically (unreachable BER target, overflow)."""
+    try:
+        value = float(func())
+    except _NUMERIC_FAILURES:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def _margin_triplet(metrics: Any, func: Callable[[], float]) -> dict[str, float | None]:
+    try:
+        ratio = float(func())
+        db = float(metrics.ratio_to_db(ratio))
+        return {"ratio": ratio, "db": db, "dbm_paper": float(metrics.db_to_dbm_paper(db))}
+    except _NUMERIC_FAILURES:
+        return {"ratio": None, "db": None, "dbm_paper": None}
+
+
+def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float], link: Callable[[], Any],
+                   snr: Callable[[float], float]) -> tuple[dict[str, Any], list[float | None], str | None]:
+    """Margins and SNRs of one route from ``link()`` (a LinkMetrics); piece by piece if that fails."""
+    try:
+        lm = link()
+        return _margins(lm), list(lm.snr_db), None
+    except _NUMERIC_FAILURES as exc:
+        margins = {
+            "sigma2": sigma2,
+            "margin_exact": _margin_triplet(metrics, lambda: metrics.outage_margin_exact(p, sigma2)),
+            "margin_chernoff": _margin_triplet(metrics, lambda: metrics.outage_margin_chernoff(p, sigma2)),
+        }
+        return margins, [_safe(lambda t=t: snr(t)) for t in targets], f"partly unavailable: {exc}"
+
+
+def _snr_dict(targets: Sequence[float], values: Sequence[float | None]) -> dict[str, float | None]:
+    return {_ber_key(t): v for t, v in zip(targets, values)}
+
+
+def _irradiance_stats(values: np.ndarray) -> tuple[dict[str, Any] | None, np.ndarray | None, str | None]:
+    """Statistics of the irradiance record; (stats, usable samples, reason when unusable)."""
+    if values.size == 0:
+        return None, None, "the irradiance topic has no messages"
+    finite = np.isfinite(values)
+    if not finite.all():
+        return None, None, f"the irradiance topic has {int((~finite).sum())} non-finite values"
+    if (values < 0.0).any():
+        return None, None, f"the irradiance topic has negative values (minimum {float(values.min())!r})"
+    mean = float(values.mean())
+    if not mean > 0.0:
+        return None, None, "the irradiance record is zero everywhere"
+    var = float(np.var(values))
+    nonpositive = int(np.count_nonzero(values <= 0.0))
+    log_mean = log_var = None
+    if nonpositive == 0:
+        log_i = np.log(values)
+        log_mean = float(log_i.mean())
+        log_var = float(np.var(log_i))
+    stats = {
+        "n": int(values.size),
+        "mean": mean,
+        "var": var,
+        "std": math.sqrt(var),
+        "min": float(values.min()),
+        "max": float(values.max()),
+        "scintillation_index": var / mean**2,
+        "log_mean": log_mean,
+        "log_variance": log_var,
+        "zero_samples": nonpositive,
+    }
+    return stats, values, None
+
+
+def analyze_data(
+    data: Any,
+    p_outage: float = 1e-6,
+    ber_targets: Sequence[float] = (1e-1, 1e-3),
+    *,
+    info: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Analyse a :class:`fso_ros.bag.BagData` (see :func:`analyze_bag` for the result)."""
+    from fso_ros import metrics
+
+    p = _check_p_outage(p_outage)
+    targets = _check_ber_targets(ber_targets)
+    where = str(getattr(data, "directory", "bag"))
+    roles = resolve_topics(list(data.topics), where)
+    if "pointing_error" not in roles:
+        raise BagError(f"{where}: no {TOPIC_SUFFIXES['pointing_error']} topic in the bag")
+    pe_topic = data.topics[roles["pointing_error"]]
+    y = np.asarray(pe_topic.values, dtype=np.float64)
+    if y.size == 0:
+        raise BagError(f"{where}: topic {pe_topic.name!r} has no messages; nothing to analyse")
+    if not np.isfinite(y).all():
+        raise BagError(f"{where}: topic {pe_topic.name!r} has {int((~np.isfinite(y)).sum())} non-finite values")
+
+    if info is not None:
+        counts = {name: int(t["message_count"]) for name, t in info["topics"].items()}
+        duration_s = int(info["duration_ns"]) * 1e-9
+        total = int(info["message_count"])
+    else:
+        counts = {name: len(t) for name, t in data.topics.items()}
+        logs = [t.log_time_ns for t in data.topics.values() if len(t)]
+        duration_s = (max(int(x[-1]) for x in logs) - min(int(x[0]) for x in logs)) * 1e-9 if logs else 0.0
+        total = sum(counts.values())
+    pe_logs = pe_topic.log_time_ns
+    pe_span = (int(pe_logs[-1]) - int(pe_logs[0])) * 1e-9 if len(pe_logs) > 1 else 0.0
+    rate = (len(pe_logs) - 1) / pe_span if pe_span > 0 else None
+
+    pe = metrics.pointing_error_stats(y).as_dict()
+    awgn = [metrics.snr_for_ber(t) for t in targets]
+
+    # ---- paper route: sigma^2 := var(y)
+    sigma2_paper = pe["var"]
+    if sigma2_paper > 0.0:
+        margins, snr_paper, why = _route_metrics(
+            metrics, sigma2_paper, p, targets,
+            lambda: metrics.link_metrics(sigma2_paper, p, targets),
+            lambda t: metrics.snr_for_ber(t, sigma2=sigma2_paper),
+        )
+    else:
+        why = "the pointing-error variance is 0 (constant record): sigma^2 must be > 0"
+        margins, snr_paper = _no_margins(sigma2_paper), [None] * len(targets)
+    outage_paper = {**margins, "note": PAPER_ROUTE_NOTE}
+    ber_paper: dict[str, Any] = {
+        "sigma2": sigma2_paper,
+        "model": "eq-ber1 with the lognormal eq-aa, Gauss-Hermite (30 nodes)",
+        "snr_db_at_ber": _snr_dict(targets, snr_paper),
+        "note": PAPER_ROUTE_NOTE,
+    }
+    if why is not None:
+        outage_paper["unavailable"] = ber_paper["unavailable"] = why
+
+    # ---- irradiance route: sigma^2 = var(ln I), empirical BER
+    irr_stats: dict[str, Any] | None = None
+    samples: np.ndarray | None = None
+    irr_name: str | None = None
+    if "irradiance" in roles:
+        irr_topic = data.topics[roles["irradiance"]]
+        irr_name = irr_topic.name
+        irr_stats, samples, irr_reason = _irradiance_stats(np.asarray(irr_topic.values, dtype=np.float64))
+    else:
+        irr_reason = f"the bag has no {TOPIC_SUFFIXES['irradiance']} topic"
+    none = [None] * len(targets)
+    s2_irr = irr_stats["log_variance"] if irr_stats is not None else None
+    snr_fit: list[float | None] = list(none)
+    if irr_stats is not None and samples is not None:
+        arr = samples
+
+        def empirical(t: float) -> float:
+            return metrics.snr_for_ber(t, samples=arr)
+
+        if s2_irr is not None and s2_irr > 0.0:
+            s2 = s2_irr
+            margins, snr_emp, why = _route_metrics(
+                metrics, s2, p, targets, lambda: metrics.link_metrics_from_irradiance(arr, p, targets), empirical)
+            snr_fit = [_safe(lambda t=t: metrics.snr_for_ber(t, sigma2=s2)) for t in targets]
+        else:
+            why = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None
+                   else "the irradiance is constant (var(ln I) = 0): no lognormal fit")
+            margins = _no_margins(s2_irr)
+            snr_emp = [_safe(lambda t=t: empirical(t)) for t in targets]  # None where below the BER floor
+    else:
+        why = irr_reason
+        margins, snr_emp = _no_margins(None), list(none)
+    outage_irr = {**margins, "note": IRRADIANCE_OUTAGE_NOTE}
+    ber_irr: dict[str, Any] = {
+        "sigma2": s2_irr,
+        "model": "empirical mean of the conditional OOK BER over the recorded irradiance",
+        "snr_db_at_ber": _snr_dict(targets, snr_emp),
+        "snr_db_lognormal_fit_at_ber": _snr_dict(targets, snr_fit),
+        "note": IRRADIANCE_BER_NOTE,
+    }
+    if irr_stats is not None and irr_stats["zero_samples"]:
+        # Q(0) = 1/2 for every zero sample at any SNR: targets below this floor are unreachable.
+        ber_irr["ber_floor"] = 0.5 * irr_stats["zero_samples"] / irr_stats["n"]
+    if why is not None:
+        outage_irr["unavailable"] = ber_irr["unavailable"] = why
+
+    result = {
+        "bag": where,
+        "steps": int(y.size),
+        "messages": total,
+        "topics": counts,
+        "topic_roles": roles,
+        "duration_s": duration_s,
+        "pointing_error_rate_hz": rate,
+        "units": {"pointing_error": "mm", "pointing_error_var": "mm^2", "irradiance": "normalised",
+                  "margin": "ratio, dB, paper 'dBm' = dB + 30", "snr": "dB", "duration": "s"},
+        "pointing_error": pe,
+        "irradiance": irr_stats if irr_stats is not None else {"topic": irr_name, "unavailable": irr_reason},
+        "outage": {
+            "p_outage": p,
+            "note": MARGIN_NOTE,
+            "paper_route": outage_paper,
+            "irradiance_route": outage_irr,
+        },
+        "ber": {
+            "targets": list(targets),
+            "snr_definition": SNR_DEFINITION,
+            "awgn_snr_db_at_ber": _snr_dict(targets, awgn),
+            "paper_route": ber_paper,
+            "irradiance_route": ber_irr,
+        },
+    }
+    return _clean(result)
+
+
+def analyze_bag(
+    path: str | os.PathLike[str],
+    p_outage: float = 1e-6,
+    ber_targets: Sequence[float] = (1e-1, 1e-3),
+    progress: ProgressCallback | None = None,
+) -> dict[str, Any]:
+    """Pointing-error statistics, outage margins and required SNRs of one bag, by two routes.
+
+    Parameters
+    ----------
+    path : str or Path
+        rosbag2 MCAP bag directory of the fso graph.
+    p_outage : float
+        Target outage probability of the margins, in (0, 0.5).
+    ber_targets : sequence of float
+        BER targets, each in (0, 0.5).
+    progress : callable, optional
+        ``progress(done, total)`` in messages while the bag is read (:func:`fso_ros.bag.read_bag`).
+
+    Returns
+    -------
+    dict
+        JSON-friendly (str keys, floats, ``None`` for what cannot be computed):
+
+        * ``steps`` — messages on the pointing-error topic; ``messages``; ``topics`` —
+          ``{topic: message count}`` of the whole bag; ``topic_roles`` — role -> topic;
+          ``duration_s`` (first to last log time of the bag); ``pointing_error_rate_hz``;
+        * ``pointing_error`` — ``mean, var, std, min, max, n`` (mm; population variance);
+        * ``irradiance`` — ``n, mean, var, std, min, max, scintillation_index, log_mean,
+          log_variance, zero_samples`` (or ``{"unavailable": reason}``);
+        * ``outage`` — ``p_outage`` and, for ``paper_route`` and ``irradiance_route``,
+          ``sigma2``, ``margin_exact`` and ``margin_chernoff`` each as ``{ratio, db, dbm_paper}``
+          and a ``note``;
+        * ``ber`` — ``targets``, ``awgn_snr_db_at_ber`` and, per route, ``snr_db_at_ber``
+          ``{"0.1": dB, "0.001": dB}`` (the irradiance route also the lognormal-fit SNRs and,
+          when the record has zero samples, its ``ber_floor``).
+
+        A value that cannot be computed (zero variance, zero irradiance samples, a BER target
+        below the floor, overflow for absurd variances) is ``None`` and the route carries an
+        ``unavailable`` string saying why.
+
+    Raises
+    ------
+    BagError
+        As :func:`load_bag`.
+    ParameterError
+        Bad ``p_outage`` or ``ber_targets``.
+    """
+    p = _check_p_outage(p_outage)
+    targets = _check_ber_targets(ber_targets)
+    data, info = load_bag(path, progress=progress)
+    return analyze_data(data, p, targets, info=info)
+
+
+# --------------------------------------------------------------------------------------
+# Comparison
+# --------------------------------------------------------------------------------------
+def _reduction_pct(open_v: float | None, closed_v: float | None) -> float | None:
+    if open_v is None or closed_v is None or not open_v > 0.0:
+        return None
+    return 100.0 * (1.0 - closed_v / open_v)
+
+
+def _diff(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None else a - b
+
+
+def _route_gains(open_result: Mapping[str, Any], closed_result: Mapping[str, Any], route: str,
+                 targets: Sequence[float]) -> dict[str, Any]:
+    o_out, c_out = open_result["outage"][route], closed_result["outage"][route]
+    o_ber, c_ber = open_result["ber"][route], closed_result["ber"][route]
+    gains: dict[str, Any] = {
+        "sigma2_open_loop": o_out["sigma2"],
+        "sigma2_closed_loop": c_out["sigma2"],
+        "sigma2_reduction_pct": _reduction_pct(o_out["sigma2"], c_out["sigma2"]),
+        "margin_gain_exact_db": _diff(o_out["margin_exact"]["db"], c_out["margin_exact"]["db"]),
+        "margin_gain_chernoff_db": _diff(o_out["margin_chernoff"]["db"], c_out["margin_chernoff"]["db"]),
+        "snr_gain_db_at_ber": {
+            _ber_key(t): _diff(o_ber["snr_db_at_ber"].get(_ber_key(t)), c_ber["snr_db_at_ber"].get(_ber_key(t)))
+            for t in targets
+        },
+    }
+    if "snr_db_lognormal_fit_at_ber" in o_ber and "snr_db_lognormal_fit_at_ber" in c_ber:
+        gains["snr_gain_db_lognormal_fit_at_ber"] = {
+            _ber_key(t): _diff(o_ber["snr_db_lognormal_fit_at_ber"].get(_ber_key(t)),
+                               c_ber["snr_db_lognormal_fit_at_ber"].get(_ber_key(t)))
+            for t in targets
+        }
+    return gains
+
+
+def compare(open_result: Mapping[str, Any], closed_result: Mapping[str, Any]) -> dict[str, Any]:
+    r"""The paper's open- vs closed-loop comparison of two :func:`analyze_bag` results.
+
+    .. math::
+        \Delta\sigma^2_{\%} = 100\,(1 - \sigma^2_{CL}/\sigma^2_{OL}),\qquad
+        \Delta m = m_{OL,\mathrm{dB}} - m_{CL,\mathrm{dB}},\qquad
+        \Delta\mathrm{SNR} = \mathrm{SNR}_{OL} - \mathrm{SNR}_{CL}
+
+    (positive = the closed loop is better / needs less), for the pointing-error variance
+    and, per route, for the margins (exact and Chernoff) and the SNR at each BER target.
+    The paper reports a 39 % variance reduction (0.0380 -> 0.0231) and 1.5 "dBm" of margin.
+
+    Raises
+    ------
+    ParameterError
+        If the two results were computed for different ``p_outage`` or BER targets.
+    """
+    p_o, p_c = open_result["outage"]["p_outage"], closed_result["outage"]["p_outage"]
+    if p_o != p_c:
+        raise ParameterError(f"p_outage differs: open loop {p_o!r}, closed loop {p_c!r}")
+    t_o, t_c = list(open_result["ber"]["targets"]), list(closed_result["ber"]["targets"])
+    if t_o != t_c:
+        raise ParameterError(f"BER targets differ: open loop {t_o!r}, closed loop {t_c!r}")
+    var_o, var_c = open_result["pointing_error"]["var"], closed_result["pointing_error"]["var"]
+    std_o, std_c = open_result["pointing_error"]["std"], closed_result["pointing_error"]["std"]
+    return _clean({
+        "p_outage": p_o,
+        "ber_targets": t_o,
+        "sign": "positive = the closed loop has the smaller variance / needs less margin or SNR",
+        "pointing_error": {
+            "var_open_loop": var_o,
+            "var_closed_loop": var_c,
+            "variance_reduction_pct": _reduction_pct(var_o, var_c),
+            "std_reduction_pct": _reduction_pct(std_o, std_c),
+        },
+        "paper_route": _route_gains(open_result, closed_result, "paper_route", t_o),
+        "irradiance_route": _route_gains(open_result, closed_result, "irradiance_route", t_o),
+    })
+
+
+# --------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------
+class _Progress:
+    """Progress of read_bag on stderr: a rewritten line on a TTY, a line per 10 % otherwise."""
+
+    def __init__(self, label: str, stream: TextIO, tty: bool) -> None:
+        self.label = label
+        self.stream = stream
+        self.tty = tty
+        self._last = 0.0
+        self._bucket = -1
+        self._done = -1
+        self._written = False
+        self._start = time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        if done == self._done:
+            return
+        self._done = done
+        frac = done / total if total else 1.0
+        now = time.perf_counter()
+        if self.tty:
+            if done < total and now - self._last < 0.1:
+                return
+            self._last = now
+            self.stream.write(f"\rfso analyze: reading {self.label}: {100 * frac:5.1f} % "
+                              f"({done:,}/{total:,} messages, {now - self._start:.1f} s)")
+            self._written = True
+        else:
+            bucket = int(10 * frac)
+            if bucket == self._bucket:
+                return
+            self._bucket = bucket
+            self.stream.write(f"fso analyze: reading {self.label}: {100 * frac:3.0f} % ({done:,}/{total:,} messages)\n")
+        self.stream.flush()
+
+    def message(self, text: str) -> None:
+        self.finish()
+        self.stream.write(f"fso analyze: {text}\n")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        if self.tty and self._written:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._written = False
+
+
+def _fmt(value: Any, spec: str = ".6g") -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, int):
+        return f"{value:,}"
+    return format(float(value), spec)
+
+
+def _table_rows(results: Sequence[Mapping[str, Any]], comparison: Mapping[str, Any] | None) -> list[list[str]]:
+    targets = results[0]["ber"]["targets"]
+
+    def get(r: Mapping[str, Any], *keys: str) -> Any:
+        cur: Any = r
+        for k in keys:
+            if not isinstance(cur, Mapping) or k not in cur:
+                return None
+            cur = cur[k]
+        return cur
+
+    rows: list[tuple[str, list[Any], Any]] = []
+    cmp = comparison or {}
+    rows.append(("steps (pointing-error messages)", [r["steps"] for r in results], None))
+    rows.append(("duration [s]", [r["duration_s"] for r in results], None))
+    for key, unit in (("mean", "mm"), ("var", "mm^2"), ("std", "mm"), ("min", "mm"), ("max", "mm")):
+        gain = None
+        if key == "var":
+            gain = get(cmp, "pointing_error", "variance_reduction_pct")
+        elif key == "std":
+            gain = get(cmp, "pointing_error", "std_reduction_pct")
+        rows.append((f"pointing error {key} [{unit}]", [r["pointing_error"][key] for r in results], gain))
+    rows.append(("irradiance mean", [get(r, "irradiance", "mean") for r in results], None))
+    rows.append(("irradiance scintillation index", [get(r, "irradiance", "scintillation_index") for r in results],
+                 None))
+    rows.append(("irradiance var(ln I)", [get(r, "irradiance", "log_variance") for r in results], None))
+    p = results[0]["outage"]["p_outage"]
+    for route, title in (("paper_route", "paper route, sigma^2 = var(y)"),
+                         ("irradiance_route", "irradiance route, sigma^2 = var(ln I)")):
+        rows.append((f"[{title}]", [None] * len(results), None))
+        rows.append(("  sigma^2", [get(r, "outage", route, "sigma2") for r in results],
+                     get(cmp, route, "sigma2_reduction_pct")))
+        for kind, label in (("exact", "exact"), ("chernoff", "Chernoff")):
+            rows.append((f"  margin {label} @ P_o={p:g} [dB]",
+                         [get(r, "outage", route, f"margin_{kind}", "db") for r in results],
+                         get(cmp, route, f"margin_gain_{kind}_db")))
+            rows.append((f"  margin {label} [paper 'dBm']",
+                         [get(r, "outage", route, f"margin_{kind}", "dbm_paper") for r in results], None))
+        for t in targets:
+            k = _ber_key(t)
+            label = "empirical " if route == "irradiance_route" else ""
+            rows.append((f"  SNR {label}@ BER {k} [dB]",
+                         [get(r, "ber", route, "snr_db_at_ber", k) for r in results],
+                         get(cmp, route, "snr_gain_db_at_ber", k)))
+            if route == "irradiance_route":
+                rows.append((f"  SNR lognormal fit @ BER {k} [dB]",
+                             [get(r, "ber", route, "snr_db_lognormal_fit_at_ber", k) for r in results],
+                             get(cmp, route, "snr_gain_db_lognormal_fit_at_ber", k)))
+    for t in targets:
+        k = _ber_key(t)
+        rows.append((f"AWGN reference SNR @ BER {k} [dB]", [get(r, "ber", "awgn_snr_db_at_ber", k) for r in results],
+                     None))
+    table = []
+    for label, values, gain in rows:
+        if label.startswith("["):
+            table.append([label] + [""] * len(values) + ([""] if comparison else []))
+            continue
+        cells = [label] + [_fmt(v) for v in values]
+        if comparison is not None:
+            cells.append("" if gain is None else _fmt(gain, ".4g"))
+        table.append(cells)
+    return table
+
+
+def format_table(results: Sequence[Mapping[str, Any]], labels: Sequence[str],
+                 comparison: Mapping[str, Any] | None = None) -> str:
+    """A compact human-readable table of one or two analyses (and the gains)."""
+    header = ["", *labels] + (["gain (OL-CL; % = reduction)"] if comparison is not None else [])
+    rows = [header] + _table_rows(results, comparison)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = []
+    for i, row in enumerate(rows):
+        cells = [row[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(row[1:], widths[1:])]
+        lines.append("  ".join(cells).rstrip())
+        if i == 0:
+            lines.append("-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from fso_ros.cli import print_json
+
+    p = _check_p_outage(args.p_outage)
+    targets = _check_ber_targets(args.ber_target or (1e-1, 1e-3))
+    paths = [args.bag] + ([args.bag2] if args.bag2 else [])
+    labels = ["open loop", "closed loop"] if len(paths) == 2 else [Path(args.bag).name or "bag"]
+    show = bool(args.progress) or sys.stderr.isatty()
+    plots_dir: Path | None = None
+    if args.plots:
+        plots_dir = Path(args.plots)
+        try:
+            plots_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ParameterError(f"--plots {plots_dir}: cannot create the directory ({exc.strerror or exc})") from None
+    results: list[dict[str, Any]] = []
+    datas: list[Any] = []
+    for path, label in zip(paths, labels):
+        reporter = _Progress(f"{path} ({label})" if len(paths) == 2 else str(path), sys.stderr, sys.stderr.isatty())
+        try:
+            data, info = load_bag(path, progress=reporter if show else None)
+            if show:
+                reporter.message(f"analysing {path}")
+            results.append(analyze_data(data, p, targets, info=info))
+        finally:
+            reporter.finish()
+        datas.append(data)
+    comparison = compare(results[0], results[1]) if len(results) == 2 else None
+    written: list[Path] = []
+    if plots_dir is not None:
+        from fso_ros.plots import write_plots
+
+        if show:
+            print("fso analyze: writing plots", file=sys.stderr)
+        written = write_plots(list(zip(labels, results, datas)), plots_dir)
+    if args.json:
+        out: dict[str, Any]
+        if comparison is not None:
+            out = {"open": results[0], "closed": results[1], "comparison": comparison}
+        else:
+            out = dict(results[0])
+        if plots_dir is not None:
+            out["plots"] = [str(f) for f in written]
+        print_json(out)
+        return 0
+    for r, label in zip(results, labels):
+        print(f"{label}: {r['bag']}  ({len(r['topics'])} topics, {r['messages']:,} messages, "
+              f"{r['duration_s']:.3f} s; {r['steps']:,} samples on {r['topic_roles']['pointing_error']})")
+    print()
+    print(format_table(results, labels, comparison))
+    print()
+    print(f"{PAPER_ROUTE_NOTE}.")
+    print("irradiance route: sigma^2 = var(ln I) (lognormal fit) for the margins; SNRs against the empirical BER.")
+    print(f"{SNR_DEFINITION}; margins as power ratios in dB, paper 'dBm' = dB + 30.")
+    if written:
+        print(f"wrote {len(written)} plots to {plots_dir}: " + ", ".join(f.name for f in written))
+    return 0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag", help="bag directory (the open-loop run when two are given)")
+    p.add_argument("bag2", nargs="?", help="second bag directory: the closed-loop run")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plots", metavar="DIR", help="write the paper's figures (PNG) to DIR")
+    p.add_argument("--p-outage", type=float, default=1e-6, metavar="P",
+                   help="target outage probability of the margins (default 1e-6)")
+    p.add_argument("--ber-target", type=float, action="append", metavar="BER",
+                   help="BER target (repeatable; default 1e-1 and 1e-3)")
+    p.add_argument("--progress", action="store_true",
+                   help="report reading progress on stderr even when it is not a terminal")
+
+
+def register(sub: Any) -> None:
+    """Add the ``analyze`` sub-command to the ``fso`` parser."""
+    p = sub.add_parser("analyze", help="link metrics of recorded bags (open loop, closed loop)",
+                       description="Pointing-error statistics, outage margins and BER of one bag, or of an "
+                                   "open-loop bag and a closed-loop bag with the paper's comparison.")
+    add_arguments(p)
+    p.set_defaults(func=cmd_analyze)
