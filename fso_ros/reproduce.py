@@ -193,21 +193,29 @@ def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparis
     rows.append(_row(
         "open-loop pointing-error variance 0.0380", PAPER["open_var"], round(o["pointing_error"]["var"], 6),
         "variance of /fso/pointing_error, open-loop bag (mm^2)", _close(o["pointing_error"]["var"], PAPER["open_var"]),
-        "the paper's value equals sigma^2 = 0.0380 exactly, i.e. the scintillation index, not a pointing-error "
-        "variance; an integrating channel (a^p = 1) with mean reversion tau ~ 0.1 s wanders by ~I0*sigma"))
+        "the paper's value equals the scintillation index sigma^2 = 0.0380 exactly, which suggests it is not a "
+        "pointing-error variance; here the open-loop channel (a^p = 1, mean reversion ~ tau_c) wanders by "
+        "about I0*sigma"))
     rows.append(_row(
         "closed-loop pointing-error variance 0.0231", PAPER["closed_var"], round(pe["var"], 6),
         "variance of /fso/pointing_error, closed-loop bag (mm^2)", _close(pe["var"], PAPER["closed_var"]),
         f"with the paper's own K through the same graph the variance is {cp['pointing_error']['var']:.4g} mm^2 "
-        f"({'within' if _close(cp['pointing_error']['var'], PAPER['closed_var'], 0.5) else 'outside'} 50 % of "
-        "0.0231): the paper's closed-loop figure is consistent with its K, not with its optimum"))
+        f"({100 * (cp['pointing_error']['var'] / PAPER['closed_var'] - 1):+.0f} % against 0.0231): closer to the "
+        "paper's figure than the optimal K, but not equal"))
     red = comparison["pointing_error"]["variance_reduction_pct"]
     red_pk = comparison_paper_gain["pointing_error"]["variance_reduction_pct"]
     rows.append(_row(
         "variance reduction 39 %", PAPER["reduction_pct"], None if red is None else round(red, 2),
         "100 (1 - var_closed / var_open) of the two bags", _close(red, PAPER["reduction_pct"]),
-        f"with the paper's K: {red_pk:.2f} %. The paper's 39 % is 1 - 0.0231/0.0380, a ratio of a pointing "
-        "variance to a scintillation index" if red_pk is not None else "see variance rows"))
+        f"with the paper's K: {red_pk:.2f} %. The paper's 39 % is 1 - 0.0231/0.0380 of its two printed "
+        "variances, so it inherits their problem (open-loop row)"))
+    def variant(key: str) -> str:
+        f = paper_formulas[key.split("_")[0]]
+        if _close(f["margin_exact_dbm_paper"], PAPER[key], 0.005):
+            return "exact"
+        return "chernoff" if _close(f["margin_chernoff_dbm_paper"], PAPER[key], 0.005) else "neither"
+
+    same_variant = variant("open_margin_dbm") == variant("closed_margin_dbm")
     for loop, paper_key, formula_key, label in (("open", "open_margin_dbm", "open", "open-loop"),
                                                 ("closed", "closed_margin_dbm", "closed", "closed-loop")):
         f = paper_formulas[formula_key]
@@ -218,8 +226,12 @@ def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparis
             "eq-outage1 (exact) and eq-outage2 (Chernoff) at the paper's sigma^2, m in dB + 30",
             _close(exact, PAPER[paper_key], 0.005) or _close(chern, PAPER[paper_key], 0.005),
             "matches " + ("the exact formula" if _close(exact, PAPER[paper_key], 0.005) else
-                          "the Chernoff bound" if _close(chern, PAPER[paper_key], 0.005) else "neither formula "
-                          "(tolerance 0.5 %)") + "; 'dBm' is the paper's unit for a power ratio (dB + 30)"))
+                          "only the Chernoff bound" if _close(chern, PAPER[paper_key], 0.005) else "neither formula")
+            + f" within 0.5 % (exact {100 * (exact / PAPER[paper_key] - 1):+.2f} %, Chernoff "
+            f"{100 * (chern / PAPER[paper_key] - 1):+.2f} %); "
+            + ("both of the paper's figures match the same variant" if same_variant else
+               "the paper's open- and closed-loop figures do not match the same variant")
+            + "; 'dBm' is the paper's unit for a power ratio (dB + 30)"))
     for loop, a_ in (("open", o), ("closed", c)):
         rows.append(_row(
             f"{loop}-loop outage margin at P_o = 1e-6 from our run (paper route)",
