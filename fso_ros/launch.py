@@ -206,7 +206,7 @@ class Graph:
         from std_msgs.msg import Float64
 
         from fso_ros.nodes.common import TOPICS
-        from fso_ros.rosutil import fso_qos, make_executor
+        from fso_ros.rosutil import fso_lossless_qos, fso_qos, make_executor
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
@@ -217,7 +217,7 @@ class Graph:
         qos = fso_qos()
         self.start_pub = self.node.create_publisher(Float64, TOPICS["start"], qos)
         self.node.create_subscription(Float64, TOPICS["pointing_error"],
-                                      lambda msg: self.pointing_error.append(msg.data), qos)
+                                      lambda msg: self.pointing_error.append(msg.data), fso_lossless_qos())
         self.executor = make_executor(self.scenario.executor, context=self.context)
         self.executor.add_node(self.node)
 
@@ -359,6 +359,10 @@ def _summary(graph: Graph) -> dict[str, Any]:
         "pointing_error": stats, "bag": str(graph.options.bag) if graph.options.bag is not None else None,
         "published": _published_totals(reports),
         "recorded": reports.get(RECORDER, {}).get("received") if graph.options.bag is not None else None,
+        "bag_missing": ({k: n - reports.get(RECORDER, {}).get("received", {}).get(k, 0)
+                         for k, n in _published_totals(reports).items()
+                         if n > reports.get(RECORDER, {}).get("received", {}).get(k, 0)}
+                        if graph.options.bag is not None else None),
         "domain_id": graph.domain_id, "run_dir": str(graph.options.run_dir),
         "rejected_nonfinite": {n: r.get("rejected_nonfinite", {}) for n, r in reports.items()},
         "nodes": reports,
@@ -422,7 +426,18 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
     if interrupted:
         summary["interrupted"] = True
         raise _Interrupted(summary)
+    if scenario.mode == "lockstep" and summary["bag_missing"]:
+        raise IncompleteBag(summary)
     return summary
+
+
+class IncompleteBag(GraphError):
+    """Lockstep promises a complete bag; the recorder did not get every published message."""
+
+    def __init__(self, summary: dict[str, Any]) -> None:
+        super().__init__(f"the bag {summary['bag']} misses messages that were published: {summary['bag_missing']} "
+                         "(the recorder fell behind or was stopped early); the bag itself is finalised")
+        self.summary = summary
 
 
 class _Interrupted(FsoError):
@@ -493,7 +508,7 @@ def options_from_args(args: argparse.Namespace) -> LaunchOptions:
 def cmd_launch(args: argparse.Namespace) -> int:
     try:
         summary = launch(options_from_args(args))
-    except _Interrupted as exc:
+    except (_Interrupted, IncompleteBag) as exc:
         if args.json:
             from fso_ros.cli import print_json
 

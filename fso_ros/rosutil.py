@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import math
 import os
 import random
 import signal
@@ -48,6 +49,7 @@ from typing import Any
 import rclpy
 from rclpy.duration import Infinite
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -55,8 +57,6 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
-
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 
 from fso_ros.errors import GraphError, ParameterError
 
@@ -68,8 +68,10 @@ __all__ = [
     "DOMAIN_IDS_ENV",
     "EXECUTORS",
     "DomainLease",
+    "StopRequested",
     "choose_free_domain_id",
     "fso_qos",
+    "install_stop_handlers",
     "make_executor",
     "parse_domain_ids",
     "qos_to_dict",
@@ -126,8 +128,8 @@ def make_executor(kind: str = "events", *, context: Any = None, param: str = "ex
 
 
 def _check_positive(value: object, param: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ParameterError(f"parameter '{param}' must be a positive number of seconds, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+        raise ParameterError(f"parameter '{param}' must be a positive, finite number of seconds, got {value!r}")
     return float(value)
 
 
@@ -176,7 +178,8 @@ class _StopSignal:
     def __init__(self) -> None:
         self.signum: int | None = None
         self.active = 0  # number of loops (guards) currently installed
-        self.forward: dict[int, Any] = {}  # Python-level handlers found by the first guard
+        self.persistent = False  # install_stop_handlers() was called
+        self.forward: dict[int, Any] = {}  # Python-level handlers replaced last
 
 
 _STOP = _StopSignal()
@@ -184,7 +187,7 @@ _STOP = _StopSignal()
 
 def _on_stop_signal(signum: int, frame: Any) -> None:
     """Python-level handler of SIGINT/SIGTERM while a loop runs: only records the signal."""
-    if _STOP.active:
+    if _STOP.active or _STOP.persistent:
         _STOP.signum = signum
         return
     # Outside a loop this handler is normally unreachable (the C-level action was restored). If
@@ -198,9 +201,49 @@ def _on_stop_signal(signum: int, frame: Any) -> None:
 
 
 def stop_signal() -> int | None:
-    """The signal number (SIGINT/SIGTERM) that ended a :func:`spin_until_shutdown` loop in this
-    process, or None. Sticky: once set, every later loop returns at once."""
+    """The stop signal (SIGINT/SIGTERM) recorded in this process, or None: received during a
+    :func:`spin_until_shutdown` loop, or at any time after :func:`install_stop_handlers`.
+    Sticky: once set, :func:`spin_until_shutdown` returns at once and :func:`wait_for_matches`
+    raises :class:`StopRequested`."""
     return _STOP.signum
+
+
+def install_stop_handlers() -> None:
+    """Route SIGINT and SIGTERM to the stop record (:func:`stop_signal`) for the rest of the
+    process's life, instead of only during :func:`spin_until_shutdown` loops.
+
+    Recommended for node processes, right after ``rclpy.init()``: without it, a signal arriving
+    *between* two loops (e.g. during :func:`wait_for_matches` or start-up code) gets rclpy's
+    handling, and SIGINT then raises ``KeyboardInterrupt`` wherever the main thread is (measured:
+    8 of 12 SIGINTs sent right after a loop ended killed the process with a traceback, exit -2).
+    With it, every stop signal is only recorded, the next (or current) loop returns cleanly and
+    a pending :func:`wait_for_matches` raises :class:`StopRequested`.
+
+    rclpy's C++ handlers are replaced by one atomic swap each. They then no longer shut the
+    context down on a signal (:func:`spin_until_shutdown` does that itself when it stops). The
+    only window left is inside ``rclpy.shutdown()``, whose handler uninstall briefly restores
+    SIGTERM's default action (microseconds, at exit). Idempotent; main thread only.
+
+    :raises RuntimeError: outside the main thread (Python only delivers signals there).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        raise RuntimeError("install_stop_handlers() must be called from the main thread")
+    if _STOP.persistent:
+        return
+    for sig in _STOP_SIGNALS:
+        previous = signal.signal(sig, _on_stop_signal)
+        if previous is not _on_stop_signal:
+            _STOP.forward[sig] = previous
+    _STOP.persistent = True
+
+
+class StopRequested(GraphError):
+    """:func:`wait_for_matches` was interrupted by a stop signal or the shutdown of the context.
+
+    A normal way to end a process, hence ``exit_code = 0``; a subclass of
+    :class:`~fso_ros.errors.GraphError` so that ``except GraphError`` still catches it."""
+
+    exit_code = 0
 
 
 class _SignalGuard:
@@ -222,7 +265,7 @@ class _SignalGuard:
         self._saved: list[tuple[int, Any, _SigactionSnapshot]] = []
 
     def __enter__(self) -> _SignalGuard:
-        if not self.enabled:
+        if not self.enabled or _STOP.persistent:  # persistent: our handler is already in place
             return self
         snaps = {sig: _SigactionSnapshot.take(sig) for sig in _STOP_SIGNALS}
         if any(snap is None for snap in snaps.values()):
@@ -232,7 +275,7 @@ class _SignalGuard:
         for sig in _STOP_SIGNALS:
             previous = signal.signal(sig, _on_stop_signal)
             if previous is not _on_stop_signal:
-                _STOP.forward.setdefault(sig, previous)
+                _STOP.forward[sig] = previous
             self._saved.append((sig, previous, snaps[sig]))
         return self
 
@@ -278,7 +321,8 @@ def spin_until_shutdown(
     context is left valid and the recorded signal makes later loops return at once. The
     previous C-level handlers (rclpy's included) are put back on return, so a signal arriving
     between two loops gets rclpy's usual treatment (context shut down; SIGINT also raises
-    ``KeyboardInterrupt``). Without our handlers (other thread, ``handle_signals=False``)
+    ``KeyboardInterrupt``) unless :func:`install_stop_handlers` was called, which processes
+    with several loops or start-up waits should do. Without our handlers (other thread, ``handle_signals=False``)
     rclpy's reactions ``KeyboardInterrupt`` and ``ExternalShutdownException`` also end the loop
     normally.
 
@@ -353,6 +397,26 @@ def fso_qos(depth: int = 1000) -> QoSProfile:
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        liveliness=LivelinessPolicy.AUTOMATIC,
+        deadline=Infinite,
+        lifespan=Infinite,
+        liveliness_lease_duration=Infinite,
+    )
+
+
+def fso_lossless_qos() -> QoSProfile:
+    """QoS of subscriptions that must not lose a sample even when their callbacks fall behind.
+
+    Like :func:`fso_qos` but KEEP_ALL: the DDS reader keeps every sample until the
+    application takes it and acknowledges at once, so the writer's keep-last-1000
+    history never overwrites a sample this reader has not received. Used by the
+    recorder and by the launcher's monitor; the cost is memory while they catch up.
+    History is not part of QoS compatibility, so it matches every fso publisher.
+    """
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_ALL,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,
         liveliness=LivelinessPolicy.AUTOMATIC,
@@ -439,9 +503,9 @@ def wait_for_matches(
     temporary executor, because rclpy would silently take the node away from the executor it
     belongs to.
 
-    :raises GraphError: on timeout, naming every endpoint short of its count with the count seen,
-        or if the rclpy context is shut down (e.g. by a signal) or a stop signal was recorded
-        (:func:`stop_signal`) while waiting.
+    :raises GraphError: on timeout, naming every endpoint short of its count with the count seen.
+    :raises StopRequested: (a GraphError with exit code 0) if the rclpy context is shut down
+        or a stop signal is recorded (:func:`stop_signal`) while waiting.
     :raises ParameterError: for a negative count or a non-positive timeout.
     """
     timeout = _check_positive(timeout_s, "timeout_s")
@@ -460,7 +524,7 @@ def wait_for_matches(
     try:
         while True:
             if not node.context.ok() or _STOP.signum is not None:
-                raise GraphError(
+                raise StopRequested(
                     f"node '{node.get_fully_qualified_name()}': "
                     + ("the ROS context was shut down" if _STOP.signum is None
                        else f"stop signal {signal.Signals(_STOP.signum).name} received")

@@ -24,6 +24,7 @@ from std_msgs.msg import Float64
 from fso_ros.bag import BagWriter
 from fso_ros.errors import ParameterError
 from fso_ros.nodes.common import TOPICS, FsoNode, run_node
+from fso_ros.rosutil import fso_lossless_qos
 
 RECORDED = tuple(key for key in TOPICS if key != "start")
 
@@ -49,7 +50,7 @@ class McapRecorder(FsoNode):
             self.received[key] = 0
             self.rejected[key] = 0
             self._last_valid[key] = math.nan
-            sub = self.create_subscription(Float64, TOPICS[key], self._callback(key), self.qos)
+            sub = self.create_subscription(Float64, TOPICS[key], self._callback(key), fso_lossless_qos())
             self.writer.add_topic(sub.topic_name)
             self._subs.append(sub)
         self.create_timer(self.flush_period_s, self._flush)
