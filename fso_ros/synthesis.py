@@ -215,7 +215,12 @@ def synthesize(plant: AugmentedPlant, solver: str = "CLARABEL", verify_result: b
     lmi.A.value, lmi.B.value, lmi.R.value = plant.A, plant.B, plant.R
     lmi.EEt.value = plant.E @ plant.E.T
     lmi.C.value, lmi.H.value = plant.C, plant.H
-    status = _solve(lmi.problem, solver)
+    try:
+        status = _solve(lmi.problem, solver)
+    except SynthesisError as exc:
+        h = float(np.abs(plant.H).max())
+        raise SynthesisError(f"{exc} The LMI is badly conditioned (H = {h:.4g} on |x^p - x*| <= {plant.region.p:g} "
+                             "mm); hint: shrink synthesis.region_p, or try --solver CVXOPT") from None
     if status != "optimal":
         raise _status_error(status, plant, solver)
     Y = np.asarray(lmi.Y.value)
@@ -232,6 +237,13 @@ def _finish(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float, 
             solver: str, start: float, verify_result: bool) -> HinfResult:
     verification = verify(plant, K, epsilon, delta, Y)
     if verify_result:
+        h = float(np.abs(plant.H).max())
+        if h > 0.0 and not (math.isfinite(delta) and 1.0 / delta > 2.0 * LMI_MARGIN):
+            raise SynthesisError(
+                f"H-infinity synthesis failed: the S-procedure multiplier 1/delta collapsed to its bound, so no "
+                f"certificate exists: the sector bound |phi| <= {h:.4g} |x| of the region |x^p - x*| <= "
+                f"{plant.region.p:g} mm is too wide for any stabilising state feedback (epsilon would be "
+                f"{epsilon:.4g}); hint: shrink synthesis.region_p so that H stays well below 1")
         if not verification.lmi_max_eigenvalue < 0.0:
             raise SynthesisError(
                 f"the solver's result fails the independent check: eq-proof16 assembled from K, P = Y^-1 has "
