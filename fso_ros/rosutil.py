@@ -46,7 +46,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-import rclpy
+import rclpy  # noqa: F401  (the package's ROS layer: fails early without the ROS wheels)
 from rclpy.duration import Infinite
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
@@ -70,6 +70,7 @@ __all__ = [
     "DomainLease",
     "StopRequested",
     "choose_free_domain_id",
+    "fso_lossless_qos",
     "fso_qos",
     "install_stop_handlers",
     "make_executor",
@@ -110,8 +111,9 @@ def _check_executor_kind(kind: object, param: str) -> str:
 def make_executor(kind: str = "events", *, context: Any = None, param: str = "executor") -> Any:
     """Return a new executor of the given kind.
 
-    ``"events"``: ``rclpy.experimental.EventsExecutor`` (fastest here, ~1.7x the single-threaded
-    executor in a 4-process ring; never call it without a timeout, see the module docstring).
+    ``"events"``: ``rclpy.experimental.EventsExecutor`` (fastest here: 3-4x the cycles/s of the
+    single-threaded executor in bench/bench_ring.py's 4-process ring, at lower CPU per cycle;
+    never call it without a timeout, see the module docstring).
     ``"single"``: ``rclpy.executors.SingleThreadedExecutor``.
 
     :param context: rclpy context (default: the default context; it must be initialised for
