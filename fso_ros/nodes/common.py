@@ -41,7 +41,7 @@ from std_msgs.msg import Float64
 
 from fso_ros import config
 from fso_ros.errors import FsoError, ParameterError
-from fso_ros.rosutil import fso_qos, spin_until_shutdown
+from fso_ros.rosutil import fso_qos, install_stop_handlers, spin_until_shutdown
 
 #: Topic names (relative, so ``--ros-args -r __ns:=/rig1`` namespaces the whole graph).
 TOPICS = {
@@ -313,6 +313,7 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
              stop_when: Callable[[Any], bool] | None = None) -> int:
     """``main()`` of every node: init, build (clear one-line errors), spin until shutdown, report, clean up."""
     rclpy.init(args=args)
+    install_stop_handlers()  # a signal during start-up is a clean stop too, not a traceback
     node: FsoNode | None = None
     code = 0
     try:

@@ -16,7 +16,12 @@ what reached the disk. SIGINT/SIGTERM finalise the bag normally.
 from __future__ import annotations
 
 import math
+import struct
+import time
 from typing import Any
+
+import rclpy
+from rclpy.clock import Clock, ClockType
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from std_msgs.msg import Float64
@@ -27,6 +32,7 @@ from fso_ros.nodes.common import TOPICS, FsoNode, run_node
 from fso_ros.rosutil import fso_lossless_qos
 
 RECORDED = tuple(key for key in TOPICS if key != "start")
+_CDR_DOUBLE = struct.Struct("<d")  # after the 4-byte CDR encapsulation header
 
 
 class McapRecorder(FsoNode):
@@ -45,39 +51,49 @@ class McapRecorder(FsoNode):
         self.writer = BagWriter(bag_dir, custom_data={"recorded_by": "fso_ros mcap_recorder",
                                                       "scenario_seed": str(self.scenario.seed)})
         self.bag_dir = bag_dir
-        self._subs = []
+        # The subscriptions live on a second node that no executor spins: the recorder takes their
+        # samples itself, serialized (raw CDR, no message objects) and with the message info, which the
+        # EventsExecutor cannot hand to a callback. That keeps the recorder far ahead of 8 topics at 1 kHz.
+        self.reader = rclpy.create_node("mcap_recorder_reader", context=self.context,
+                                        namespace=self.get_namespace())
+        self._subs: list[tuple[str, str, Any]] = []
         for key in RECORDED:
             self.received[key] = 0
             self.rejected[key] = 0
             self._last_valid[key] = math.nan
-            sub = self.create_subscription(Float64, TOPICS[key], self._callback(key), fso_lossless_qos())
+            sub = self.reader.create_subscription(Float64, TOPICS[key], _never_called, fso_lossless_qos(),
+                                                  raw=True)
             self.writer.add_topic(sub.topic_name)
-            self._subs.append(sub)
-        self.create_timer(self.flush_period_s, self._flush)
+            self._subs.append((key, sub.topic_name, sub))
+        self._next_flush = time.monotonic() + self.flush_period_s
+        self.create_timer(0.001, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_dir}")
-
-    def _callback(self, key: str) -> Any:
-        topic = self.resolve_topic_name(TOPICS[key])
-        write = self.writer.write
-        received = self.received
-
-        def on_message(msg: Float64, info: dict[str, int]) -> None:
-            value = msg.data
-            received[key] += 1
-            if not math.isfinite(value):
-                self.sanitize(key, value)  # counted and logged once per burst; nothing is written
-                return
-            write(topic, value, info["received_timestamp"], info["source_timestamp"])
-
-        return on_message
 
     def begin(self) -> None:
         # The recorder has no sample period: it records whatever arrives, in every mode.
         self.started = True
 
-    def _flush(self) -> None:
-        self.writer.flush()
-        self.write_report()
+    def _drain(self) -> None:
+        write = self.writer.write
+        for key, topic, sub in self._subs:
+            handle = sub.handle
+            with handle:
+                while True:
+                    taken = handle.take_message(Float64, True)
+                    if taken is None:
+                        break
+                    raw, info = taken
+                    self.received[key] += 1
+                    value = _CDR_DOUBLE.unpack_from(raw, 4)[0]
+                    if not math.isfinite(value):
+                        self.sanitize(key, value)  # counted and logged once per burst; nothing is written
+                        continue
+                    write(topic, value, info["received_timestamp"], info["source_timestamp"])
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._next_flush = now + self.flush_period_s
+            self.writer.flush()
+            self.write_report()
 
     def report(self) -> dict[str, Any]:
         out = super().report()
@@ -87,16 +103,20 @@ class McapRecorder(FsoNode):
 
     def destroy_node(self) -> None:
         try:
+            self._drain()  # what arrived since the last timer tick
             self.writer.close()
             self.get_logger().info(f"bag finalised: {self.bag_dir} ({self.writer.message_count} messages)")
         finally:
+            self.reader.destroy_node()
             super().destroy_node()
 
 
+def _never_called(msg: Any) -> None:
+    raise AssertionError("the recorder's reader node is never spun")
+
+
 def main(args: list[str] | None = None) -> None:
-    # The EventsExecutor of these wheels cannot call subscription callbacks that take the message
-    # info (SystemError: null argument to internal routine), and the publish time is in the info.
-    raise SystemExit(run_node(McapRecorder, args, executor_kind="single"))
+    raise SystemExit(run_node(McapRecorder, args))
 
 
 if __name__ == "__main__":
