@@ -43,7 +43,7 @@ def _sets(overrides: dict[str, object]) -> list[str]:
 @pytest.mark.parametrize("open_loop,overrides", [
     (False, {}),
     (True, {}),
-    (False, {"feedback.latency_steps": 3, "feedback.drop_probability": 0.3}),
+    (False, {"feedback.latency_steps": 5, "feedback.drop_probability": 0.5}),
 ], ids=["closed", "open", "closed-lossy-link"])
 def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool,
                                              overrides: dict[str, object]) -> None:
