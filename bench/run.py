@@ -92,6 +92,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", nargs="+", help="run only these benchmarks")
     parser.add_argument("--out", default=str(RESULTS))
+    parser.add_argument("--markdown", help="also write the table to this file (e.g. BENCHMARKS.md)")
     a = parser.parse_args()
     results: dict[str, Any] = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
                                "command": "bench/run.py"}
@@ -112,7 +113,41 @@ def main() -> int:
     for label, value, goal in _rows(results):
         print(f"{label:<{width}}  {value:<28} {goal}")
     print(f"total {results['total_time_s']:.0f} s; wrote {a.out}")
+    if a.markdown:
+        write_markdown(Path(a.markdown), results)
     return 0
+
+
+def write_markdown(path: Path, results: dict[str, Any]) -> None:
+    """BENCHMARKS.md: the table of this run, the machine and the command, and the latest soak if any."""
+    m = results["machine"]
+    lines = ["# Benchmarks", "",
+             f"Latest run: {results['date']}, command `.venv/bin/python bench/run.py --markdown BENCHMARKS.md` "
+             f"({results['total_time_s']:.0f} s in all). Machine: {m['cpu']}, {m['cores']} cores, Python "
+             f"{m['python']}, {m['platform']}. Raw figures: `bench/results.json`.", "",
+             "| benchmark | measured | goal |", "|---|---|---|"]
+    lines += [f"| {label.strip()} | {value} | {goal} |" for label, value, goal in _rows(results)]
+    soak = REPO / "bench" / "soak_results.json"
+    if soak.is_file():
+        s = json.loads(soak.read_text())
+        growth = s.get("rss_growth_fraction", {})
+        lines += ["", "## Soak", "",
+                  f"Command `.venv/bin/python bench/soak.py --json > bench/soak_results.json`: {s.get('steps')} "
+                  f"lockstep steps with recording in {s.get('wall_s', 0):.0f} s ({s.get('steps_per_s', 0):.0f} "
+                  "steps/s).", "",
+                  "| node | RSS start (MB) | RSS end (MB) | growth |", "|---|---|---|---|"]
+        for name, start in s.get("rss_start_mb", {}).items():
+            end = s.get("rss_end_mb", {}).get(name)
+            g = growth.get(name)
+            lines.append(f"| {name} | {start:.1f} | {end:.1f} | {100 * g:+.2f} % |" if g is not None and end else
+                         f"| {name} | {start:.1f} | n/a | n/a |")
+        rates = [r for _, r in s.get("steps_per_s_over_time", [])]
+        if rates:
+            third = max(1, len(rates) // 3)
+            lines += ["", f"Steps/s over time: first third mean {sum(rates[:third]) / third:.0f}, last third mean "
+                      f"{sum(rates[-third:]) / third:.0f} (min {min(rates):.0f}, max {max(rates):.0f}).",
+                      f"Bag: {s.get('bag_counts')}; missing against published: {s.get('missing')}."]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":
