@@ -28,6 +28,13 @@ from fso_ros.bag import merged_order, read_bag, replay_schedule
 from fso_ros.errors import BagError, ParameterError
 from fso_ros.nodes.common import FsoNode, run_node
 
+#: Seconds to wait, once every publisher has its subscribers, before the first message. A
+#: publisher counts a subscription as soon as *it* has discovered the reader; the reader may
+#: discover the publisher a little later and then gets the first samples only by a reliable
+#: repair, about 0.1 s late (measured on a busy 2-core machine: 3 of 20 replays received their
+#: first message 84-143 ms late; with this settle time, at most 5 ms late in 45).
+MATCH_SETTLE_S = 0.25
+
 
 class BagReplay(FsoNode):
     def __init__(self) -> None:
@@ -65,6 +72,7 @@ class BagReplay(FsoNode):
         self.cycles = 0
         self.t0: float | None = None
         self.done_at: float | None = None
+        self._matched_at: float | None = None
         for t in order.topics:
             self.published[t] = 0
         self.get_logger().info(f"replaying {len(order)} messages of {len(wanted)} topics from {self.bag} at rate "
@@ -77,7 +85,13 @@ class BagReplay(FsoNode):
         if self.t0 is None:
             if any(p.get_subscription_count() < self.wait_subscribers for p in self.pubs):
                 return
-            self.t0 = time.monotonic()
+            now = time.monotonic()
+            if self.wait_subscribers > 0:
+                if self._matched_at is None:
+                    self._matched_at = now
+                if now - self._matched_at < MATCH_SETTLE_S:
+                    return
+            self.t0 = now
         elapsed = time.monotonic() - self.t0
         n = len(self.order)
         msg = Float64()
