@@ -112,7 +112,6 @@ class Graph:
         self.domain_id = -1
         self.node: Any = None
         self.executor: Any = None
-        self.pointing_error: list[float] = []
         self.t_start = math.nan
         self.t_done = math.nan
         self.stop_signal: int | None = None
@@ -206,7 +205,7 @@ class Graph:
         from std_msgs.msg import Float64
 
         from fso_ros.nodes.common import TOPICS
-        from fso_ros.rosutil import fso_lossless_qos, fso_qos, make_executor
+        from fso_ros.rosutil import fso_qos, make_executor
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
@@ -216,8 +215,6 @@ class Graph:
         self.node = rclpy.create_node("fso_launch_monitor", context=self.context)
         qos = fso_qos()
         self.start_pub = self.node.create_publisher(Float64, TOPICS["start"], qos)
-        self.node.create_subscription(Float64, TOPICS["pointing_error"],
-                                      lambda msg: self.pointing_error.append(msg.data), fso_lossless_qos())
         self.executor = make_executor(self.scenario.executor, context=self.context)
         self.executor.add_node(self.node)
 
@@ -230,7 +227,7 @@ class Graph:
         expected = {
             TOPICS["beam_position"]: (1, 1 + rec),
             TOPICS["aperture_position"]: (1, 1 + rec),
-            TOPICS["pointing_error"]: (1, 1 + rec),
+            TOPICS["pointing_error"]: (1, rec),
             TOPICS["irradiance"]: (1, rec),
             TOPICS["feedback_beam_position"]: (1, 1 + rec),
             TOPICS["feedback_aperture_position"]: (1, 1 + rec),
@@ -269,7 +266,9 @@ class Graph:
         self.wait_for_graph()
         self.t_start = time.monotonic()
         msg = Float64()
-        msg.data = 1.0
+        # The shared sample clock of real-time mode starts a little after now (CLOCK_MONOTONIC is the
+        # same in every process of this machine), so every node has received the message by then.
+        msg.data = time.monotonic() + 0.1
         self.start_pub.publish(msg)
         last_progress = (0, time.monotonic())
         last_recorded = (-1, time.monotonic())
@@ -282,12 +281,12 @@ class Graph:
                 continue
             next_poll = now + 0.2
             self.check_children()
-            count = len(self.pointing_error)
+            reports = self._reports()
+            count = _exchanged(reports)
             if count != last_progress[0]:
                 last_progress = (count, now)
             if self.options.progress is not None:
                 self.options.progress(count, now - self.t_start, {c.name: c.process.pid for c in self.children})
-            reports = self._reports()
             nodes_done = all(reports.get(n) and reports[n]["done"] for n in NODE_EXECUTABLES)  # type: ignore[index]
             # Lockstep delivers every sample, so wait for all of them; in real time a sample can be
             # overwritten before it is read, so "done" is when the counts stop growing.
@@ -327,6 +326,11 @@ class Graph:
             self.node = None
 
 
+def _exchanged(reports: dict[str, dict[str, Any] | None]) -> int:
+    """Samples of the pointing error published so far (the loop's step counter)."""
+    return int(((reports.get("photodetector_feedback") or {}).get("published") or {}).get("pointing_error", 0))
+
+
 def _published_totals(reports: dict[str, dict[str, Any] | None]) -> dict[str, int]:
     published: dict[str, int] = {}
     for name in NODE_EXECUTABLES:
@@ -336,14 +340,12 @@ def _published_totals(reports: dict[str, dict[str, Any] | None]) -> dict[str, in
 
 
 def _summary(graph: Graph) -> dict[str, Any]:
-    import numpy as np
-
     reports = {c.name: c.report() or {} for c in graph.children}
     elapsed = graph.t_done - graph.t_start
-    steps = len(graph.pointing_error)
-    y = np.asarray(graph.pointing_error, dtype=float)
-    stats = {"mean": float(y.mean()), "var": float(y.var()), "std": float(y.std()), "min": float(y.min()),
-             "max": float(y.max())} if y.size else {k: None for k in ("mean", "var", "std", "min", "max")}
+    steps = _exchanged(reports)  # type: ignore[arg-type]
+    # The photodetector keeps the statistics of every pointing-error sample it published on the topic.
+    stats = {k: (reports.get("photodetector_feedback") or {}).get("pointing_error", {}).get(k)
+             for k in ("mean", "var", "std", "min", "max")}
     late = sum(int(r.get("late_periods", 0) or 0) for r in reports.values())
     missed = sum(int(r.get("missed_periods", 0) or 0) for r in reports.values())
     controller = reports.get("hinf_controller", {})

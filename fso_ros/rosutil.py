@@ -49,6 +49,7 @@ from typing import Any
 import rclpy  # noqa: F401  (the package's ROS layer: fails early without the ROS wheels)
 from rclpy.duration import Infinite
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.task import Future
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.qos import (
     DurabilityPolicy,
@@ -106,6 +107,10 @@ def _check_executor_kind(kind: object, param: str) -> str:
         allowed = ", ".join(repr(k) for k in EXECUTORS)
         raise ParameterError(f"parameter '{param}' must be one of {allowed}, got {kind!r}")
     return kind
+
+
+def _is_events(executor: Any) -> bool:
+    return not isinstance(executor, SingleThreadedExecutor)
 
 
 def make_executor(kind: str = "events", *, context: Any = None, param: str = "executor") -> Any:
@@ -344,6 +349,7 @@ def spin_until_shutdown(
     if owned:
         executor = make_executor(executor_kind, context=node.context, param="executor_kind")
     context = node.context
+    batch = Future() if os.environ.get("FSO_SPIN_BATCH", "1") == "1" and _is_events(executor) else None
     try:
         executor.add_node(node)
         with _SignalGuard(handle_signals):
@@ -357,7 +363,13 @@ def spin_until_shutdown(
                 if should_stop is not None and should_stop():
                     break
                 try:
-                    executor.spin_once(timeout_sec=period)
+                    if batch is not None:
+                        # Serve every event that arrives during `period` in one call: a timed
+                        # spin_once returns after each event, and the Python loop around it
+                        # then costs more than the callback itself.
+                        executor.spin_until_future_complete(batch, timeout_sec=period)
+                    else:
+                        executor.spin_once(timeout_sec=period)
                 except (ExternalShutdownException, KeyboardInterrupt):
                     break
                 except _RCLError:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 import sys
 import time
 from pathlib import Path
@@ -56,6 +57,10 @@ TOPICS = {
     "start": "fso/start",
 }
 
+#: std_msgs/msg/Float64 in CDR: little-endian encapsulation header, then the double (12 bytes).
+_CDR_HEADER = b"\x00\x01\x00\x00"
+_CDR_FLOAT64 = struct.Struct("<4sd")
+
 _ROS_TYPES = {
     "float": ParameterType.PARAMETER_DOUBLE,
     "int": ParameterType.PARAMETER_INTEGER,
@@ -78,6 +83,32 @@ def _descriptor(spec: config.ParameterSpec) -> ParameterDescriptor:
         elif spec.kind == "int" and spec.high < 2**63:
             descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
     return descriptor
+
+
+class RunningStats:
+    """Mean, population variance (Welford), min and max of a stream of floats."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.mean = 0.0
+        self.m2 = 0.0
+        self.min = math.inf
+        self.max = -math.inf
+
+    def add(self, value: float) -> None:
+        self.n += 1
+        delta = value - self.mean
+        self.mean += delta / self.n
+        self.m2 += delta * (value - self.mean)
+        self.min = min(self.min, value)
+        self.max = max(self.max, value)
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        if not self.n:
+            return {"n": 0, "mean": None, "var": None, "std": None, "min": None, "max": None}
+        var = self.m2 / self.n
+        return {"n": self.n, "mean": self.mean, "var": var, "std": math.sqrt(var), "min": self.min,
+                "max": self.max}
 
 
 class RunClock:
@@ -154,6 +185,9 @@ class FsoNode(Node):
         self._start_sub = None
         if self.wait_for_start:
             self._start_sub = self.create_subscription(Float64, TOPICS["start"], self._on_start, self.qos)
+        if self.stats_file:
+            # progress for the launcher (stall detection, soak monitoring): one small file write a second
+            self.create_timer(1.0, self.write_report, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ----- parameters -------------------------------------------------------------------
     def _declare_scenario(self) -> None:
@@ -211,21 +245,21 @@ class FsoNode(Node):
         return pub
 
     def publish(self, key: str, value: float) -> None:
-        msg = Float64()
-        msg.data = float(value)
-        self._fso_publishers[key].publish(msg)
+        # Serialized CDR straight from the double: cheaper than filling a Float64 for rclpy to convert.
+        self._fso_publishers[key].publish(_CDR_FLOAT64.pack(_CDR_HEADER, value))
         self.published[key] += 1
 
     def subscribe(self, key: str, callback: Callable[[float], None], initial: float = 0.0) -> Any:
         self.received[key] = 0
         self.rejected[key] = 0
         self._last_valid[key] = initial
+        unpack = _CDR_FLOAT64.unpack
 
-        def on_message(msg: Float64) -> None:
+        def on_message(raw: bytes) -> None:
             self.received[key] += 1
-            callback(self.sanitize(key, msg.data))
+            callback(self.sanitize(key, unpack(raw)[1]))
 
-        return self.create_subscription(Float64, TOPICS[key], on_message, self.qos)
+        return self.create_subscription(Float64, TOPICS[key], on_message, self.qos, raw=True)
 
     def sanitize(self, key: str, value: float) -> float:
         """A finite input passes; NaN/inf is counted, logged once per burst, and the last valid value held."""
@@ -245,19 +279,42 @@ class FsoNode(Node):
 
     # ----- start, timing, reports -------------------------------------------------------
     def _on_start(self, msg: Float64) -> None:
-        del msg
         if not self.started:
-            self.begin()
+            self.begin(epoch=msg.data if msg.data > 0.0 else None)
 
-    def begin(self) -> None:
-        """Start the run (first sample of a source node, timers in real-time mode)."""
+    #: Where in the sample period this node's real-time timer fires, as a fraction of dt. Staggering
+    #: the nodes (channel, aperture, photodetector, controller) keeps them from competing for the two
+    #: cores at the same instant and makes each one read its inputs fresh from the previous stage.
+    period_phase = 0.0
+
+    def begin(self, epoch: float | None = None) -> None:
+        """Start the run (first sample of a source node, timers in real-time mode).
+
+        ``epoch`` is the ``time.monotonic()`` instant (system-wide on Linux) at which sample 0 of the
+        real-time schedule starts; the launcher sends it on ``fso/start`` so every node shares one
+        sample clock.
+        """
         self.started = True
         if self._start_sub is not None:
             self.destroy_subscription(self._start_sub)
             self._start_sub = None
         if self.scenario.mode == "realtime":
-            self.run_clock = RunClock(self.scenario.dt, self.scenario.steps)
-            self.create_timer(self.scenario.dt, self._on_period, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            dt = self.scenario.dt
+            first = (time.monotonic() if epoch is None else epoch) + self.period_phase * dt
+            delay = max(first - time.monotonic(), 0.0)
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            holder: list[Any] = []
+
+            def start_periodic() -> None:
+                holder[0].cancel()
+                self.destroy_timer(holder[0])
+                self.run_clock = RunClock(dt, self.scenario.steps)
+                self.create_timer(dt, self._on_period, clock=steady)
+
+            if delay > 0.0:
+                holder.append(self.create_timer(delay, start_periodic, clock=steady))
+            else:
+                holder.append(self.create_timer(1e-6, start_periodic, clock=steady))
         self.on_begin()
 
     def on_begin(self) -> None:

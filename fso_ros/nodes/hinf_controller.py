@@ -21,6 +21,8 @@ from fso_ros.synthesis import synthesize
 
 
 class HinfController(FsoNode):
+    period_phase = 0.7
+
     def __init__(self) -> None:
         super().__init__("hinf_controller")
         sc = self.scenario

@@ -66,10 +66,12 @@ class McapRecorder(FsoNode):
             self.writer.add_topic(sub.topic_name)
             self._subs.append((key, sub.topic_name, sub))
         self._next_flush = time.monotonic() + self.flush_period_s
-        self.create_timer(0.001, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # KEEP_ALL readers queue everything in between, so the period only sets the latency to disk.
+        self.create_timer(0.01, self._drain, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_dir}")
 
-    def begin(self) -> None:
+    def begin(self, epoch: float | None = None) -> None:
+        del epoch
         # The recorder has no sample period: it records whatever arrives, in every mode.
         self.started = True
 

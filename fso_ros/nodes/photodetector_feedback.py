@@ -20,10 +20,12 @@ from fso_ros import noise
 from fso_ros.models.feedback_link import FeedbackLink
 from fso_ros.models.photodetector import received_irradiance
 from fso_ros.models.plant import pointing_error
-from fso_ros.nodes.common import FsoNode, run_node
+from fso_ros.nodes.common import FsoNode, RunningStats, run_node
 
 
 class PhotodetectorFeedback(FsoNode):
+    period_phase = 0.4
+
     def __init__(self) -> None:
         super().__init__("photodetector_feedback")
         sc = self.scenario
@@ -31,6 +33,7 @@ class PhotodetectorFeedback(FsoNode):
         self.link = FeedbackLink(sc.feedback, runs=1)
         self.link_rng = noise.stream(sc.seed, noise.FEEDBACK_STREAM, self.run_index)
         self.delivered = 0
+        self.y_stats = RunningStats()
         self.k = 0
         self.thetas: deque[float] = deque()
         self.alphas: deque[float] = deque()
@@ -85,9 +88,10 @@ class PhotodetectorFeedback(FsoNode):
         irradiance = float(received_irradiance(gain, abs(y), sc.detector_radius, sc.detector_waist))
         self.publish("pointing_error", y)
         self.publish("irradiance", irradiance)
+        self.y_stats.add(y)
         self.k += 1
         self.extra_report = {"feedback_sent": self.link.sent, "feedback_lost": int(self.link.lost[0]),
-                             "feedback_delivered": self.delivered}
+                             "feedback_delivered": self.delivered, "pointing_error": self.y_stats.as_dict()}
         if self.k >= sc.steps:
             self.finish()
 

@@ -12,6 +12,8 @@ from fso_ros.nodes.common import FsoNode, run_node
 
 
 class ReceivingAperture(FsoNode):
+    period_phase = 0.1
+
     def __init__(self) -> None:
         super().__init__("receiving_aperture")
         self.rng = noise.stream(self.scenario.seed, noise.APERTURE_STREAM, self.run_index)

@@ -18,6 +18,8 @@ from fso_ros.nodes.common import FsoNode, run_node
 
 
 class TransmitterChannel(FsoNode):
+    period_phase = 0.0
+
     def __init__(self) -> None:
         super().__init__("transmitter_channel")
         ch = self.scenario.channel
