@@ -294,7 +294,9 @@ class Graph:
                                                        and now - last_progress[1] > 0.5)
             if nodes_done and settled:
                 if math.isnan(self.t_done):
-                    self.t_done = min(now, last_progress[1]) if self.scenario.mode == "realtime" else now
+                    # CLOCK_MONOTONIC is shared by the processes: the run ended when its last node finished
+                    finished = [reports[n].get("done_at_monotonic") for n in NODE_EXECUTABLES]  # type: ignore[union-attr]
+                    self.t_done = max((t for t in finished if t is not None), default=now)
                 if self.options.bag is None:
                     return
                 complete, recorded = self._recorder_complete(reports)

@@ -216,8 +216,8 @@ def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparis
         return "chernoff" if _close(f["margin_chernoff_dbm_paper"], PAPER[key], 0.005) else "neither"
 
     same_variant = variant("open_margin_dbm") == variant("closed_margin_dbm")
-    for loop, paper_key, formula_key, label in (("open", "open_margin_dbm", "open", "open-loop"),
-                                                ("closed", "closed_margin_dbm", "closed", "closed-loop")):
+    for _loop, paper_key, formula_key, label in (("open", "open_margin_dbm", "open", "open-loop"),
+                                                 ("closed", "closed_margin_dbm", "closed", "closed-loop")):
         f = paper_formulas[formula_key]
         exact, chern = f["margin_exact_dbm_paper"], f["margin_chernoff_dbm_paper"]
         rows.append(_row(

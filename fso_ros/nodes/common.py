@@ -179,6 +179,7 @@ class FsoNode(Node):
         self._last_valid: dict[str, float] = {}
         self._fso_publishers: dict[str, Any] = {}
         self.done = False
+        self.done_at: float | None = None
         self.started = False
         self.run_clock: RunClock | None = None
         self.extra_report: dict[str, Any] = {}
@@ -333,12 +334,14 @@ class FsoNode(Node):
         """Mark the run done and write the report."""
         if not self.done:
             self.done = True
+            self.done_at = time.monotonic()
             self.write_report()
             self.get_logger().info(f"run done: {self.summary_line()}")
 
     def report(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "node": self.get_name(), "pid": os.getpid(), "done": self.done, "mode": self.scenario.mode,
+            "done_at_monotonic": self.done_at,
             "published": dict(self.published), "received": dict(self.received),
             "rejected_nonfinite": dict(self.rejected),
         }
