@@ -31,18 +31,19 @@ def _suite() -> list[tuple[str, Callable[[], dict[str, Any]]]]:
         ("simulator", bench_simulator.run),
         ("graph", bench_graph.run),
     ]
-    try:
-        import bench_bag
+    import tempfile
 
-        suite.append(("bag", lambda: bench_bag.run()))
-    except ImportError:
-        pass
-    try:
-        import bench_analysis
+    def in_tmp(func: Callable[[Path], dict[str, Any]]) -> Callable[[], dict[str, Any]]:
+        def run() -> dict[str, Any]:
+            with tempfile.TemporaryDirectory() as tmp:
+                return func(Path(tmp))
+        return run
 
-        suite.append(("analysis", lambda: bench_analysis.run()))
-    except ImportError:
-        pass
+    import bench_analysis
+    import bench_bag
+
+    suite.append(("bag", in_tmp(lambda d: bench_bag.run(1_000_000, 8, 1024 * 1024, d))))
+    suite.append(("analysis", in_tmp(lambda d: bench_analysis.run(125_000, 2, d))))
     return suite
 
 
@@ -79,12 +80,14 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
                  f"{fmt(100 * get('graph', 'realtime', 'worst_on_time_fraction') if get('graph', 'realtime') else None)} %",
                  ">= 99.5 %"))
     rows.append(("  worst p99 lateness", f"{fmt(get('graph', 'realtime', 'worst_lateness_p99_ms'))} ms", "<= 0.5 ms"))
-    for key, value in (results.get("bag") or {}).items():
-        if isinstance(value, (int, float)) and ("per_s" in key or "ratio" in key):
-            rows.append((f"bag {key}", fmt(value), ""))
-    for key, value in (results.get("analysis") or {}).items():
-        if isinstance(value, (int, float)) and ("_s" in key or "ratio" in key):
-            rows.append((f"analysis {key}", fmt(value), "< 5 s for 1e6 messages"))
+    rows.append(("bag write (1e6 Float64, 64 KiB chunks)", f"{fmt(get('bag', 'write_msgs_per_s'), '.3g')} msgs/s", ""))
+    rows.append(("bag read_bag", f"{fmt(get('bag', 'read_bag_msgs_per_s'), '.3g')} msgs/s", ""))
+    ratio = (get("bag", "read_bag_msgs_per_s") / get("bag", "rosbags_msgs_per_s")
+             if get("bag", "read_bag_msgs_per_s") and get("bag", "rosbags_msgs_per_s") else None)
+    rows.append(("  read_bag / rosbags (deserialising)", f"{fmt(ratio)} x", ""))
+    rows.append(("fso analyze of 1e6 messages", f"{fmt(get('analysis', 'analyze_bag_s'))} s", "well under 5 s"))
+    rows.append(("  rosbags read time / our analysis time",
+                 f"{fmt(get('analysis', 'ratio_rosbags_over_analyze_bag'))} x", ""))
     return rows
 
 
