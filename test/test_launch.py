@@ -86,8 +86,9 @@ def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool
 
 def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
     run_dir = no_leftovers / "run"
+    bag = no_leftovers / "bag"
     cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
-           "--steps", "10000000"]
+           "--steps", "10000000", "--bag", str(bag)]
     launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         victim = None
@@ -120,6 +121,15 @@ def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
     assert "Traceback" not in err
     # noticed within a second; stopping the other nodes cleanly takes a little longer
     assert elapsed < 4.0, elapsed
+    # the recorder was stopped cleanly: its bag is finalised and holds every message it received
+    import json
+
+    received = json.loads((run_dir / "mcap_recorder.json").read_text())["received"]
+    data = read_bag(bag)
+    assert received["control"] > 100
+    for key, n in received.items():
+        topic = "/fso/" + key.replace("feedback_", "feedback/")
+        assert data.topics[topic].values.size == n, topic
 
 
 def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path) -> None:
