@@ -349,7 +349,11 @@ def spin_until_shutdown(
     if owned:
         executor = make_executor(executor_kind, context=node.context, param="executor_kind")
     context = node.context
-    batch = Future() if os.environ.get("FSO_SPIN_BATCH", "1") == "1" and _is_events(executor) else None
+    # Batched spinning (spin_until_future_complete with a timeout) serves many events per call, but the
+    # EventsExecutor then leaves rclpy's own signal handlers changed on return; so it is used only when
+    # install_stop_handlers() owns the signals for the whole process (every fso_ros node does that).
+    batch = (Future() if _STOP.persistent and _is_events(executor)
+             and os.environ.get("FSO_SPIN_BATCH", "1") == "1" else None)
     try:
         executor.add_node(node)
         with _SignalGuard(handle_signals):

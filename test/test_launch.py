@@ -7,6 +7,7 @@ bit for bit, since every node calls the same step functions on the same streams)
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -107,7 +108,12 @@ def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
                             run_dir / "photodetector_feedback.log").read_text():
                         victim = proc
         assert victim is not None, "the photodetector never started"
-        time.sleep(3.0)
+        report = run_dir / "mcap_recorder.json"
+        while time.monotonic() < deadline:  # the loop is running and recorded
+            time.sleep(0.2)
+            assert launcher.poll() is None, launcher.communicate()
+            if report.exists() and json.loads(report.read_text())["received"]["control"] > 500:
+                break
         assert launcher.poll() is None
         killed_at = time.monotonic()
         victim.send_signal(signal.SIGKILL)
@@ -122,8 +128,6 @@ def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
     # noticed within a second; stopping the other nodes cleanly takes a little longer
     assert elapsed < 4.0, elapsed
     # the recorder was stopped cleanly: its bag is finalised and holds every message it received
-    import json
-
     received = json.loads((run_dir / "mcap_recorder.json").read_text())["received"]
     data = read_bag(bag)
     assert received["control"] > 100
