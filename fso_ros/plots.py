@@ -16,7 +16,8 @@ PNG files a reader of the paper recognises:
   for each :math:`\sigma^2`, the AWGN reference and, on the irradiance-route panel, the
   empirical BER of the recorded irradiance (Fig. BER).
 
-Time axes are ``(log_time - first log time of the bag)`` in s. matplotlib is imported
+Time axes are the simulated time ``k * dt`` for lockstep bags (dt from the recorder's custom_data),
+otherwise ``(log_time - first log time of the bag)`` in s. matplotlib is imported
 lazily and used through its Agg canvas only (no pyplot, no display).
 """
 
@@ -82,6 +83,24 @@ def _bag_start_ns(data: Any) -> int:
     return min(firsts) if firsts else 0
 
 
+def _sample_period(data: Any) -> float | None:
+    """dt of a lockstep recording (custom_data written by mcap_recorder), else None."""
+    custom = (getattr(data, "metadata", None) or {}).get("custom_data") or {}
+    try:
+        dt = float(custom["sample_period_s"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return dt if custom.get("mode") == "lockstep" and dt > 0 else None
+
+
+def _time_axis(topic: Any, data: Any) -> np.ndarray:
+    """Simulated time k*dt for lockstep bags (the k-th message is sample k); else the log time."""
+    dt = _sample_period(data)
+    if dt is not None:
+        return np.arange(len(topic), dtype=np.float64) * dt
+    return (np.asarray(topic.log_time_ns, dtype=np.int64) - _bag_start_ns(data)) * 1e-9
+
+
 def _envelope(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-bin (min, max) pairs of a long series; looks the same as the full line."""
     n = len(v)
@@ -120,7 +139,7 @@ def _time_series(results: Sequence[tuple[str, Mapping[str, Any], Any]], role: st
             ax.text(0.5, 0.5, f"no {role.replace('_', ' ')} topic in this bag", ha="center", va="center",
                     transform=ax.transAxes)
         else:
-            t = (np.asarray(topic.log_time_ns, dtype=np.int64) - _bag_start_ns(data)) * 1e-9
+            t = _time_axis(topic, data)
             v = np.asarray(topic.values, dtype=np.float64)
             tt, vv = _envelope(t, v)
             finite = v[np.isfinite(v)]
@@ -137,7 +156,8 @@ def _time_series(results: Sequence[tuple[str, Mapping[str, Any], Any]], role: st
         if topic is None:
             ax.set_title(label, fontsize=9)
         ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel("Time [s]")
+    axes[-1].set_xlabel("Time [s]" + (" (sample k x dt)" if all(_sample_period(d) for _, _, d in results)
+                                      else " (receive time)"))
     fig.suptitle(title)
     _layout(fig, top_in=0.75, hspace=0.55)
     return _save(fig, path)

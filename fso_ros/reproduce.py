@@ -181,7 +181,7 @@ def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparis
         "open-loop error range +2 ... +7 mm", PAPER["open_range_mm"], [round(a["min"], 3), round(a["max"], 3)],
         "d(theta - alpha) in absolute coordinates, open-loop bag",
         abs(a["min"] - 2.0) <= RANGE_TOL_MM and abs(a["max"] - 7.0) <= 2 * RANGE_TOL_MM,
-        "not independent: I0 = 4 mm was chosen so that this range comes out (the paper gives no I0); in the "
+        "not independent: I0 = 4 mm was chosen to put this range near +2..+7 mm (the paper gives no I0); in the "
         "deviation coordinates used for control the open-loop error is "
         f"[{o['pointing_error']['min']:.3g}, {o['pointing_error']['max']:.3g}] mm"))
     pe = c["pointing_error"]

@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 15792308641
+    nanoseconds: 2712394329
   starting_time:
-    nanoseconds_since_epoch: 1797203437168560577
+    nanoseconds_since_epoch: 1797207788974742610
   message_count: 21000
   topics_with_message_count:
     - topic_metadata:
@@ -190,11 +190,13 @@ rosbag2_bagfile_information:
   files:
     - path: paper_open_0.mcap
       starting_time:
-        nanoseconds_since_epoch: 1797203437168560577
+        nanoseconds_since_epoch: 1797207788974742610
       duration:
-        nanoseconds: 15792308641
+        nanoseconds: 2712394329
       message_count: 21000
   custom_data:
     recorded_by: fso_ros mcap_recorder
     scenario_seed: '1'
+    sample_period_s: '0.001'
+    mode: lockstep
   ros_distro: jazzy

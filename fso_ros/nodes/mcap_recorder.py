@@ -48,8 +48,12 @@ class McapRecorder(FsoNode):
             raise ParameterError("parameter 'bag_dir' is required: the directory of the bag to write")
         if not (math.isfinite(self.flush_period_s) and self.flush_period_s > 0):
             raise ParameterError(f"parameter 'flush_period_s' = {self.flush_period_s!r} is invalid: expected > 0")
+        # The sample period and mode let an analysis put lockstep samples on simulated time (k * dt);
+        # log times there are wall-clock receive times of a run faster than real time.
         self.writer = BagWriter(bag_dir, custom_data={"recorded_by": "fso_ros mcap_recorder",
-                                                      "scenario_seed": str(self.scenario.seed)})
+                                                      "scenario_seed": str(self.scenario.seed),
+                                                      "sample_period_s": repr(self.scenario.dt),
+                                                      "mode": self.scenario.mode})
         self.bag_dir = bag_dir
         # The subscriptions live on a second node that no executor spins: the recorder takes their
         # samples itself, serialized (raw CDR, no message objects) and with the message info, which the
