@@ -37,6 +37,14 @@ from fso_ros.errors import FsoError, GraphError, ParameterError
 
 NODE_EXECUTABLES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
 RECORDER = "mcap_recorder"
+#: The topic keys each node publishes (see fso_ros.nodes.common.TOPICS).
+PUBLISHES = {
+    "transmitter_channel": ("beam_position",),
+    "receiving_aperture": ("aperture_position",),
+    "photodetector_feedback": ("pointing_error", "irradiance", "feedback_beam_position",
+                               "feedback_aperture_position", "feedback_delivered"),
+    "hinf_controller": ("control",),
+}
 _PR_SET_PDEATHSIG = 1
 
 
@@ -148,7 +156,10 @@ class Graph:
             "run.mode": self.scenario.mode, "run.steps": self.scenario.steps, "run.seed": self.scenario.seed,
             "control.open_loop": self.scenario.open_loop, **opts.overrides,
         }
+        from fso_ros.nodes.common import TOPICS
+
         names = list(NODE_EXECUTABLES) + ([RECORDER] if opts.bag is not None else [])
+        self.children_planned = len(names)
         for name in names:
             stats = run_dir / f"{name}.json"
             log = run_dir / f"{name}.log"
@@ -156,6 +167,13 @@ class Graph:
             for key, value in overrides.items():
                 cmd += ["-p", f"{key}:={_ros_arg(value)}"]
             cmd += ["-p", "wait_for_start:=true", "-p", f"stats_file:={stats}"]
+            if name in PUBLISHES:
+                # publish nothing until every subscriber of the complete graph has matched (a late reader
+                # would otherwise depend on transient-local history alone)
+                expected = self.expected_endpoints()
+                counts = [f"{key}={expected['/' + TOPICS[key]][1]}" for key in PUBLISHES[name]
+                          if '/' + TOPICS[key] in expected]
+                cmd += ["-p", "expected_subscribers:=[" + ",".join(counts) + "]"]
             if name == RECORDER:
                 cmd += ["-p", f"bag_dir:={opts.bag}"]
             with open(log, "wb") as log_handle:
@@ -232,7 +250,7 @@ class Graph:
             TOPICS["feedback_beam_position"]: (1, 1 + rec),
             TOPICS["feedback_aperture_position"]: (1, 1 + rec),
             TOPICS["control"]: (1, 2 + rec),
-            TOPICS["start"]: (1, len(self.children)),
+            TOPICS["start"]: (1, getattr(self, "children_planned", len(self.children))),
         }
         if lossy:
             expected[TOPICS["feedback_delivered"]] = (1, 1 + rec)

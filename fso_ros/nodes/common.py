@@ -169,6 +169,14 @@ class FsoNode(Node):
             ParameterType.PARAMETER_BOOL)
         self.stats_file = self._declare_extra("stats_file", "", "write the run report (JSON) to this file when "
                                               "the run is done and at shutdown", ParameterType.PARAMETER_STRING)
+        expected = self._declare_extra(
+            "expected_subscribers", [""], "publish only once each topic has this many matched subscriptions, "
+            "as 'key=count' entries (e.g. 'beam_position=2'); until then samples are held in order (the "
+            "launcher sets it so that a late-matching recorder cannot miss the first samples)",
+            ParameterType.PARAMETER_STRING_ARRAY)
+        self._expected_subscribers = _parse_expected(expected)
+        self._pending: list[tuple[str, float]] = []
+        self._all_matched = not self._expected_subscribers
         if self.run_index < 0:
             raise ParameterError(f"parameter 'run_index' = {self.run_index} is invalid: expected an integer >= 0")
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -246,9 +254,26 @@ class FsoNode(Node):
         return pub
 
     def publish(self, key: str, value: float) -> None:
+        if not self._all_matched:
+            self._pending.append((key, value))
+            if len(self._pending) == 1:
+                self._match_timer = self.create_timer(0.002, self._flush_when_matched)
+            return
         # Serialized CDR straight from the double: cheaper than filling a Float64 for rclpy to convert.
         self._fso_publishers[key].publish(_CDR_FLOAT64.pack(_CDR_HEADER, value))
         self.published[key] += 1
+
+    def _flush_when_matched(self) -> None:
+        """Publish the held samples, in order, once every publisher has its expected subscriptions."""
+        for key, need in self._expected_subscribers.items():
+            pub = self._fso_publishers.get(key)
+            if pub is not None and pub.get_subscription_count() < need:
+                return
+        self._all_matched = True
+        self.destroy_timer(self._match_timer)
+        pending, self._pending = self._pending, []
+        for key, value in pending:
+            self.publish(key, value)
 
     def subscribe(self, key: str, callback: Callable[[float], None], initial: float = 0.0) -> Any:
         self.received[key] = 0
@@ -367,6 +392,19 @@ class FsoNode(Node):
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(self.report(), indent=1), encoding="utf-8")
         os.replace(tmp, path)
+
+
+def _parse_expected(entries: list[str]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for entry in entries:
+        if not entry:
+            continue
+        key, _, count = entry.partition("=")
+        if key not in TOPICS or not count.isdigit():
+            raise ParameterError(f"parameter 'expected_subscribers': entry {entry!r} is invalid: expected "
+                                 f"'key=count' with key one of {', '.join(TOPICS)}")
+        out[key] = int(count)
+    return out
 
 
 def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, executor_kind: str | None = None,
