@@ -229,7 +229,11 @@ RESTORE_CHILD = """
         while True:
             ex.spin_once(timeout_sec=0.05)
     except KeyboardInterrupt:
-        # rclpy's own handler is back: it shut the context down and chained to Python's
+        # rclpy's own handler is back: it shut the context down and chained to Python's. The shutdown
+        # runs on rclpy's signal-handling thread, so it may land just after the KeyboardInterrupt.
+        deadline = time.monotonic() + 2.0
+        while rclpy.ok() and time.monotonic() < deadline:
+            time.sleep(0.01)
         print(json.dumps({"interrupted": True, "ctx_ok": rclpy.ok()}), flush=True)
 """
 
