@@ -57,3 +57,27 @@ def run_launch(tmp_path: Path, *args: str, timeout: float = 240.0, name: str = "
     except ValueError:
         data = None
     return proc.returncode, data, proc.stderr
+
+
+def start_endless_launch(run_dir: Path, bag: Path | None = None) -> subprocess.Popen[str]:
+    """Start `python -m fso_ros.launch` with a practically endless run (stopped by the test)."""
+    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
+           "--steps", "10000000"] + (["--bag", str(bag)] if bag is not None else [])
+    return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def launcher_child(launcher: subprocess.Popen[str], marker: str) -> Any:
+    """The launcher's child process whose command line contains ``marker`` (e.g. a node module), or None."""
+    import psutil
+
+    try:
+        children = psutil.Process(launcher.pid).children()
+    except psutil.Error:
+        return None
+    for proc in children:
+        try:
+            if marker in " ".join(proc.cmdline()):
+                return proc
+        except psutil.Error:  # a zombie or a process that just ended
+            continue
+    return None

@@ -9,16 +9,13 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
-import psutil
 import pytest
-from fso_testutil import PAPER, REPO, fso_processes, run_launch
+from fso_testutil import PAPER, fso_processes, launcher_child, run_launch, start_endless_launch
 from numpy.testing import assert_allclose
 
 from fso_ros import noise
@@ -88,32 +85,17 @@ def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool
 def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
     run_dir = no_leftovers / "run"
     bag = no_leftovers / "bag"
-    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
-           "--steps", "10000000", "--bag", str(bag)]
-    launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = start_endless_launch(run_dir, bag)
     try:
-        victim = None
         deadline = time.monotonic() + 60
-        while victim is None and time.monotonic() < deadline:
-            time.sleep(0.2)
-            assert launcher.poll() is None, launcher.communicate()
-            for proc in psutil.Process(launcher.pid).children():
-                try:
-                    cmdline = " ".join(proc.cmdline())
-                except psutil.Error:  # a zombie or a process that just ended
-                    continue
-                if "fso_ros.nodes.photodetector_feedback" in cmdline:
-                    # wait until the loop is running (the controller has synthesised and published)
-                    if (run_dir / "photodetector_feedback.log").exists() and "photodetector:" in (
-                            run_dir / "photodetector_feedback.log").read_text():
-                        victim = proc
-        assert victim is not None, "the photodetector never started"
         report = run_dir / "mcap_recorder.json"
         while time.monotonic() < deadline:  # the loop is running and recorded
             time.sleep(0.2)
             assert launcher.poll() is None, launcher.communicate()
             if report.exists() and json.loads(report.read_text())["received"]["control"] > 500:
                 break
+        victim = launcher_child(launcher, "fso_ros.nodes.photodetector_feedback")
+        assert victim is not None, "the photodetector never started"
         assert launcher.poll() is None
         killed_at = time.monotonic()
         victim.send_signal(signal.SIGKILL)
@@ -139,9 +121,7 @@ def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
 def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path) -> None:
     run_dir = no_leftovers / "run"
     bag = no_leftovers / "bag"
-    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
-           "--steps", "10000000", "--bag", str(bag)]
-    launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = start_endless_launch(run_dir, bag)
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:

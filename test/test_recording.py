@@ -24,9 +24,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import psutil
 import pytest
-from fso_testutil import PAPER, REPO
+from fso_testutil import PAPER, REPO, launcher_child, start_endless_launch
 from numpy.testing import assert_allclose
 
 from fso_ros.bag import BagWriter, read_bag, recover_bag
@@ -51,20 +50,6 @@ def _read_json(path: Path) -> dict[str, Any] | None:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):  # not written yet (the node replaces it atomically)
         return None
-
-
-def _child(parent: subprocess.Popen[str], marker: str) -> psutil.Process | None:
-    try:
-        children = psutil.Process(parent.pid).children()
-    except psutil.Error:
-        return None
-    for proc in children:
-        try:
-            if marker in " ".join(proc.cmdline()):
-                return proc
-        except psutil.Error:  # a zombie or a process that just ended
-            continue
-    return None
 
 
 def _stop(proc: subprocess.Popen[str], timeout: float = 10.0) -> None:
@@ -103,9 +88,7 @@ def test_recorder_sigkill_stops_the_graph_and_the_bag_is_recovered(no_leftovers:
     run_dir = no_leftovers / "run"
     bag = no_leftovers / "bag"
     report_file = run_dir / "mcap_recorder.json"
-    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
-           "--steps", "10000000", "--bag", str(bag)]
-    launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = start_endless_launch(run_dir, bag)
     try:
         last_report: dict[str, Any] | None = None
         deadline = time.monotonic() + 90
@@ -117,7 +100,7 @@ def test_recorder_sigkill_stops_the_graph_and_the_bag_is_recovered(no_leftovers:
                 last_report = report
                 break
         assert last_report is not None, "the recorder never reported 3000 control messages"
-        victim = _child(launcher, "fso_ros.nodes.mcap_recorder")
+        victim = launcher_child(launcher, "fso_ros.nodes.mcap_recorder")
         assert victim is not None, "no recorder process among the launcher's children"
         assert victim.pid == last_report["pid"]
         killed_at = time.monotonic()
