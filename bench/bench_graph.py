@@ -37,8 +37,8 @@ def realtime(duration: float, tmp: Path) -> dict[str, object]:
     worst_on_time, worst_p99 = 1.0, 0.0
     for name in NODES:
         r = summary["nodes"][name]
-        periods = r["timer_callbacks"] + r["missed_periods"]
-        on_time = (r["timer_callbacks"] - r["late_periods"]) / periods
+        periods = r["periods_served"] + r["missed_periods"]
+        on_time = r["on_time_fraction"]
         nodes[name] = {"periods": periods, "late": r["late_periods"], "missed": r["missed_periods"],
                        "on_time_fraction": on_time, "lateness_p99_ms": r["lateness_p99_ms"],
                        "lateness_max_ms": r["lateness_max_ms"]}

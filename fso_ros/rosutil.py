@@ -69,6 +69,7 @@ __all__ = [
     "DOMAIN_IDS_ENV",
     "EXECUTORS",
     "DomainLease",
+    "PolledSubscription",
     "StopRequested",
     "choose_free_domain_id",
     "fso_lossless_qos",
@@ -76,8 +77,10 @@ __all__ = [
     "install_stop_handlers",
     "make_executor",
     "parse_domain_ids",
+    "precise_sleep_until",
     "qos_to_dict",
     "ros_environment",
+    "set_timer_slack",
     "spin_until_shutdown",
     "stop_signal",
     "wait_for_matches",
@@ -389,6 +392,73 @@ def spin_until_shutdown(
         finally:
             if owned:
                 executor.shutdown(timeout_sec=1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Periodic work without executor callbacks
+# --------------------------------------------------------------------------------------------
+
+class PolledSubscription:
+    """A subscription of ``node`` that no executor sees: its owner takes the samples itself.
+
+    Measured here (rclpy 7.1.6, EventsExecutor, Float64): handing one message to a subscription
+    callback costs 40-100 us of CPU (DDS listener -> executor queue -> wake-up -> Python), a direct
+    ``take`` of a waiting serialized message 5-6 us and an empty ``take`` about 1 us. A periodic
+    node that only needs the newest inputs once per period therefore takes them at its period
+    instead of being woken for each message.
+
+    The endpoint belongs to ``node`` (same node name in the ROS graph, names resolved and remapped
+    by rcl as for ``create_subscription``), but it is not in ``node.subscriptions``, so executors
+    never dispatch it. :meth:`destroy` must be called before ``node.destroy_node()``.
+    """
+
+    def __init__(self, node: Any, msg_type: Any, topic: str, qos_profile: QoSProfile) -> None:
+        self.msg_type = msg_type
+        with node.handle:
+            self._handle = _rclpy_impl.Subscription(node.handle, msg_type, topic, qos_profile.get_c_qos_profile())
+        self.topic_name: str = self._handle.get_topic_name()
+
+    def take_raw(self) -> bytes | None:
+        """The oldest waiting message, serialized (CDR), or None if none is waiting."""
+        taken = self._handle.take_message(self.msg_type, True)
+        return None if taken is None else taken[0]
+
+    def publisher_count(self) -> int:
+        return int(self._handle.get_publisher_count())
+
+    def destroy(self) -> None:
+        self._handle.destroy_when_not_in_use()
+
+
+#: prctl(2) option of Linux; the default timer slack of a thread is 50 us.
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack(nanoseconds: int = 1) -> bool:
+    """Set the calling thread's timer slack (Linux): how late the kernel may end a sleep to batch
+    wake-ups. The default 50 us shows up one for one in the lateness of a 1 kHz loop. Returns
+    False where prctl is not available."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return bool(libc.prctl(_PR_SET_TIMERSLACK, int(nanoseconds), 0, 0, 0) == 0)
+    except (OSError, AttributeError):
+        return False
+
+
+def precise_sleep_until(deadline: float) -> float:
+    """Sleep until ``time.monotonic() >= deadline``; return the time of waking (monotonic).
+
+    ``time.sleep`` uses ``clock_nanosleep`` on the monotonic clock; with the timer slack set by
+    :func:`set_timer_slack` it wakes a few microseconds after the deadline on an idle machine. It
+    never returns early (a wake-up before the deadline sleeps again).
+    """
+    now = time.monotonic()
+    while now < deadline:
+        time.sleep(deadline - now)
+        now = time.monotonic()
+    return now
 
 
 # --------------------------------------------------------------------------------------------

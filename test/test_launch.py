@@ -182,8 +182,8 @@ def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
     assert summary["mode"] == "realtime"
     for name in ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller"):
         report = summary["nodes"][name]
-        # one sample per timer callback; slots the timer skipped are counted, not silently lost
-        assert report["timer_callbacks"] == 1500, report
+        # one sample per period served; slots the loop jumped over are counted, not silently lost
+        assert report["periods_served"] == 1500, report
         assert report["missed_periods"] >= 0 and report["late_periods"] >= 0
         assert 0.0 <= report["lateness_p99_ms"] < 1000.0 * 0.001  # lateness is measured within a period
     assert summary["steps"] > 0

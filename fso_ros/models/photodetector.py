@@ -46,6 +46,7 @@ __all__ = [
     "gaussian_beam_intensity",
     "on_axis_fraction",
     "received_irradiance",
+    "ScalarIrradiance",
 ]
 
 #: Detector diameter of the APD210 in the paper's Table 1, in mm.
@@ -321,6 +322,44 @@ def received_irradiance(channel_gain: ArrayLike, r: ArrayLike, radius: float, wa
             f"channel_gain (shape {gain.shape}) and r (shape {rr.shape}) cannot be broadcast together"
         ) from exc
     return np.asarray(g_b * collected_fraction(r_b, a, w), dtype=np.float64)
+
+
+class ScalarIrradiance:
+    r""":func:`received_irradiance` for one sample at a time, for the photodetector node.
+
+    The same Gauss–Legendre quadrature of :func:`collected_fraction` (same nodes, same
+    integrand), with the nodes and weights prepared once: about 10 us per sample instead of 60 us
+    for the general function, whose validation and array handling dominate for a scalar. Values
+    agree with :func:`received_irradiance` to rounding (the tests bound the difference by 1e-14).
+
+    .. math:: I = h_a\, h_p(|r|; a, w)
+
+    Raises
+    ------
+    ParameterError
+        At construction for a bad ``radius``/``waist``; per call for a non-finite or negative
+        gain or a non-finite displacement.
+    """
+
+    def __init__(self, radius: float, waist: float) -> None:
+        a = _positive_length("radius", radius)
+        w = _positive_length("waist", waist)
+        nodes01, weights01 = _legendre(_n_legendre(a, w))
+        self._rho = a * nodes01
+        self._weights = a * weights01
+        self._inv_w2 = 1.0 / (w * w)
+        self._bessel_scale = 4.0 * self._rho * self._inv_w2  # times r: the argument of i0e
+
+    def __call__(self, channel_gain: float, r: float) -> float:
+        if not (math.isfinite(channel_gain) and channel_gain >= 0.0):
+            raise ParameterError(f"channel_gain must be finite and >= 0, got {channel_gain!r}")
+        if not math.isfinite(r):
+            raise ParameterError(f"r must be finite, got {r!r}")
+        rb = abs(r)
+        rho = self._rho
+        integrand = rho * np.exp(-2.0 * self._inv_w2 * (rho - rb) ** 2) * special.i0e(rb * self._bessel_scale)
+        fraction = 4.0 * self._inv_w2 * float(integrand @ self._weights)
+        return channel_gain * min(max(fraction, 0.0), 1.0)
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,14 @@ Modes (``run.mode``):
   sample ``k`` (reliable topics keep order, so the ``k``-th message of a topic
   is sample ``k``); the graph is then deterministic and equals the reference
   simulator number for number.
-* ``realtime``: a steady-clock timer at ``1/dt`` with zero-order hold on the
-  latest inputs; each node counts late and missed periods.
+* ``realtime``: a periodic loop at ``1/dt`` on the monotonic clock, one slot
+  per sample, with zero-order hold on the latest inputs; each node counts late and
+  missed periods. The loop is the node's main thread: it sleeps until the slot
+  (timer slack 1 us), takes the newest inputs from subscriptions no executor
+  dispatches (:class:`~fso_ros.rosutil.PolledSubscription`), computes and
+  publishes, and serves the executor (parameters, reports) between slots. Measured:
+  one callback of the EventsExecutor costs 40-100 us of CPU, a direct take 5-6 us,
+  so four nodes at 1 kHz with callbacks and rclpy timers used 1.4 of the 2 cores.
 """
 
 from __future__ import annotations
@@ -38,11 +44,13 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
     SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.task import Future
 from std_msgs.msg import Float64
 
 from fso_ros import config
 from fso_ros.errors import FsoError, ParameterError
-from fso_ros.rosutil import fso_qos, install_stop_handlers, spin_until_shutdown
+from fso_ros.rosutil import PolledSubscription, fso_qos, install_stop_handlers, make_executor, \
+    precise_sleep_until, set_timer_slack, spin_until_shutdown, stop_signal
 
 #: Topic names (relative, so ``--ros-args -r __ns:=/rig1`` namespaces the whole graph).
 TOPICS = {
@@ -112,43 +120,50 @@ class RunningStats:
 
 
 class RunClock:
-    """Slot accounting of a real-time timer: late and missed periods, lateness samples.
+    """Slot accounting of a real-time loop: late and missed periods, lateness samples.
 
-    Timers never fire early, so a callback at time ``t`` serves the slot
-    ``n = floor((t - t0) / dt)``; the slots skipped since the previous callback are
-    *missed*, a callback more than ``dt / 2`` after its slot time is *late*.
+    Slot ``n`` starts at ``t0 + n dt``. The loop sleeps until the next slot's start and serves
+    the slot it wakes in: a wake-up at time ``t`` serves slot ``max(next, floor((t - t0) / dt))``,
+    the slots jumped over are *missed* (not caught up: a late real-time sample is worthless), a
+    slot served more than ``dt / 2`` after its start is *late*. Lateness is measured from the
+    start of the slot served, so it lies in ``[0, dt)``.
     """
 
-    def __init__(self, dt: float, capacity: int) -> None:
+    def __init__(self, dt: float, capacity: int, t0: float | None = None) -> None:
         self.dt = dt
-        self.t0 = time.monotonic()
-        self.last_slot = 0
+        self.t0 = time.monotonic() if t0 is None else t0
+        self.next_slot = 0
         self.late = 0
         self.missed = 0
-        self.callbacks = 0
+        self.served = 0
         self.lateness = np.empty(max(capacity, 1))
 
-    def tick(self) -> int:
-        """Account one timer callback; return the number of slots it advances (1 + missed)."""
-        now = time.monotonic()
-        slot = int((now - self.t0) / self.dt)
-        if slot <= self.last_slot:
-            slot = self.last_slot + 1
-        advanced = slot - self.last_slot
+    def next_deadline(self) -> float:
+        """Start of the next slot to serve (monotonic seconds)."""
+        return self.t0 + self.next_slot * self.dt
+
+    def tick(self, now: float | None = None) -> int:
+        """Account one period served at ``now``; return the number of slots it advances (1 + missed)."""
+        if now is None:
+            now = time.monotonic()
+        slot = max(int((now - self.t0) / self.dt), self.next_slot)
+        advanced = slot - self.next_slot + 1
         self.missed += advanced - 1
-        self.last_slot = slot
+        self.next_slot = slot + 1
         lateness = now - (self.t0 + slot * self.dt)
         if lateness > 0.5 * self.dt:
             self.late += 1
-        if self.callbacks < self.lateness.size:
-            self.lateness[self.callbacks] = max(lateness, 0.0)
-        self.callbacks += 1
+        if self.served < self.lateness.size:
+            self.lateness[self.served] = max(lateness, 0.0)
+        self.served += 1
         return advanced
 
     def report(self) -> dict[str, Any]:
-        samples = self.lateness[: min(self.callbacks, self.lateness.size)]
+        samples = self.lateness[: min(self.served, self.lateness.size)]
+        slots = self.served + self.missed
         return {
-            "timer_callbacks": self.callbacks, "late_periods": self.late, "missed_periods": self.missed,
+            "periods_served": self.served, "late_periods": self.late, "missed_periods": self.missed,
+            "on_time_fraction": (self.served - self.late) / slots if slots else None,
             "lateness_p50_ms": float(np.percentile(samples, 50) * 1e3) if samples.size else None,
             "lateness_p99_ms": float(np.percentile(samples, 99) * 1e3) if samples.size else None,
             "lateness_max_ms": float(samples.max() * 1e3) if samples.size else None,
@@ -186,6 +201,7 @@ class FsoNode(Node):
         self._rejecting: set[str] = set()
         self._last_valid: dict[str, float] = {}
         self._fso_publishers: dict[str, Any] = {}
+        self._polled: list[tuple[PolledSubscription, Callable[[bytes], None]]] = []
         self.done = False
         self.done_at: float | None = None
         self.started = False
@@ -285,7 +301,21 @@ class FsoNode(Node):
             self.received[key] += 1
             callback(self.sanitize(key, unpack(raw)[1]))
 
+        if self.scenario.mode == "realtime":
+            # Taken once per period by poll_inputs(): no executor wake-up per message.
+            polled = PolledSubscription(self, Float64, TOPICS[key], self.qos)
+            self._polled.append((polled, on_message))
+            return polled
         return self.create_subscription(Float64, TOPICS[key], on_message, self.qos, raw=True)
+
+    def poll_inputs(self) -> None:
+        """Real time: hand every waiting input sample, in order, to its callback (the last one wins)."""
+        for polled, on_message in self._polled:
+            take = polled.take_raw
+            raw = take()
+            while raw is not None:
+                on_message(raw)
+                raw = take()
 
     def sanitize(self, key: str, value: float) -> float:
         """A finite input passes; NaN/inf is counted, logged once per burst, and the last valid value held."""
@@ -314,11 +344,11 @@ class FsoNode(Node):
     period_phase = 0.0
 
     def begin(self, epoch: float | None = None) -> None:
-        """Start the run (first sample of a source node, timers in real-time mode).
+        """Start the run (first sample of a source node, the periodic loop in real-time mode).
 
         ``epoch`` is the ``time.monotonic()`` instant (system-wide on Linux) at which sample 0 of the
         real-time schedule starts; the launcher sends it on ``fso/start`` so every node shares one
-        sample clock.
+        sample clock. The node's slots start at ``epoch + period_phase * dt``.
         """
         self.started = True
         if self._start_sub is not None:
@@ -326,34 +356,33 @@ class FsoNode(Node):
             self._start_sub = None
         if self.scenario.mode == "realtime":
             dt = self.scenario.dt
-            first = (time.monotonic() if epoch is None else epoch) + self.period_phase * dt
-            delay = max(first - time.monotonic(), 0.0)
-            steady = Clock(clock_type=ClockType.STEADY_TIME)
-            holder: list[Any] = []
-
-            def start_periodic() -> None:
-                holder[0].cancel()
-                self.destroy_timer(holder[0])
-                self.run_clock = RunClock(dt, self.scenario.steps)
-                self.create_timer(dt, self._on_period, clock=steady)
-
-            if delay > 0.0:
-                holder.append(self.create_timer(delay, start_periodic, clock=steady))
-            else:
-                holder.append(self.create_timer(1e-6, start_periodic, clock=steady))
+            t0 = (time.monotonic() if epoch is None else epoch) + self.period_phase * dt
+            self.run_clock = RunClock(dt, self.scenario.steps, t0)
         self.on_begin()
 
     def on_begin(self) -> None:
         """Hook: called when the run starts."""
 
-    def _on_period(self) -> None:
-        if self.done or self.run_clock is None:
-            return
-        self.run_clock.tick()
+    @property
+    def periodic_pending(self) -> bool:
+        """True while a real-time run has started and is not done: :func:`run_periodic` serves it."""
+        return self.run_clock is not None and not self.done
+
+    def serve_period(self, now: float) -> None:
+        """One real-time slot: account it, take the newest inputs, run :meth:`on_period`."""
+        assert self.run_clock is not None
+        self.run_clock.tick(now)
+        self.poll_inputs()
         self.on_period()
 
     def on_period(self) -> None:
         """Hook: one real-time period (zero-order hold on the latest inputs)."""
+
+    def destroy_node(self) -> None:
+        for polled, _ in self._polled:
+            polled.destroy()
+        self._polled.clear()
+        super().destroy_node()
 
     def finish(self) -> None:
         """Mark the run done and write the report."""
@@ -407,29 +436,72 @@ def _parse_expected(entries: list[str]) -> dict[str, int]:
     return out
 
 
+#: Real time: the executor (parameter services, the report timer) is served after every this many
+#: slots; each serving costs an executor call, and 10 ms is ample for a parameter request.
+SERVE_EXECUTOR_EVERY = 10
+
+
+def run_periodic(node: FsoNode, executor: Any) -> None:
+    """The real-time loop of ``node`` (main thread) until its run is done, a stop signal or shutdown.
+
+    Each slot: sleep until its start, serve it (:meth:`FsoNode.serve_period`); every
+    :data:`SERVE_EXECUTOR_EVERY` slots, run the executor's ready callbacks without waiting.
+    """
+    assert node.run_clock is not None
+    clock = node.run_clock
+    set_timer_slack(1)
+    context = node.context
+    ready = Future()  # never completed: spin_until_future_complete(timeout 0) only drains ready work
+    executor.add_node(node)
+    try:
+        while node.periodic_pending and stop_signal() is None and context.ok():
+            node.serve_period(precise_sleep_until(clock.next_deadline()))
+            if clock.served % SERVE_EXECUTOR_EVERY == 0:
+                executor.spin_until_future_complete(ready, timeout_sec=0.0)
+    finally:
+        executor.remove_node(node)
+
+
 def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, executor_kind: str | None = None,
              stop_when: Callable[[Any], bool] | None = None) -> int:
-    """``main()`` of every node: init, build (clear one-line errors), spin until shutdown, report, clean up."""
+    """``main()`` of every node: init, build (clear one-line errors), spin until shutdown, report, clean up.
+
+    In real time the spin is interrupted when the run starts, :func:`run_periodic` serves the
+    slots, and spinning goes on once the run is done (until the launcher stops the node).
+    """
     rclpy.init(args=args)
     install_stop_handlers()  # a signal during start-up is a clean stop too, not a traceback
     node: FsoNode | None = None
+    executor: Any = None
     code = 0
     try:
         node = factory()
         built = node
-        spin_until_shutdown(node, executor_kind or node.scenario.executor,
-                            should_stop=None if stop_when is None else (lambda: stop_when(built)))
+        executor = make_executor(executor_kind or node.scenario.executor, context=node.context)
+
+        def should_stop() -> bool:
+            return built.periodic_pending or (stop_when is not None and stop_when(built))
+
+        while True:
+            spin_until_shutdown(node, executor=executor, should_stop=should_stop)
+            if not (node.periodic_pending and stop_signal() is None and node.context.ok()):
+                break
+            run_periodic(node, executor)
     except FsoError as exc:
         print(f"{sys.argv[0].rsplit('/', 1)[-1]}: error: {exc}", file=sys.stderr)
         code = exc.exit_code
     except KeyboardInterrupt:
         pass
     finally:
-        if node is not None:
-            try:
-                node.write_report()
-                node.get_logger().info(f"shutting down: {node.summary_line()}")
-            finally:
-                node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
+        finally:
+            if node is not None:
+                try:
+                    node.write_report()
+                    node.get_logger().info(f"shutting down: {node.summary_line()}")
+                finally:
+                    node.destroy_node()
+            rclpy.try_shutdown()
     return code

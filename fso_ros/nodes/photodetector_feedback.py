@@ -18,7 +18,7 @@ import numpy as np
 
 from fso_ros import noise
 from fso_ros.models.feedback_link import FeedbackLink
-from fso_ros.models.photodetector import received_irradiance
+from fso_ros.models.photodetector import ScalarIrradiance
 from fso_ros.models.plant import pointing_error
 from fso_ros.nodes.common import FsoNode, RunningStats, run_node
 
@@ -34,6 +34,7 @@ class PhotodetectorFeedback(FsoNode):
         self.link_rng = noise.stream(sc.seed, noise.FEEDBACK_STREAM, self.run_index)
         self.delivered = 0
         self.y_stats = RunningStats()
+        self.irradiance = ScalarIrradiance(sc.detector_radius, sc.detector_waist)
         self.k = 0
         self.thetas: deque[float] = deque()
         self.alphas: deque[float] = deque()
@@ -85,7 +86,7 @@ class PhotodetectorFeedback(FsoNode):
             self.publish("feedback_delivered", float(self.delivered))
         y = float(pointing_error(theta, alpha, sc))
         gain = theta / (sc.channel.c_p * sc.channel.I0)
-        irradiance = float(received_irradiance(gain, abs(y), sc.detector_radius, sc.detector_waist))
+        irradiance = self.irradiance(gain, y)
         self.publish("pointing_error", y)
         self.publish("irradiance", irradiance)
         self.y_stats.add(y)

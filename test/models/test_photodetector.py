@@ -174,3 +174,24 @@ def test_bad_inputs_raise_parameter_error(kwargs: dict[str, object], name: str) 
             P.collected_fraction(args["r"], args["radius"], args["waist"])  # type: ignore[arg-type]
         with pytest.raises(ParameterError, match=name):
             P.collected_fraction_approx(args["r"], args["radius"], args["waist"])  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("w", [0.05, 0.5, 2.0, 20.0])
+def test_scalar_irradiance_equals_general_function_and_chi2(w: float) -> None:
+    # The node's scalar path must give the general function's values (same quadrature: rounding
+    # only) and, independently, the non-central chi-square reference (quadrature accuracy).
+    scalar = P.ScalarIrradiance(A, w)
+    r = np.linspace(-(A + 5 * w), A + 5 * w, 301)
+    values = np.array([scalar(0.7, float(x)) for x in r])
+    assert_allclose(values, P.received_irradiance(0.7, r, A, w), rtol=1e-13, atol=1e-16)
+    assert_allclose(values, 0.7 * _chi2_fraction(np.abs(r), A, w), rtol=1e-9, atol=1e-13)
+
+
+@pytest.mark.parametrize(("gain", "r", "name"), [(-0.1, 0.0, "channel_gain"), (math.nan, 0.0, "channel_gain"),
+                                                 (math.inf, 0.0, "channel_gain"), (1.0, math.nan, "r"),
+                                                 (1.0, -math.inf, "r")])
+def test_scalar_irradiance_rejects_bad_samples(gain: float, r: float, name: str) -> None:
+    with pytest.raises(ParameterError, match=name):
+        P.ScalarIrradiance(A, 2.0)(gain, r)
+    with pytest.raises(ParameterError, match="waist"):
+        P.ScalarIrradiance(A, 0.0)
