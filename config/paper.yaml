@@ -40,3 +40,4 @@
       steps: 10000         # assumption: 10 s at 1 kHz
       mode: lockstep       # run option: deterministic lockstep
       executor: events     # measured (notes/ros.md): EventsExecutor with spin_once timeouts is the fastest
+      realtime_priority: 0  # run option: normal scheduling (no privileges); 1-98 = SCHED_FIFO loop threads

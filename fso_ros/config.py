@@ -141,6 +141,9 @@ PARAMETERS: dict[str, ParameterSpec] = {
            "run option", choices=("lockstep", "realtime")),
         _p("run.executor", "str", "events", "rclpy executor: 'events' (EventsExecutor) or 'single'",
            "measured in notes/ros.md: EventsExecutor is fastest", choices=("events", "single")),
+        _p("run.realtime_priority", "int", 0, "real time only: SCHED_FIFO priority of each node's periodic "
+           "loop thread (0 = normal scheduling; > 0 needs CAP_SYS_NICE or an RLIMIT_RTPRIO that allows it)",
+           "run option: normal scheduling needs no privileges (BENCHMARKS.md measures both)", low=0, high=98),
     )
 }
 
@@ -353,6 +356,7 @@ class Scenario:
     steps: int
     mode: str
     executor: str
+    realtime_priority: int = 0
     values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def with_values(self, **overrides: Any) -> Scenario:
@@ -399,7 +403,7 @@ def scenario_from_values(values: Mapping[str, Any]) -> Scenario:
         open_loop=full["control.open_loop"], gain_source=full["control.gain_source"],
         fixed_gain=(full["control.fixed_gain"][0], full["control.fixed_gain"][1]),
         seed=full["run.seed"], steps=full["run.steps"], mode=full["run.mode"], executor=full["run.executor"],
-        values=full,
+        realtime_priority=full["run.realtime_priority"], values=full,
     )
 
 

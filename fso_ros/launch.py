@@ -90,6 +90,20 @@ def _set_parent_death_signal() -> None:
         pass
 
 
+#: Niceness of the recorder in real-time mode. Recording is not time-critical (its readers queue
+#: everything, KEEP_ALL), the four nodes are: measured in BENCHMARKS.md, with the recorder at
+#: niceness 0 its 10 ms bursts of takes and writes cost the nodes late slots.
+RECORDER_NICENESS = 10
+#: Real time: sample 0 of the shared schedule starts this long after the launcher sends fso/start
+#: (delivery and the switch of every node into its periodic loop take a few milliseconds).
+START_LEAD_S = 0.25
+
+
+def _recorder_preexec() -> None:
+    _set_parent_death_signal()
+    os.nice(RECORDER_NICENESS)
+
+
 def _exit_text(code: int) -> str:
     if code < 0:
         try:
@@ -176,9 +190,12 @@ class Graph:
                 cmd += ["-p", "expected_subscribers:=[" + ",".join(counts) + "]"]
             if name == RECORDER:
                 cmd += ["-p", f"bag_dir:={opts.bag}"]
+            preexec = _set_parent_death_signal
+            if name == RECORDER and self.scenario.mode == "realtime":
+                preexec = _recorder_preexec
             with open(log, "wb") as log_handle:
                 process = subprocess.Popen(cmd, stdout=log_handle, stderr=subprocess.STDOUT, env=env,
-                                           start_new_session=True, preexec_fn=_set_parent_death_signal)
+                                           start_new_session=True, preexec_fn=preexec)
             self.children.append(Child(name, process, stats, log))
 
     def check_children(self, allow_exit: bool = False) -> None:
@@ -241,7 +258,8 @@ class Graph:
         from fso_ros.nodes.common import TOPICS
 
         rec = 1 if self.options.bag is not None else 0
-        lossy = not self.scenario.feedback.ideal
+        lockstep = self.scenario.mode == "lockstep"
+        lossy = not self.scenario.feedback.ideal and lockstep  # the delivered-count clock is lockstep's
         expected = {
             TOPICS["beam_position"]: (1, 1 + rec),
             TOPICS["aperture_position"]: (1, 1 + rec),
@@ -249,7 +267,8 @@ class Graph:
             TOPICS["irradiance"]: (1, rec),
             TOPICS["feedback_beam_position"]: (1, 1 + rec),
             TOPICS["feedback_aperture_position"]: (1, 1 + rec),
-            TOPICS["control"]: (1, 2 + rec),
+            # the aperture listens to the control only as lockstep's step clock
+            TOPICS["control"]: (1, (2 if lockstep else 1) + rec),
             TOPICS["start"]: (1, getattr(self, "children_planned", len(self.children))),
         }
         if lossy:
@@ -286,7 +305,7 @@ class Graph:
         msg = Float64()
         # The shared sample clock of real-time mode starts a little after now (CLOCK_MONOTONIC is the
         # same in every process of this machine), so every node has received the message by then.
-        msg.data = time.monotonic() + 0.1
+        msg.data = time.monotonic() + START_LEAD_S
         self.start_pub.publish(msg)
         last_progress = (0, time.monotonic())
         last_recorded = (-1, time.monotonic())
@@ -370,10 +389,16 @@ def _summary(graph: Graph) -> dict[str, Any]:
     missed = sum(int(r.get("missed_periods", 0) or 0) for r in reports.values())
     controller = reports.get("hinf_controller", {})
     photodetector = reports.get("photodetector_feedback", {})
+    on_time = [r["on_time_fraction"] for n, r in reports.items()
+               if n in NODE_EXECUTABLES and r.get("on_time_fraction") is not None]
+    p99 = [r["lateness_p99_ms"] for n, r in reports.items()
+           if n in NODE_EXECUTABLES and r.get("lateness_p99_ms") is not None]
     return {
         "mode": graph.scenario.mode, "steps": steps, "elapsed_s": elapsed,
         "steps_per_s": steps / elapsed if elapsed > 0 else None,
         "late_periods": late, "missed_periods": missed,
+        "worst_on_time_fraction": min(on_time) if on_time else None,
+        "worst_lateness_p99_ms": max(p99) if p99 else None,
         "dropped_feedback": int(photodetector.get("feedback_lost", 0)),
         "held_measurements": int(controller.get("held_measurements", 0)),
         "epsilon": controller.get("epsilon"), "K": controller.get("K"),
@@ -415,6 +440,10 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
         from fso_ros.synthesis import synthesize
 
         synthesize(augmented_plant(scenario), scenario.solver)  # fail fast (exit 3) before any process starts
+    if scenario.mode == "realtime" and scenario.realtime_priority > 0:
+        from fso_ros.rosutil import check_fifo_priority
+
+        check_fifo_priority(scenario.realtime_priority)  # exit 2 now, not from four nodes later
     if options.domain_id is not None and not 0 <= options.domain_id <= 101:
         raise ParameterError(f"--domain-id {options.domain_id} is invalid: expected an integer in 0..101")
     if options.bag is not None and options.bag.exists() and any(options.bag.iterdir()):
@@ -480,6 +509,9 @@ def print_summary(summary: dict[str, Any]) -> None:
         print(f"  controller: K = {summary['K']}, epsilon = {summary['epsilon']}")
     print(f"  late periods {summary['late_periods']}, missed periods {summary['missed_periods']}, dropped feedback "
           f"{summary['dropped_feedback']}, held measurements {summary['held_measurements']}")
+    if summary.get("worst_on_time_fraction") is not None:
+        print(f"  real time: worst node {100 * summary['worst_on_time_fraction']:.2f} % of periods on time, "
+              f"worst p99 lateness {summary['worst_lateness_p99_ms']:.3f} ms")
     if pe["mean"] is not None:
         print(f"  pointing error exchanged on fso/pointing_error [mm]: mean {pe['mean']:.6g}, var {pe['var']:.6g}, "
               f"std {pe['std']:.6g}, range [{pe['min']:.4g}, {pe['max']:.4g}]")

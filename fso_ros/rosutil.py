@@ -71,6 +71,7 @@ __all__ = [
     "DomainLease",
     "PolledSubscription",
     "StopRequested",
+    "check_fifo_priority",
     "choose_free_domain_id",
     "fso_lossless_qos",
     "fso_qos",
@@ -80,6 +81,7 @@ __all__ = [
     "precise_sleep_until",
     "qos_to_dict",
     "ros_environment",
+    "set_fifo_priority",
     "set_timer_slack",
     "spin_until_shutdown",
     "stop_signal",
@@ -459,6 +461,47 @@ def precise_sleep_until(deadline: float) -> float:
         time.sleep(deadline - now)
         now = time.monotonic()
     return now
+
+
+def set_fifo_priority(priority: int, param: str = "run.realtime_priority") -> None:
+    """Run the calling thread under SCHED_FIFO at ``priority`` (1-98), or back under SCHED_OTHER
+    for ``priority == 0``.
+
+    Only the calling thread changes (Linux applies ``sched_setscheduler(0, ...)`` to the thread),
+    so the middleware's threads keep normal scheduling. The kernel's real-time throttling
+    (``sched_rt_runtime_us``) still bounds a FIFO thread that would never sleep.
+
+    :raises ParameterError: if the process may not use that priority (no CAP_SYS_NICE and
+        RLIMIT_RTPRIO below it), naming the parameter, or if the platform has no SCHED_FIFO.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        raise ParameterError(f"parameter '{param}' = {priority}: this platform has no SCHED_FIFO; use 0")
+    try:
+        if priority > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        import resource
+
+        soft, _hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        raise ParameterError(
+            f"parameter '{param}' = {priority} is not permitted for this user (no CAP_SYS_NICE, "
+            f"RLIMIT_RTPRIO = {soft}): allow it (e.g. 'ulimit -r {priority}' via limits.conf, or "
+            f"setcap cap_sys_nice) or use 0 (normal scheduling)") from None
+    except OSError as exc:
+        raise ParameterError(f"parameter '{param}' = {priority}: SCHED_FIFO refused: {exc}") from None
+
+
+def check_fifo_priority(priority: int, param: str = "run.realtime_priority") -> None:
+    """Raise :class:`ParameterError` now if ``priority`` could not be used (tried on the calling
+    thread, which is put back under its previous policy at once)."""
+    if priority <= 0:
+        return
+    policy = os.sched_getscheduler(0)
+    previous = os.sched_getparam(0)
+    set_fifo_priority(priority, param)
+    os.sched_setscheduler(0, policy, previous)
 
 
 # --------------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ photodetector node (one run).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -54,6 +55,36 @@ class FeedbackLink:
             return nothing, np.full(self.runs, np.nan), np.full(self.runs, np.nan)
         theta_out, alpha_out, lost_out = self._queue.popleft()
         return ~lost_out, theta_out, alpha_out
+
+
+class ScalarFeedbackLink:
+    """:class:`FeedbackLink` for one run and one sample at a time, in plain floats (the
+    photodetector node; same decisions and values: loss when ``uniform < q``, delivery
+    ``latency_steps`` samples later), about 1 us per sample instead of 7-27 us for the array
+    version's per-call array handling."""
+
+    def __init__(self, params: FeedbackParams) -> None:
+        self.params = params
+        self._queue: deque[tuple[float, float, bool]] = deque()
+        self.sent = 0
+        self.lost = 0
+
+    def transmit(self, theta: float, alpha: float, uniform: float | None) -> tuple[bool, float, float]:
+        """Send one sample; return (delivered now, theta, alpha) of the sample leaving the link."""
+        lost = False
+        if self.params.drop_probability > 0.0:
+            if uniform is None:
+                raise ValueError("a lossy feedback link needs the link stream's uniform draw")
+            lost = uniform < self.params.drop_probability
+        self.lost += lost
+        self.sent += 1
+        if self.params.latency_steps == 0:
+            return not lost, theta, alpha
+        self._queue.append((theta, alpha, lost))
+        if len(self._queue) <= self.params.latency_steps:
+            return False, math.nan, math.nan
+        theta_out, alpha_out, lost_out = self._queue.popleft()
+        return not lost_out, theta_out, alpha_out
 
 
 class HeldMeasurement:

@@ -115,8 +115,8 @@ class BagReplay(FsoNode):
         """Done, and given the subscribers half a second to acknowledge the last messages."""
         return self.done_at is not None and time.monotonic() - self.done_at > 0.5
 
-    def report(self) -> dict[str, Any]:
-        out = super().report()
+    def report(self, progress: bool = False) -> dict[str, Any]:
+        out = super().report(progress)
         out["bag"] = self.bag
         out["rate"] = self.rate
         return out

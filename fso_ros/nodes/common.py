@@ -29,11 +29,13 @@ Modes (``run.mode``):
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
 import struct
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -50,7 +52,7 @@ from std_msgs.msg import Float64
 from fso_ros import config
 from fso_ros.errors import FsoError, ParameterError
 from fso_ros.rosutil import PolledSubscription, fso_qos, install_stop_handlers, make_executor, \
-    precise_sleep_until, set_timer_slack, spin_until_shutdown, stop_signal
+    precise_sleep_until, set_fifo_priority, set_timer_slack, spin_until_shutdown, stop_signal
 
 #: Topic names (relative, so ``--ros-args -r __ns:=/rig1`` namespaces the whole graph).
 TOPICS = {
@@ -129,6 +131,8 @@ class RunClock:
     start of the slot served, so it lies in ``[0, dt)``.
     """
 
+    MAX_GAPS = 20
+
     def __init__(self, dt: float, capacity: int, t0: float | None = None) -> None:
         self.dt = dt
         self.t0 = time.monotonic() if t0 is None else t0
@@ -136,6 +140,8 @@ class RunClock:
         self.late = 0
         self.missed = 0
         self.served = 0
+        #: (first missed slot, slots missed) of the first MAX_GAPS gaps: where the time went.
+        self.gaps: list[tuple[int, int]] = []
         self.lateness = np.empty(max(capacity, 1))
 
     def next_deadline(self) -> float:
@@ -148,7 +154,10 @@ class RunClock:
             now = time.monotonic()
         slot = max(int((now - self.t0) / self.dt), self.next_slot)
         advanced = slot - self.next_slot + 1
-        self.missed += advanced - 1
+        if advanced > 1:
+            self.missed += advanced - 1
+            if len(self.gaps) < self.MAX_GAPS:
+                self.gaps.append((self.next_slot, advanced - 1))
         self.next_slot = slot + 1
         lateness = now - (self.t0 + slot * self.dt)
         if lateness > 0.5 * self.dt:
@@ -158,12 +167,21 @@ class RunClock:
         self.served += 1
         return advanced
 
-    def report(self) -> dict[str, Any]:
-        samples = self.lateness[: min(self.served, self.lateness.size)]
+    def report(self, percentiles: bool = True) -> dict[str, Any]:
+        """Counts, and unless ``percentiles`` is false (progress reports during a run: the
+        percentiles of 10,000 samples cost about a millisecond, a missed slot) the lateness
+        percentiles."""
         slots = self.served + self.missed
-        return {
+        counts: dict[str, Any] = {
             "periods_served": self.served, "late_periods": self.late, "missed_periods": self.missed,
             "on_time_fraction": (self.served - self.late) / slots if slots else None,
+            "missed_gaps": [list(gap) for gap in self.gaps],
+        }
+        if not percentiles:
+            return counts
+        samples = self.lateness[: min(self.served, self.lateness.size)]
+        return {
+            **counts,
             "lateness_p50_ms": float(np.percentile(samples, 50) * 1e3) if samples.size else None,
             "lateness_p99_ms": float(np.percentile(samples, 99) * 1e3) if samples.size else None,
             "lateness_max_ms": float(samples.max() * 1e3) if samples.size else None,
@@ -206,13 +224,16 @@ class FsoNode(Node):
         self.done_at: float | None = None
         self.started = False
         self.run_clock: RunClock | None = None
+        self.in_periodic_loop = False
         self.extra_report: dict[str, Any] = {}
+        self._report_writer: _ReportWriter | None = None
         self._start_sub = None
         if self.wait_for_start:
             self._start_sub = self.create_subscription(Float64, TOPICS["start"], self._on_start, self.qos)
         if self.stats_file:
             # progress for the launcher (stall detection, soak monitoring): one small file write a second
-            self.create_timer(1.0, self.write_report, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(1.0, lambda: self.write_report(progress=True),
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ----- parameters -------------------------------------------------------------------
     def _declare_scenario(self) -> None:
@@ -338,9 +359,11 @@ class FsoNode(Node):
         if not self.started:
             self.begin(epoch=msg.data if msg.data > 0.0 else None)
 
-    #: Where in the sample period this node's real-time timer fires, as a fraction of dt. Staggering
-    #: the nodes (channel, aperture, photodetector, controller) keeps them from competing for the two
-    #: cores at the same instant and makes each one read its inputs fresh from the previous stage.
+    #: Where in the sample period this node's real-time slots start, as a fraction of dt: the two
+    #: sources (channel, aperture) at 0, the photodetector at 0.3, the controller at 0.65, so each
+    #: stage reads what the previous one published in the same period (each serves its slot in
+    #: 0.05-0.25 ms, delivery between processes takes ~0.05-0.1 ms) and at most two nodes compete
+    #: for the two cores at once. The channel applies u_k at the next period (one-sample ZOH).
     period_phase = 0.0
 
     def begin(self, epoch: float | None = None) -> None:
@@ -385,14 +408,16 @@ class FsoNode(Node):
         super().destroy_node()
 
     def finish(self) -> None:
-        """Mark the run done and write the report."""
+        """Mark the run done and write the report (in real time: :func:`run_periodic` writes it)."""
         if not self.done:
             self.done = True
             self.done_at = time.monotonic()
-            self.write_report()
-            self.get_logger().info(f"run done: {self.summary_line()}")
+            if not self.in_periodic_loop:
+                self.write_report()
+                self.get_logger().info(f"run done: {self.summary_line()}")
 
-    def report(self) -> dict[str, Any]:
+    def report(self, progress: bool = False) -> dict[str, Any]:
+        """The run report; ``progress``: a cheap one, written every second while the run goes on."""
         out: dict[str, Any] = {
             "node": self.get_name(), "pid": os.getpid(), "done": self.done, "mode": self.scenario.mode,
             "done_at_monotonic": self.done_at,
@@ -400,7 +425,7 @@ class FsoNode(Node):
             "rejected_nonfinite": dict(self.rejected),
         }
         if self.run_clock is not None:
-            out.update(self.run_clock.report())
+            out.update(self.run_clock.report(percentiles=not progress))
         out.update(self.extra_report)
         return out
 
@@ -414,13 +439,58 @@ class FsoNode(Node):
         parts.extend(f"{k} {v}" for k, v in self.extra_report.items())
         return "; ".join(parts)
 
-    def write_report(self) -> None:
+    def write_report(self, progress: bool = False) -> None:
+        """Write the report to ``stats_file`` (atomically: the launcher never reads half a file).
+
+        Progress reports go to disk from a background thread (the file system calls release the
+        GIL), so that a real-time loop does not wait about a millisecond for them each second;
+        final reports are written before this returns.
+        """
         if not self.stats_file:
             return
-        path = Path(self.stats_file)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.report(), indent=1), encoding="utf-8")
-        os.replace(tmp, path)
+        if self._report_writer is None:
+            self._report_writer = _ReportWriter(Path(self.stats_file))
+        text = json.dumps(self.report(progress=progress), indent=1)
+        if progress:
+            self._report_writer.submit(text)
+        else:
+            self._report_writer.write(text)
+
+
+class _ReportWriter:
+    """Atomic writes of one report file; :meth:`submit` hands the text to a daemon thread."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._lock = threading.Lock()  # one writer of the temporary file at a time
+        self._wake = threading.Condition()
+        self._pending: str | None = None
+        self._thread: threading.Thread | None = None
+
+    def write(self, text: str) -> None:
+        with self._lock:
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            tmp.write_text(text, encoding="utf-8")
+            os.replace(tmp, self.path)
+
+    def submit(self, text: str) -> None:
+        with self._wake:
+            self._pending = text  # a newer progress report replaces one not yet written
+            self._wake.notify()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="fso_report_writer", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            with self._wake:
+                while self._pending is None:
+                    self._wake.wait()
+                text, self._pending = self._pending, None
+            try:
+                self.write(text)
+            except OSError:
+                pass  # a progress report is advisory; the final report is written synchronously
 
 
 def _parse_expected(entries: list[str]) -> dict[str, int]:
@@ -446,20 +516,35 @@ def run_periodic(node: FsoNode, executor: Any) -> None:
 
     Each slot: sleep until its start, serve it (:meth:`FsoNode.serve_period`); every
     :data:`SERVE_EXECUTOR_EVERY` slots, run the executor's ready callbacks without waiting.
+    With ``run.realtime_priority`` > 0 the loop runs under SCHED_FIFO; the final report is
+    written after the loop, under normal scheduling again, so that a node finishing first does
+    not hold a core while the others serve their last slots.
     """
     assert node.run_clock is not None
     clock = node.run_clock
     set_timer_slack(1)
+    priority = node.scenario.realtime_priority
     context = node.context
     ready = Future()  # never completed: spin_until_future_complete(timeout 0) only drains ready work
     executor.add_node(node)
+    node.in_periodic_loop = True
     try:
+        if priority > 0:
+            set_fifo_priority(priority)
         while node.periodic_pending and stop_signal() is None and context.ok():
             node.serve_period(precise_sleep_until(clock.next_deadline()))
             if clock.served % SERVE_EXECUTOR_EVERY == 0:
                 executor.spin_until_future_complete(ready, timeout_sec=0.0)
     finally:
-        executor.remove_node(node)
+        node.in_periodic_loop = False
+        try:
+            if priority > 0:
+                set_fifo_priority(0)
+        finally:
+            executor.remove_node(node)
+    if node.done:
+        node.write_report()
+        node.get_logger().info(f"run done: {node.summary_line()}")
 
 
 def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, executor_kind: str | None = None,
@@ -477,13 +562,21 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
     try:
         node = factory()
         built = node
+        # Start-up garbage (parameters, synthesis, imports) is frozen out of the collector, before the
+        # run starts: a full collection over it during a real-time run would cost missed slots.
+        gc.collect()
+        gc.freeze()
         executor = make_executor(executor_kind or node.scenario.executor, context=node.context)
 
         def should_stop() -> bool:
             return built.periodic_pending or (stop_when is not None and stop_when(built))
 
+        # Waiting for fso/start in real time, the loop must notice the start within a few ms (the
+        # shared epoch is 0.25 s after the launcher sends it); otherwise 50 ms bounds the reaction.
+        waiting_period = 0.002 if node.scenario.mode == "realtime" else 0.05
         while True:
-            spin_until_shutdown(node, executor=executor, should_stop=should_stop)
+            period = waiting_period if not node.started else 0.05
+            spin_until_shutdown(node, executor=executor, should_stop=should_stop, period_s=period)
             if not (node.periodic_pending and stop_signal() is None and node.context.ok()):
                 break
             run_periodic(node, executor)

@@ -21,7 +21,7 @@ from fso_ros.synthesis import synthesize
 
 
 class HinfController(FsoNode):
-    period_phase = 0.7
+    period_phase = 0.65
 
     def __init__(self) -> None:
         super().__init__("hinf_controller")
@@ -56,7 +56,7 @@ class HinfController(FsoNode):
         self.publisher("control")
         self.subscribe("feedback_beam_position", self.on_theta, initial=theta_star)
         self.subscribe("feedback_aperture_position", self.on_alpha, initial=0.0)
-        self.lossy = not sc.feedback.ideal
+        self.lossy = not sc.feedback.ideal and sc.mode == "lockstep"
         if self.lossy:
             self.subscribe("feedback_delivered", self.on_tick, initial=0.0)
         self.extra_report = {"held_measurements": 0, "epsilon": self.epsilon,

@@ -101,8 +101,8 @@ class McapRecorder(FsoNode):
             self.writer.flush()
             self.write_report()
 
-    def report(self) -> dict[str, Any]:
-        out = super().report()
+    def report(self, progress: bool = False) -> dict[str, Any]:
+        out = super().report(progress)
         out["bag"] = self.bag_dir
         out["messages_written"] = self.writer.message_count
         return out

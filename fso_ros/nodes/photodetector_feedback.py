@@ -7,30 +7,29 @@ and relays (theta_k, alpha_k) over the feedback link (latency ``feedback.latency
 seeded losses ``feedback.drop_probability``) as ``fso/feedback/beam_position`` and
 ``fso/feedback/aperture_position``. Unless the link is ideal it also publishes
 ``fso/feedback/delivered``, the running count of delivered samples, after each
-sample, so the controller in lockstep knows what to wait for.
+sample, so the controller in lockstep knows what to wait for (lockstep only).
 """
 
 from __future__ import annotations
 
 from collections import deque
 
-import numpy as np
 
 from fso_ros import noise
-from fso_ros.models.feedback_link import FeedbackLink
+from fso_ros.models.feedback_link import ScalarFeedbackLink
 from fso_ros.models.photodetector import ScalarIrradiance
 from fso_ros.models.plant import pointing_error
 from fso_ros.nodes.common import FsoNode, RunningStats, run_node
 
 
 class PhotodetectorFeedback(FsoNode):
-    period_phase = 0.4
+    period_phase = 0.3
 
     def __init__(self) -> None:
         super().__init__("photodetector_feedback")
         sc = self.scenario
         self.theta_star = sc.channel.c_p * sc.channel.operating_point
-        self.link = FeedbackLink(sc.feedback, runs=1)
+        self.link = ScalarFeedbackLink(sc.feedback)
         self.link_rng = noise.stream(sc.seed, noise.FEEDBACK_STREAM, self.run_index)
         self.delivered = 0
         self.y_stats = RunningStats()
@@ -40,9 +39,13 @@ class PhotodetectorFeedback(FsoNode):
         self.alphas: deque[float] = deque()
         self.theta_latest = self.theta_star
         self.alpha_latest = 0.0
+        self.fresh_theta = self.fresh_alpha = False
+        self.stale_inputs = 0
         for key in ("pointing_error", "irradiance", "feedback_beam_position", "feedback_aperture_position"):
             self.publisher(key)
-        self.ticks = not sc.feedback.ideal
+        # The delivered-count clock serves lockstep only: in real time the controller sees lost
+        # samples as periods without a fresh measurement.
+        self.ticks = not sc.feedback.ideal and sc.mode == "lockstep"
         if self.ticks:
             self.publisher("feedback_delivered")
         self.subscribe("beam_position", self.on_theta, initial=self.theta_star)
@@ -59,12 +62,14 @@ class PhotodetectorFeedback(FsoNode):
 
     def on_theta(self, theta: float) -> None:
         self.theta_latest = theta
+        self.fresh_theta = True
         if self.scenario.mode == "lockstep":
             self.thetas.append(theta)
             self.drain()
 
     def on_alpha(self, alpha: float) -> None:
         self.alpha_latest = alpha
+        self.fresh_alpha = True
         if self.scenario.mode == "lockstep":
             self.alphas.append(alpha)
             self.drain()
@@ -76,11 +81,11 @@ class PhotodetectorFeedback(FsoNode):
     def process(self, theta: float, alpha: float) -> None:
         sc = self.scenario
         # The feedback goes first: it is the only output on the loop's critical path.
-        uniform = np.array([self.link_rng.random()]) if sc.feedback.drop_probability > 0.0 else None
-        delivered, theta_out, alpha_out = self.link.transmit(np.array([theta]), np.array([alpha]), uniform)
-        if delivered[0]:
-            self.publish("feedback_beam_position", float(theta_out[0]))
-            self.publish("feedback_aperture_position", float(alpha_out[0]))
+        uniform = float(self.link_rng.random()) if sc.feedback.drop_probability > 0.0 else None
+        delivered, theta_out, alpha_out = self.link.transmit(theta, alpha, uniform)
+        if delivered:
+            self.publish("feedback_beam_position", theta_out)
+            self.publish("feedback_aperture_position", alpha_out)
             self.delivered += 1
         if self.ticks:
             self.publish("feedback_delivered", float(self.delivered))
@@ -91,12 +96,18 @@ class PhotodetectorFeedback(FsoNode):
         self.publish("irradiance", irradiance)
         self.y_stats.add(y)
         self.k += 1
-        self.extra_report = {"feedback_sent": self.link.sent, "feedback_lost": int(self.link.lost[0]),
+        self.extra_report = {"feedback_sent": self.link.sent, "feedback_lost": self.link.lost,
                              "feedback_delivered": self.delivered, "pointing_error": self.y_stats.as_dict()}
+        if sc.mode == "realtime":
+            self.extra_report["stale_inputs"] = self.stale_inputs
         if self.k >= sc.steps:
             self.finish()
 
     def on_period(self) -> None:
+        # Real time: a period whose beam or aperture sample had not arrived uses the held one.
+        if not (self.fresh_theta and self.fresh_alpha):
+            self.stale_inputs += 1
+        self.fresh_theta = self.fresh_alpha = False
         self.process(self.theta_latest, self.alpha_latest)
 
 

@@ -1,7 +1,8 @@
 """``receiving_aperture``: the Brownian receiving-aperture motion of RAperture-eq2.
 
 Publishes ``fso/aperture_position`` (alpha_k = c^l x^l_k). In lockstep it uses
-``fso/control`` only as the step clock (sample k is complete when u_k exists).
+``fso/control`` only as the step clock (sample k is complete when u_k exists); in real
+time the motion does not depend on the control, so it does not subscribe at all.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from fso_ros.nodes.common import FsoNode, run_node
 
 
 class ReceivingAperture(FsoNode):
-    period_phase = 0.1
+    period_phase = 0.0
 
     def __init__(self) -> None:
         super().__init__("receiving_aperture")
@@ -20,7 +21,8 @@ class ReceivingAperture(FsoNode):
         self.x_l = 0.0
         self.k = 0
         self.publisher("aperture_position")
-        self.subscribe("control", self.on_control, initial=0.0)
+        if self.scenario.mode == "lockstep":
+            self.subscribe("control", self.on_control, initial=0.0)
         ap = self.scenario.aperture
         self.get_logger().info(f"aperture: a_l={ap.a_l:g}, r_l={ap.r_l:g}, c_l={ap.c_l:g}, "
                                f"mode '{self.scenario.mode}'")

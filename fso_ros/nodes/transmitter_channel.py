@@ -1,8 +1,10 @@
 """``transmitter_channel``: the lognormal channel state of eq-1 and the transmitted beam position.
 
 Subscribes ``fso/control`` (u_k), publishes ``fso/beam_position`` (theta_k = c^p x^p_k).
-Lockstep: theta_0 at start, then theta_{k+1} after u_k arrives. Real time: every
-period publishes theta_k and steps with the latest u (zero-order hold).
+Lockstep: theta_0 at start, then theta_{k+1} after u_k arrives. Real time: slot 0
+publishes theta_0; slot k >= 1 first steps x^p with the newest control (zero-order hold:
+u_{k-1} when the controller was on time, an older one otherwise), then publishes theta_k,
+so an on-time real-time loop has the same one-step structure as lockstep.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ class TransmitterChannel(FsoNode):
         self.rng = noise.stream(self.scenario.seed, noise.CHANNEL_STREAM, self.run_index)
         self.x_p = ch.operating_point
         self.k = 0
+        self.slot = 0  # real-time slots served
         self.u_latest = 0.0
         self.pub = self.publisher("beam_position")
         self.subscribe("control", self.on_control, initial=0.0)
@@ -61,9 +64,11 @@ class TransmitterChannel(FsoNode):
             self.finish()
 
     def on_period(self) -> None:
+        if self.slot > 0:
+            self.advance(self.u_latest)
+        self.slot += 1
         self.publish("beam_position", self.scenario.channel.c_p * self.x_p)
-        self.advance(self.u_latest)
-        if self.k >= self.scenario.steps:
+        if self.slot >= self.scenario.steps:
             self.finish()
 
 
