@@ -1,6 +1,8 @@
 """Node-graph benchmarks, in one run: lockstep steps/s of the full graph against the bare 4-process Float64
 ring with the same executor (goal >= 0.6 x ring and >= 1,500 steps/s), the same with the recorder, and
-real-time mode at 1 kHz (goal >= 99.5 % of periods on time, p99 lateness <= 0.5 ms).
+real-time mode at 1 kHz with the recorder (goal >= 99.5 % of periods on time, p99 lateness <= 0.5 ms):
+normal scheduling, then SCHED_FIFO loops if permitted, each next to the machine's floor (a bare sleep
+loop) and the hypervisor's steal time during the run.
 """
 
 from __future__ import annotations
@@ -13,8 +15,11 @@ from _common import REPO, emit, machine
 from bench_ring import measure_ring
 
 from fso_ros.config import load_scenario
+from fso_ros.errors import FsoError
 from fso_ros.launch import LaunchOptions, launch
 
+#: SCHED_FIFO priority of the second real-time run (low: above normal tasks, below kernel threads).
+FIFO_PRIORITY = 10
 NODES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
 
 
@@ -30,24 +35,59 @@ def lockstep(steps: int, bag: bool, tmp: Path) -> dict[str, object]:
     return out
 
 
-def realtime(duration: float, tmp: Path) -> dict[str, object]:
+def _steal_jiffies() -> int:
+    """CPU time the hypervisor gave to others while this VM's vCPUs wanted to run (/proc/stat 'steal')."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8])
+    except (OSError, IndexError, ValueError):
+        return -1
+
+
+def sleep_loop_floor(duration: float, dt: float = 1e-3) -> dict[str, object]:
+    """The machine's floor: a bare Python loop sleeping to 1 kHz slots (no ROS, no other work),
+    with the same timer slack and the same slot accounting (RunClock) as the nodes' loops."""
+    import time
+
+    from fso_ros.nodes.common import RunClock
+    from fso_ros.rosutil import precise_sleep_until, set_timer_slack
+
+    set_timer_slack(1)
+    slots = int(round(duration / dt))
+    clock = RunClock(dt, slots, time.monotonic() + 0.01)
+    steal0 = _steal_jiffies()
+    while clock.served + clock.missed < slots:
+        clock.tick(precise_sleep_until(clock.next_deadline()))
+    r = clock.report()
+    return {"on_time_fraction": r["on_time_fraction"], "lateness_p99_ms": r["lateness_p99_ms"],
+            "missed": r["missed_periods"], "late": r["late_periods"], "steal_jiffies": _steal_jiffies() - steal0}
+
+
+def realtime(duration: float, tmp: Path, priority: int = 0) -> dict[str, object]:
+    label = f"prio{priority}"
+    steal0 = _steal_jiffies()
     summary = launch(LaunchOptions(params=REPO / "config" / "paper.yaml", mode="realtime", duration=duration,
-                                   bag=tmp / "realtime_bag", run_dir=tmp / "run_realtime"))
+                                   bag=tmp / f"realtime_bag_{label}", run_dir=tmp / f"run_realtime_{label}",
+                                   overrides={"run.realtime_priority": priority}, quiet=True))
+    steal = _steal_jiffies() - steal0
     nodes = {}
-    worst_on_time, worst_p99 = 1.0, 0.0
     for name in NODES:
         r = summary["nodes"][name]
-        periods = r["periods_served"] + r["missed_periods"]
-        on_time = r["on_time_fraction"]
-        nodes[name] = {"periods": periods, "late": r["late_periods"], "missed": r["missed_periods"],
-                       "on_time_fraction": on_time, "lateness_p99_ms": r["lateness_p99_ms"],
-                       "lateness_max_ms": r["lateness_max_ms"]}
-        worst_on_time = min(worst_on_time, on_time)
-        worst_p99 = max(worst_p99, r["lateness_p99_ms"])
+        nodes[name] = {"periods": r["periods_served"] + r["missed_periods"], "late": r["late_periods"],
+                       "missed": r["missed_periods"], "on_time_fraction": r["on_time_fraction"],
+                       "lateness_p99_ms": r["lateness_p99_ms"], "lateness_max_ms": r["lateness_max_ms"],
+                       "missed_gaps": r["missed_gaps"]}
     lost = {k: n - (summary["recorded"] or {}).get(k, 0) for k, n in summary["published"].items()}
+    detector, controller = summary["nodes"]["photodetector_feedback"], summary["nodes"]["hinf_controller"]
     return {"duration_s": duration, "rate_hz": 1.0 / load_scenario(REPO / "config" / "paper.yaml").dt,
-            "worst_on_time_fraction": worst_on_time, "worst_lateness_p99_ms": worst_p99, "nodes": nodes,
-            "recorder_lost": lost, "goal_on_time": 0.995, "goal_p99_ms": 0.5}
+            "realtime_priority": priority,
+            "worst_on_time_fraction": summary["worst_on_time_fraction"],
+            "worst_lateness_p99_ms": summary["worst_lateness_p99_ms"], "nodes": nodes,
+            # freshness: periods in which the detector's or the controller's input had not arrived yet
+            "detector_stale_fraction": detector.get("stale_inputs", 0) / max(detector["periods_served"], 1),
+            "controller_held_fraction": controller["held_measurements"] / max(controller["periods_served"], 1),
+            "pointing_error_var": summary["pointing_error"]["var"],
+            "steal_jiffies": steal, "recorder_lost": lost, "goal_on_time": 0.995, "goal_p99_ms": 0.5}
 
 
 def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> dict[str, object]:
@@ -60,7 +100,18 @@ def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> di
         out["lockstep"] = graph
         out["lockstep_ratio_to_ring"] = graph["steps_per_s"] / ring["cycles_per_s"]  # type: ignore[operator]
         out["lockstep_with_recorder"] = lockstep(steps, bag=True, tmp=Path(tmp))
+        # Real time on a shared VM depends on the host: the bare sleep loop right before measures the
+        # floor (no ROS), and the run is repeated with SCHED_FIFO loops when this user may use them.
+        out["realtime_floor"] = sleep_loop_floor(realtime_s)
         out["realtime"] = realtime(realtime_s, Path(tmp))
+        try:
+            from fso_ros.rosutil import check_fifo_priority
+
+            check_fifo_priority(FIFO_PRIORITY)
+        except FsoError as exc:
+            out["realtime_fifo"] = {"skipped": str(exc)}
+        else:
+            out["realtime_fifo"] = realtime(realtime_s, Path(tmp), priority=FIFO_PRIORITY)
     out["goals"] = {"ratio_to_ring": 0.6, "steps_per_s": 1500}
     return out
 

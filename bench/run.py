@@ -76,10 +76,24 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
                  f"{fmt(get('graph', 'lockstep_with_recorder', 'steps_per_s'), '.0f')} steps/s", ""))
     rows.append(("  recorder", f"{fmt(get('graph', 'lockstep_with_recorder', 'recorder_messages_per_s'), '.0f')} "
                  "msgs/s", "no loss"))
-    rows.append(("real time 1 kHz, worst node on time",
-                 f"{fmt(100 * get('graph', 'realtime', 'worst_on_time_fraction') if get('graph', 'realtime') else None)} %",
-                 ">= 99.5 %"))
-    rows.append(("  worst p99 lateness", f"{fmt(get('graph', 'realtime', 'worst_lateness_p99_ms'))} ms", "<= 0.5 ms"))
+    def pct(value: Any) -> str:
+        return f"{100 * value:.2f} %" if isinstance(value, (int, float)) else "n/a"
+
+    floor = get("graph", "realtime_floor") or {}
+    rows.append(("real time: bare sleep loop 1 kHz (floor, no ROS)",
+                 f"{pct(floor.get('on_time_fraction'))} on time, p99 {fmt(floor.get('lateness_p99_ms'))} ms, "
+                 f"steal {floor.get('steal_jiffies')} jiffies", ""))
+    for key, label in (("realtime", "real time 1 kHz + recorder, normal scheduling"),
+                       ("realtime_fifo", "real time 1 kHz + recorder, SCHED_FIFO loops")):
+        rt = get("graph", key) or {}
+        if "skipped" in rt:
+            rows.append((label, "skipped: " + rt["skipped"], ""))
+            continue
+        rows.append((label + ": worst node on time", pct(rt.get("worst_on_time_fraction")), ">= 99.5 %"))
+        rows.append(("  worst p99 lateness", f"{fmt(rt.get('worst_lateness_p99_ms'))} ms", "<= 0.5 ms"))
+        rows.append(("  stale detector inputs / held controller measurements",
+                     f"{pct(rt.get('detector_stale_fraction'))} / {pct(rt.get('controller_held_fraction'))}", ""))
+        rows.append(("  hypervisor steal during the run", f"{rt.get('steal_jiffies')} jiffies", ""))
     rows.append(("bag write (1e6 Float64, 64 KiB chunks)", f"{fmt(get('bag', 'write_msgs_per_s'), '.3g')} msgs/s", ""))
     rows.append(("bag read_bag", f"{fmt(get('bag', 'read_bag_msgs_per_s'), '.3g')} msgs/s", ""))
     ratio = (get("bag", "read_bag_msgs_per_s") / get("bag", "rosbags_msgs_per_s")

@@ -285,11 +285,19 @@ class Graph:
                     for topic in expected}
             short = {t: (seen[t], want) for t, want in expected.items()
                      if seen[t][0] < want[0] or seen[t][1] < want[1]}
-            if not short:
+            # The graph lists endpoints before they match; each node reports 'ready' once its own side
+            # of every connection (the start topic included) has matched, and the start publisher
+            # must see every node's start subscription matched.
+            unready = [] if short else [c.name for c in self.children if not (c.report() or {}).get("ready")]
+            start_matched = self.start_pub.get_subscription_count()
+            if not short and not unready and start_matched >= len(self.children):
                 return
             if time.monotonic() > deadline:
                 detail = "; ".join(f"{t}: {s[0]} publisher(s)/{s[1]} subscription(s), expected {w[0]}/{w[1]}"
                                    for t, (s, w) in sorted(short.items()))
+                if not short:
+                    detail = (f"not ready (connections not matched on the node's side): {', '.join(unready)}"
+                              if unready else f"fso/start matched {start_matched} of {len(self.children)} nodes")
                 raise GraphError(f"the graph did not match within {self.options.match_timeout_s:g} s "
                                  f"(domain {self.domain_id}): {detail}; logs in {self.options.run_dir}")
             self.executor.spin_once(timeout_sec=0.05)

@@ -415,6 +415,9 @@ class PolledSubscription:
     """
 
     def __init__(self, node: Any, msg_type: Any, topic: str, qos_profile: QoSProfile) -> None:
+        from rclpy.type_support import check_is_valid_msg_type
+
+        check_is_valid_msg_type(msg_type)  # also imports the type support, as create_subscription does
         self.msg_type = msg_type
         with node.handle:
             self._handle = _rclpy_impl.Subscription(node.handle, msg_type, topic, qos_profile.get_c_qos_profile())

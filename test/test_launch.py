@@ -186,5 +186,14 @@ def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
         assert report["periods_served"] == 1500, report
         assert report["missed_periods"] >= 0 and report["late_periods"] >= 0
         assert 0.0 <= report["lateness_p99_ms"] < 1000.0 * 0.001  # lateness is measured within a period
+        slots = report["periods_served"] + report["missed_periods"]
+        assert report["on_time_fraction"] == (report["periods_served"] - report["late_periods"]) / slots
+        assert sum(n for _, n in report["missed_gaps"]) <= report["missed_periods"]
+        # the launcher sent the start only once this node's side of every connection had matched, and the
+        # shared epoch is 0.25 s after the send: the start arrived before the node's first slot
+        assert report["ready"] and report["start_margin_ms"] > 0.0, report
+    # real time has no lockstep clock: the aperture does not listen to the control
+    assert summary["nodes"]["receiving_aperture"]["received"] == {}
+    assert summary["nodes"]["photodetector_feedback"]["stale_inputs"] >= 0
     assert summary["steps"] > 0
     assert np.isfinite(summary["pointing_error"]["var"])

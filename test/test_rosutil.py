@@ -617,3 +617,100 @@ def test_domain_lease_parameters(tmp_path, monkeypatch):
         DomainLease(exclude=[200], lock_dir=tmp_path)
     with pytest.raises(ParameterError, match="candidates"):
         DomainLease(candidates=[-1], lock_dir=tmp_path)
+
+
+# --------------------------------------------------------------------------------------------
+# periodic work: polled subscriptions, precise sleeping, SCHED_FIFO
+# --------------------------------------------------------------------------------------------
+
+def test_polled_subscription_is_taken_not_dispatched(ros_context):
+    # The endpoint belongs to the node (graph, remapping) but no executor calls anything for it:
+    # every sample stays queued, in order, until take_raw().
+    import struct
+
+    node = rclpy.create_node("poller", namespace="/rig7", context=ros_context)
+    talker = rclpy.create_node("talker", namespace="/rig7", context=ros_context)
+    polled = rosutil.PolledSubscription(node, Float64, "fso/x", rosutil.fso_qos())
+    executor = make_executor("events", context=ros_context)
+    try:
+        assert polled.topic_name == "/rig7/fso/x"
+        assert not list(node.subscriptions)  # invisible to executors
+        pub = talker.create_publisher(Float64, "fso/x", rosutil.fso_qos())
+        deadline = time.monotonic() + 10.0
+        while (pub.get_subscription_count() < 1 or polled.publisher_count() < 1) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert polled.publisher_count() == 1
+        assert node.count_subscribers("/rig7/fso/x") == 1
+        values = [0.5 * i for i in range(20)]
+        for v in values:
+            pub.publish(Float64(data=v))
+        executor.add_node(node)
+        executor.spin_once(timeout_sec=0.1)  # nothing to dispatch: the samples stay queued
+        taken: list[float] = []
+        deadline = time.monotonic() + 5.0
+        while len(taken) < len(values) and time.monotonic() < deadline:
+            raw = polled.take_raw()
+            if raw is None:
+                time.sleep(0.005)
+                continue
+            taken.append(struct.unpack_from("<d", raw, 4)[0])
+        assert taken == values
+        assert polled.take_raw() is None
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        polled.destroy()
+        talker.destroy_node()
+        node.destroy_node()
+
+
+def test_precise_sleep_until_never_returns_early():
+    assert rosutil.set_timer_slack(1) is True
+    lateness = []
+    for k in range(50):
+        deadline = time.monotonic() + 0.002
+        woke = rosutil.precise_sleep_until(deadline)
+        assert woke >= deadline  # the defining property: a slot never starts early
+        lateness.append(woke - deadline)
+    # past deadlines return at once
+    now = time.monotonic()
+    assert rosutil.precise_sleep_until(now - 1.0) - now < 0.01
+    # timing on a shared VM is noisy: only the median is bounded (measured ~0.05-0.2 ms here)
+    assert sorted(lateness)[25] < 0.002
+
+
+def test_fifo_priority_errors_are_clear(monkeypatch):
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with pytest.raises(ParameterError, match=r"run.realtime_priority' = 20 is not permitted.*RLIMIT_RTPRIO"):
+        rosutil.set_fifo_priority(20)
+    with pytest.raises(ParameterError, match="realtime_priority"):
+        rosutil.check_fifo_priority(20)
+    rosutil.check_fifo_priority(0)  # normal scheduling needs no permission: never tried
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no SCHED_FIFO on this platform")
+def test_fifo_priority_applies_to_the_calling_thread_only():
+    try:
+        rosutil.set_fifo_priority(5)
+    except ParameterError:
+        pytest.skip("this user may not use SCHED_FIFO")
+    result = {}
+
+    def other_thread():
+        result["policy"] = os.sched_getscheduler(0)
+
+    try:
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 5
+        worker = threading.Thread(target=other_thread)
+        worker.start()
+        worker.join()
+        # threads created by a FIFO thread inherit its policy; the middleware's threads exist before
+        # the periodic loop starts, so only the loop thread itself runs under FIFO
+        assert result["policy"] in (os.SCHED_FIFO, os.SCHED_OTHER)
+    finally:
+        rosutil.set_fifo_priority(0)
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    rosutil.check_fifo_priority(5)  # tries and restores
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

@@ -224,12 +224,20 @@ class FsoNode(Node):
         self.done_at: float | None = None
         self.started = False
         self.run_clock: RunClock | None = None
+        self.start_margin_ms: float | None = None
         self.in_periodic_loop = False
         self.extra_report: dict[str, Any] = {}
         self._report_writer: _ReportWriter | None = None
         self._start_sub = None
+        self._inputs: list[Any] = []
+        self.ready = False
         if self.wait_for_start:
             self._start_sub = self.create_subscription(Float64, TOPICS["start"], self._on_start, self.qos)
+            # Ready (reported at once) when this node's own side of every connection has matched: the
+            # ROS graph can list an endpoint well before the reader accepts the writer's samples
+            # (measured: a start message arriving 0.43 s after it was sent).
+            self._ready_timer = self.create_timer(0.005, self._check_ready,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.stats_file:
             # progress for the launcher (stall detection, soak monitoring): one small file write a second
             self.create_timer(1.0, lambda: self.write_report(progress=True),
@@ -326,8 +334,11 @@ class FsoNode(Node):
             # Taken once per period by poll_inputs(): no executor wake-up per message.
             polled = PolledSubscription(self, Float64, TOPICS[key], self.qos)
             self._polled.append((polled, on_message))
+            self._inputs.append(polled)
             return polled
-        return self.create_subscription(Float64, TOPICS[key], on_message, self.qos, raw=True)
+        sub = self.create_subscription(Float64, TOPICS[key], on_message, self.qos, raw=True)
+        self._inputs.append(sub)
+        return sub
 
     def poll_inputs(self) -> None:
         """Real time: hand every waiting input sample, in order, to its callback (the last one wins)."""
@@ -355,6 +366,24 @@ class FsoNode(Node):
         return self._last_valid[key]
 
     # ----- start, timing, reports -------------------------------------------------------
+    def connections_matched(self) -> bool:
+        """Every input has a matched publisher and every output its expected matched subscriptions."""
+        if any(sub_publisher_count(sub) < 1 for sub in self._inputs):
+            return False
+        for key, need in self._expected_subscribers.items():
+            pub = self._fso_publishers.get(key)
+            if pub is not None and pub.get_subscription_count() < need:
+                return False
+        return True
+
+    def _check_ready(self) -> None:
+        if self.ready or self._start_sub is None:
+            return
+        if self._start_sub.get_publisher_count() >= 1 and self.connections_matched():
+            self.ready = True
+            self.destroy_timer(self._ready_timer)
+            self.write_report()  # the launcher sends fso/start once every node reported ready
+
     def _on_start(self, msg: Float64) -> None:
         if not self.started:
             self.begin(epoch=msg.data if msg.data > 0.0 else None)
@@ -379,8 +408,10 @@ class FsoNode(Node):
             self._start_sub = None
         if self.scenario.mode == "realtime":
             dt = self.scenario.dt
-            t0 = (time.monotonic() if epoch is None else epoch) + self.period_phase * dt
+            now = time.monotonic()
+            t0 = (now if epoch is None else epoch) + self.period_phase * dt
             self.run_clock = RunClock(dt, self.scenario.steps, t0)
+            self.start_margin_ms = (t0 - now) * 1e3  # < 0: the start arrived after this node's first slot
         self.on_begin()
 
     def on_begin(self) -> None:
@@ -419,13 +450,15 @@ class FsoNode(Node):
     def report(self, progress: bool = False) -> dict[str, Any]:
         """The run report; ``progress``: a cheap one, written every second while the run goes on."""
         out: dict[str, Any] = {
-            "node": self.get_name(), "pid": os.getpid(), "done": self.done, "mode": self.scenario.mode,
+            "node": self.get_name(), "pid": os.getpid(), "ready": self.ready, "started": self.started,
+            "done": self.done, "mode": self.scenario.mode,
             "done_at_monotonic": self.done_at,
             "published": dict(self.published), "received": dict(self.received),
             "rejected_nonfinite": dict(self.rejected),
         }
         if self.run_clock is not None:
             out.update(self.run_clock.report(percentiles=not progress))
+            out["start_margin_ms"] = self.start_margin_ms
         out.update(self.extra_report)
         return out
 
@@ -491,6 +524,13 @@ class _ReportWriter:
                 self.write(text)
             except OSError:
                 pass  # a progress report is advisory; the final report is written synchronously
+
+
+def sub_publisher_count(sub: Any) -> int:
+    """Matched publishers of a subscription (rclpy's or a :class:`PolledSubscription`), reader side."""
+    if isinstance(sub, PolledSubscription):
+        return sub.publisher_count()
+    return int(sub.get_publisher_count())
 
 
 def _parse_expected(entries: list[str]) -> dict[str, int]:

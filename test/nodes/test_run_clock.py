@@ -1,0 +1,44 @@
+"""Tests of fso_ros.nodes.common.RunClock: slot accounting of the real-time loop.
+
+Reference values are worked by hand from the definitions in RunClock's docstring
+(slot n starts at t0 + n dt; a wake-up at t serves max(next, floor((t - t0)/dt));
+late means more than dt/2 after the served slot's start).
+"""
+
+from __future__ import annotations
+
+import pytest
+from numpy.testing import assert_allclose
+
+pytest.importorskip("rclpy")
+
+from fso_ros.nodes.common import RunClock  # noqa: E402
+
+
+def test_on_time_late_and_missed_slots() -> None:
+    clock = RunClock(dt=1.0, capacity=10, t0=100.0)
+    assert clock.next_deadline() == 100.0
+    assert clock.tick(100.1) == 1          # slot 0, 0.1 late: on time
+    assert clock.next_deadline() == 101.0
+    assert clock.tick(101.7) == 1          # slot 1, 0.7 late: late
+    assert clock.tick(104.2) == 3          # slots 2, 3 missed; serves slot 4, 0.2 late
+    assert clock.tick(104.9) == 1          # woke before slot 5 (impossible from the loop): served as slot 5
+    report = clock.report()
+    assert (report["periods_served"], report["late_periods"], report["missed_periods"]) == (4, 1, 2)
+    assert report["missed_gaps"] == [[2, 2]]
+    # on time = served and not late, over every slot that passed (served + missed)
+    assert_allclose(report["on_time_fraction"], 3 / 6, rtol=1e-15)
+    assert_allclose(report["lateness_max_ms"], 700.0, rtol=1e-12)
+    assert_allclose(report["lateness_p50_ms"], 150.0, rtol=1e-12)  # median of 100, 700, 200, 0
+
+
+def test_progress_report_skips_percentiles_and_gaps_are_capped() -> None:
+    clock = RunClock(dt=1.0, capacity=100, t0=0.0)
+    t = 0.0
+    for _ in range(RunClock.MAX_GAPS + 5):
+        t += 3.0  # every wake-up jumps over 2 slots (the first one over 3: slots 0-2)
+        clock.tick(t)
+    progress = clock.report(percentiles=False)
+    assert "lateness_p99_ms" not in progress
+    assert progress["missed_periods"] == 3 + 2 * (RunClock.MAX_GAPS + 4)
+    assert len(progress["missed_gaps"]) == RunClock.MAX_GAPS
