@@ -23,11 +23,21 @@ FIFO_PRIORITY = 10
 NODES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
 
 
-def lockstep(steps: int, bag: bool, tmp: Path) -> dict[str, object]:
+def lockstep(steps: int, bag: bool, tmp: Path, repeats: int = 1) -> dict[str, object]:
+    """Lockstep steps/s of the full graph; with ``repeats`` > 1 the median run is reported (each run's
+    rate and the hypervisor's steal time during it are kept: single runs vary 2x with the host's load)."""
     label = "bag" if bag else "nobag"
-    summary = launch(LaunchOptions(params=REPO / "config" / "paper.yaml", mode="lockstep", steps=steps,
-                                   bag=tmp / f"lockstep_{label}" if bag else None, run_dir=tmp / f"run_{label}"))
-    out: dict[str, object] = {"steps": summary["steps"], "steps_per_s": summary["steps_per_s"]}
+    runs = []
+    for i in range(repeats):
+        steal0 = _steal_jiffies()
+        summary = launch(LaunchOptions(params=REPO / "config" / "paper.yaml", mode="lockstep", steps=steps,
+                                       bag=tmp / f"lockstep_{label}_{i}" if bag else None,
+                                       run_dir=tmp / f"run_{label}_{i}", quiet=True))
+        runs.append((summary["steps_per_s"], _steal_jiffies() - steal0, summary))
+    runs.sort(key=lambda run: run[0])
+    rate, steal, summary = runs[len(runs) // 2]
+    out: dict[str, object] = {"steps": summary["steps"], "steps_per_s": rate, "steal_jiffies": steal,
+                              "all_steps_per_s": [r[0] for r in runs], "all_steal_jiffies": [r[1] for r in runs]}
     if bag:
         lost = {k: n - (summary["recorded"] or {}).get(k, 0) for k, n in summary["published"].items()}
         out["recorder_messages_per_s"] = sum(summary["published"].values()) / summary["elapsed_s"]
@@ -53,7 +63,7 @@ def sleep_loop_floor(duration: float, dt: float = 1e-3) -> dict[str, object]:
     from fso_ros.rosutil import precise_sleep_until, set_timer_slack
 
     set_timer_slack(1)
-    slots = int(round(duration / dt))
+    slots = round(duration / dt)
     clock = RunClock(dt, slots, time.monotonic() + 0.01)
     steal0 = _steal_jiffies()
     while clock.served + clock.missed < slots:
@@ -96,7 +106,7 @@ def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> di
     ring = measure_ring(n_processes=4, duration_s=ring_s, executor_kind=executor)
     out["ring_cycles_per_s"] = ring["cycles_per_s"]
     with tempfile.TemporaryDirectory() as tmp:
-        graph = lockstep(steps, bag=False, tmp=Path(tmp))
+        graph = lockstep(steps, bag=False, tmp=Path(tmp), repeats=3)
         out["lockstep"] = graph
         out["lockstep_ratio_to_ring"] = graph["steps_per_s"] / ring["cycles_per_s"]  # type: ignore[operator]
         out["lockstep_with_recorder"] = lockstep(steps, bag=True, tmp=Path(tmp))

@@ -70,19 +70,24 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
                      f"{fmt(get('simulator', scheme, 'vectorised_msteps_per_s'))} M sample-steps/s", ">= 20"))
         rows.append((f"  vectorised / plain loop ({scheme})", f"{fmt(get('simulator', scheme, 'ratio'))} x", ">= 50"))
     rows.append(("bare 4-process ring", f"{fmt(get('graph', 'ring_cycles_per_s'), '.0f')} cycles/s", ""))
-    rows.append(("graph lockstep", f"{fmt(get('graph', 'lockstep', 'steps_per_s'), '.0f')} steps/s", ">= 1500"))
+    runs = get("graph", "lockstep", "all_steps_per_s") or []
+    lockstep_value = (f"{fmt(get('graph', 'lockstep', 'steps_per_s'), '.0f')} steps/s (runs: "
+                      f"{', '.join(f'{r:.0f}' for r in runs)}; steal {get('graph', 'lockstep', 'all_steal_jiffies')} "
+                      "jiffies)")
+    rows.append(("graph lockstep (median of 3 runs)", lockstep_value, ">= 1500"))
     rows.append(("  graph / ring", f"{fmt(get('graph', 'lockstep_ratio_to_ring'))} x", ">= 0.6"))
     rows.append(("graph lockstep + recorder",
                  f"{fmt(get('graph', 'lockstep_with_recorder', 'steps_per_s'), '.0f')} steps/s", ""))
     rows.append(("  recorder", f"{fmt(get('graph', 'lockstep_with_recorder', 'recorder_messages_per_s'), '.0f')} "
                  "msgs/s", "no loss"))
+
     def pct(value: Any) -> str:
         return f"{100 * value:.2f} %" if isinstance(value, (int, float)) else "n/a"
 
     floor = get("graph", "realtime_floor") or {}
-    rows.append(("real time: bare sleep loop 1 kHz (floor, no ROS)",
-                 f"{pct(floor.get('on_time_fraction'))} on time, p99 {fmt(floor.get('lateness_p99_ms'))} ms, "
-                 f"steal {floor.get('steal_jiffies')} jiffies", ""))
+    floor_value = (f"{pct(floor.get('on_time_fraction'))} on time, p99 {fmt(floor.get('lateness_p99_ms'))} ms, "
+                   f"steal {floor.get('steal_jiffies')} jiffies")
+    rows.append(("real time: bare sleep loop 1 kHz (floor, no ROS)", floor_value, ""))
     for key, label in (("realtime", "real time 1 kHz + recorder, normal scheduling"),
                        ("realtime_fifo", "real time 1 kHz + recorder, SCHED_FIFO loops")):
         rt = get("graph", key) or {}

@@ -40,13 +40,13 @@ __all__ = [
     "PAPER_DETECTOR_DIAMETER_MM",
     "PAPER_DETECTOR_RADIUS_MM",
     "DetectorGeometry",
+    "ScalarIrradiance",
     "collected_fraction",
     "collected_fraction_approx",
     "equivalent_waist",
     "gaussian_beam_intensity",
     "on_axis_fraction",
     "received_irradiance",
-    "ScalarIrradiance",
 ]
 
 #: Detector diameter of the APD210 in the paper's Table 1, in mm.
