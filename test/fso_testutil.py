@@ -59,10 +59,10 @@ def run_launch(tmp_path: Path, *args: str, timeout: float = 240.0, name: str = "
     return proc.returncode, data, proc.stderr
 
 
-def start_endless_launch(run_dir: Path, bag: Path | None = None) -> subprocess.Popen[str]:
+def start_endless_launch(run_dir: Path, bag: Path | None = None, mode: str = "lockstep") -> subprocess.Popen[str]:
     """Start `python -m fso_ros.launch` with a practically endless run (stopped by the test)."""
     cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
-           "--steps", "10000000"] + (["--bag", str(bag)] if bag is not None else [])
+           "--mode", mode, "--steps", "10000000"] + (["--bag", str(bag)] if bag is not None else [])
     return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -145,6 +145,42 @@ def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path) -> None:
     assert abs(counts["/fso/beam_position"] - counts["/fso/control"]) <= 2
 
 
+def test_ctrl_c_stops_a_real_time_run_cleanly(no_leftovers: Path) -> None:
+    # The real-time loops run in the nodes' main threads, outside any executor: a stop must still end
+    # them within a slot, write every node's final report and finalise the bag.
+    run_dir = no_leftovers / "run"
+    bag = no_leftovers / "bag"
+    launcher = start_endless_launch(run_dir, bag, mode="realtime")
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            time.sleep(0.5)
+            assert launcher.poll() is None, launcher.communicate()
+            report = run_dir / "hinf_controller.json"
+            if report.exists() and json.loads(report.read_text()).get("periods_served", 0) > 500:
+                break
+        launcher.send_signal(signal.SIGINT)
+        t_stop = time.monotonic()
+        out, err = launcher.communicate(timeout=30)
+        stop_s = time.monotonic() - t_stop
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 130, err
+    assert stop_s < 10.0
+    counts = {t: d.values.size for t, d in read_bag(bag).topics.items()}
+    for name in ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller"):
+        final = json.loads((run_dir / f"{name}.json").read_text())
+        assert final["periods_served"] > 500 and "lateness_p99_ms" in final, final  # a final, not a progress report
+        assert not final["done"]
+    recorder = json.loads((run_dir / "mcap_recorder.json").read_text())
+    # the bag holds what the recorder received, and that is what the nodes published (up to the samples
+    # in flight when the stop came)
+    assert counts["/fso/control"] == recorder["received"]["control"] > 500
+    published = json.loads((run_dir / "hinf_controller.json").read_text())["published"]["control"]
+    assert 0 <= published - counts["/fso/control"] <= 5
+
+
 def test_two_graphs_at_once_never_hear_each_other(no_leftovers: Path) -> None:
     results: dict[int, tuple[int, object, str]] = {}
 

@@ -111,6 +111,7 @@ class McapRecorder(FsoNode):
         try:
             self._drain()  # what arrived since the last timer tick
             self.writer.close()
+            self.write_report()  # the counts of the finalised bag (the shutdown report came before the drain)
             self.get_logger().info(f"bag finalised: {self.bag_dir} ({self.writer.message_count} messages)")
         finally:
             self.reader.destroy_node()
