@@ -128,7 +128,7 @@ def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path) -> None:
             time.sleep(0.5)
             assert launcher.poll() is None, launcher.communicate()
             report = run_dir / "mcap_recorder.json"
-            if report.exists() and '"control": 0' not in report.read_text():
+            if report.exists() and json.loads(report.read_text()).get("received", {}).get("control", 0) > 0:
                 break
         time.sleep(1.0)
         launcher.send_signal(signal.SIGINT)
