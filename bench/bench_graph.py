@@ -100,6 +100,22 @@ def realtime(duration: float, tmp: Path, priority: int = 0) -> dict[str, object]
             "steal_jiffies": steal, "recorder_lost": lost, "goal_on_time": 0.995, "goal_p99_ms": 0.5}
 
 
+REALTIME_LOG = REPO / "bench" / "realtime_runs.jsonl"
+
+
+def _log_realtime(result: dict[str, object], floor: dict[str, object]) -> None:
+    """Append one real-time run to bench/realtime_runs.jsonl (BENCHMARKS.md lists them all)."""
+    import json
+    import time
+
+    keys = ("realtime_priority", "duration_s", "worst_on_time_fraction", "worst_lateness_p99_ms",
+            "detector_stale_fraction", "controller_held_fraction", "steal_jiffies", "pointing_error_var")
+    row = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), **{k: result[k] for k in keys},
+           "floor_on_time_fraction": floor["on_time_fraction"], "floor_steal_jiffies": floor["steal_jiffies"]}
+    with REALTIME_LOG.open("a", encoding="utf-8") as handle:
+        handle.write(json.dumps(row) + "\n")
+
+
 def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> dict[str, object]:
     executor = load_scenario(REPO / "config" / "paper.yaml").executor
     out: dict[str, object] = {"machine": machine(), "executor": executor}
@@ -112,8 +128,9 @@ def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> di
         out["lockstep_with_recorder"] = lockstep(steps, bag=True, tmp=Path(tmp))
         # Real time on a shared VM depends on the host: the bare sleep loop right before measures the
         # floor (no ROS), and the run is repeated with SCHED_FIFO loops when this user may use them.
-        out["realtime_floor"] = sleep_loop_floor(realtime_s)
+        out["realtime_floor"] = floor = sleep_loop_floor(realtime_s)
         out["realtime"] = realtime(realtime_s, Path(tmp))
+        _log_realtime(out["realtime"], floor)
         try:
             from fso_ros.rosutil import check_fifo_priority
 
@@ -122,6 +139,7 @@ def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> di
             out["realtime_fifo"] = {"skipped": str(exc)}
         else:
             out["realtime_fifo"] = realtime(realtime_s, Path(tmp), priority=FIFO_PRIORITY)
+            _log_realtime(out["realtime_fifo"], floor)
     out["goals"] = {"ratio_to_ring": 0.6, "steps_per_s": 1500}
     return out
 

@@ -118,6 +118,11 @@ def main() -> int:
     a = parser.parse_args()
     results: dict[str, Any] = {"machine": machine(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
                                "command": "bench/run.py"}
+    if a.only and Path(a.out).is_file():
+        # a partial run updates its benchmarks in the last full results and keeps the others
+        previous = json.loads(Path(a.out).read_text(encoding="utf-8"))
+        results = {**previous, **results, "command": f"bench/run.py --only {' '.join(a.only)} (others: "
+                   f"{previous.get('date')})"}
     t0 = time.perf_counter()
     for name, bench in _suite():
         if a.only and name not in a.only:
@@ -149,6 +154,21 @@ def write_markdown(path: Path, results: dict[str, Any]) -> None:
              f"{m['python']}, {m['platform']}. Raw figures: `bench/results.json`.", "",
              "| benchmark | measured | goal |", "|---|---|---|"]
     lines += [f"| {label.strip()} | {value} | {goal} |" for label, value, goal in _rows(results)]
+    history = REPO / "bench" / "realtime_runs.jsonl"
+    if history.is_file():
+        lines += ["", "## Every real-time benchmark run", "",
+                  "Appended by `bench/bench_graph.py` at each run (`bench/realtime_runs.jsonl`): on this VM the "
+                  "real-time figures follow the host's load, which the hypervisor's steal time during the run and "
+                  "the bare sleep loop measured just before (floor, no ROS) show.", "",
+                  "| date | scheduling | worst node on time | worst p99 lateness (ms) | stale / held | steal (jiffies) "
+                  "| floor on time |", "|---|---|---|---|---|---|---|"]
+        for line in history.read_text(encoding="utf-8").splitlines():
+            r = json.loads(line)
+            sched = f"SCHED_FIFO {r['realtime_priority']}" if r.get("realtime_priority") else "normal"
+            lines.append(f"| {r['date']} | {sched} | {100 * r['worst_on_time_fraction']:.2f} % | "
+                         f"{r['worst_lateness_p99_ms']:.3f} | {100 * r['detector_stale_fraction']:.1f} % / "
+                         f"{100 * r['controller_held_fraction']:.1f} % | {r['steal_jiffies']} | "
+                         f"{100 * r['floor_on_time_fraction']:.2f} % |")
     soak = REPO / "bench" / "soak_results.json"
     if soak.is_file():
         s = json.loads(soak.read_text())

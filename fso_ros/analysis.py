@@ -31,6 +31,7 @@ SNR convention: :math:`\mathrm{SNR} = (\eta\,\mathrm E[I])^2 / N_0` (see :mod:`f
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import sys
@@ -255,7 +256,7 @@ def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[floa
             "margin_exact": _margin_triplet(metrics, lambda: metrics.outage_margin_exact(p, sigma2)),
             "margin_chernoff": _margin_triplet(metrics, lambda: metrics.outage_margin_chernoff(p, sigma2)),
         }
-        return margins, [_safe(lambda t=t: snr(t)) for t in targets], f"partly unavailable: {exc}"
+        return margins, [_safe(functools.partial(snr, t)) for t in targets], f"partly unavailable: {exc}"
 
 
 def _snr_dict(targets: Sequence[float], values: Sequence[float | None]) -> dict[str, float | None]:
@@ -379,12 +380,12 @@ def analyze_data(
             s2 = s2_irr
             margins, snr_emp, why = _route_metrics(
                 metrics, s2, p, targets, lambda: metrics.link_metrics_from_irradiance(arr, p, targets), empirical)
-            snr_fit = [_safe(lambda t=t: metrics.snr_for_ber(t, sigma2=s2)) for t in targets]
+            snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2)) for t in targets]
         else:
             why = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None
                    else "the irradiance is constant (var(ln I) = 0): no lognormal fit")
             margins = _no_margins(s2_irr)
-            snr_emp = [_safe(lambda t=t: empirical(t)) for t in targets]  # None where below the BER floor
+            snr_emp = [_safe(functools.partial(empirical, t)) for t in targets]  # None where below the BER floor
     else:
         why = irr_reason
         margins, snr_emp = _no_margins(None), list(none)

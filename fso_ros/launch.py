@@ -31,7 +31,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from fso_ros.errors import FsoError, GraphError, ParameterError
 
@@ -373,12 +373,12 @@ class Graph:
             self.node = None
 
 
-def _exchanged(reports: dict[str, dict[str, Any] | None]) -> int:
+def _exchanged(reports: Mapping[str, dict[str, Any] | None]) -> int:
     """Samples of the pointing error published so far (the loop's step counter)."""
     return int(((reports.get("photodetector_feedback") or {}).get("published") or {}).get("pointing_error", 0))
 
 
-def _published_totals(reports: dict[str, dict[str, Any] | None]) -> dict[str, int]:
+def _published_totals(reports: Mapping[str, dict[str, Any] | None]) -> dict[str, int]:
     published: dict[str, int] = {}
     for name in NODE_EXECUTABLES:
         for key, n in ((reports.get(name) or {}).get("published", {})).items():

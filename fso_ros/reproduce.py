@@ -24,7 +24,7 @@ import numpy as np
 from fso_ros.errors import ParameterError
 
 #: The paper's quantitative claims (Section 5).
-PAPER = {
+PAPER: dict[str, Any] = {
     "epsilon": 0.32, "K": [0.275, -0.019], "closed_amplitude_mm": 0.2, "detector_radius_mm": 0.5,
     "open_range_mm": [2.0, 7.0], "closed_range_mm": [-3.0, 3.0], "open_var": 0.0380, "closed_var": 0.0231,
     "reduction_pct": 39.0, "open_margin_dbm": 34.3, "closed_margin_dbm": 33.2, "margin_gain_db": 1.5,
@@ -86,7 +86,7 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
     log(f"[reproduce] design: epsilon = {design.epsilon:.6g}, K = {design.K.ravel().tolist()}")
 
     runs: dict[str, dict[str, Any]] = {}
-    variants = {
+    variants: dict[str, dict[str, Any]] = {
         "open": {"open_loop": True, "overrides": {}},
         "closed": {"open_loop": False, "overrides": {}},
         "closed_paper_gain": {"open_loop": False, "overrides": {"control.gain_source": "fixed"}},

@@ -153,6 +153,8 @@ class _SigactionSnapshot:
 
     _libc: Any = None
     _size = 1024  # >= sizeof(struct sigaction) on every Linux ABI (152 bytes on x86_64)
+    signum: int
+    buf: Any
 
     @classmethod
     def _lib(cls) -> Any:
@@ -288,7 +290,9 @@ class _SignalGuard:
             previous = signal.signal(sig, _on_stop_signal)
             if previous is not _on_stop_signal:
                 _STOP.forward[sig] = previous
-            self._saved.append((sig, previous, snaps[sig]))
+            snap = snaps[sig]
+            assert snap is not None  # checked above
+            self._saved.append((int(sig), previous, snap))
         return self
 
     def __exit__(self, *_exc: object) -> None:

@@ -225,8 +225,8 @@ def synthesize(plant: AugmentedPlant, solver: str = "CLARABEL", verify_result: b
         raise _status_error(status, plant, solver)
     Y = np.asarray(lmi.Y.value)
     S = np.asarray(lmi.S.value)
-    t = float(lmi.t.value)
-    mu = float(lmi.mu.value)
+    t = float(np.asarray(lmi.t.value))
+    mu = float(np.asarray(lmi.mu.value))
     K = np.linalg.solve(Y.T, S.T).T
     epsilon = math.sqrt(t)
     delta = 1.0 / mu if mu > 0 else math.inf
@@ -283,7 +283,7 @@ def solve_fixed_delta(plant: AugmentedPlant, delta: float, solver: str = "CLARAB
         return None
     Y = np.asarray(lmi.Y.value)
     K = np.linalg.solve(Y.T, np.asarray(lmi.S.value).T).T
-    return math.sqrt(float(lmi.t.value)), K, Y
+    return math.sqrt(float(np.asarray(lmi.t.value))), K, Y
 
 
 def synthesize_line_search(plant: AugmentedPlant, solver: str = "CLARABEL", mu_bounds: tuple[float, float] = (

@@ -347,16 +347,16 @@ def _check_against_metadata(
             )
     by_name = {c.path.name: c for c in files}
     for rec in meta.files:
-        content = by_name.get(Path(rec.path).name)
-        if content is None:
+        listed = by_name.get(Path(rec.path).name)
+        if listed is None:
             raise BagError(f"{where}: files lists {rec.path!r}, which is not in relative_file_paths")
-        count = sum(content.counts.values())
+        count = sum(listed.counts.values())
         if rec.message_count != count:
             raise BagError(
                 f"{where}: files entry {rec.path!r} has {rec.message_count} messages "
                 f"but the file {count}"
             )
-        span = (content.start, content.end - content.start)
+        span = (listed.start, listed.end - listed.start)
         if count and (rec.starting_time_ns, rec.duration_ns) != span:
             raise BagError(f"{where}: files entry {rec.path!r} has a wrong starting_time/duration")
     return topic_qos

@@ -218,10 +218,10 @@ def recover_bag(directory: str | os.PathLike[str]) -> RecoveryReport:
 
     path = _find_mcap(bag_dir)
     scan = _scan(path)
-    channels, counts = _topics_of(scan)
+    channels, counts_by_id = _topics_of(scan)
     counts_by_topic: dict[str, int] = {}
     for channel, _type, _schema in channels:
-        count = counts.get(channel.id, 0)
+        count = counts_by_id.get(channel.id, 0)
         counts_by_topic[channel.topic] = counts_by_topic.get(channel.topic, 0) + count
     logs = [b.log_time for b in scan.blocks if len(b.log_time)]
     start = min(int(x.min()) for x in logs) if logs else 0
