@@ -41,3 +41,4 @@
       mode: lockstep       # run option: deterministic lockstep
       executor: events     # measured (notes/ros.md): EventsExecutor with spin_once timeouts is the fastest
       realtime_priority: 0  # run option: normal scheduling (no privileges); 1-98 = SCHED_FIFO loop threads
+      middleware_niceness: 10  # measured (BENCHMARKS.md): DDS threads yield to the periodic loop

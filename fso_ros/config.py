@@ -141,6 +141,10 @@ PARAMETERS: dict[str, ParameterSpec] = {
            "run option", choices=("lockstep", "realtime")),
         _p("run.executor", "str", "events", "rclpy executor: 'events' (EventsExecutor) or 'single'",
            "measured in notes/ros.md: EventsExecutor is fastest", choices=("events", "single")),
+        _p("run.middleware_niceness", "int", 10, "real time only: niceness given to every thread of a node "
+           "process except its periodic loop (DDS receive/event threads; 0 = leave them alone)",
+           "measured (BENCHMARKS.md): more slots on time, slightly staler inputs; needs no privileges",
+           low=0, high=19),
         _p("run.realtime_priority", "int", 0, "real time only: SCHED_FIFO priority of each node's periodic "
            "loop thread (0 = normal scheduling; > 0 needs CAP_SYS_NICE or an RLIMIT_RTPRIO that allows it)",
            "run option: normal scheduling needs no privileges (BENCHMARKS.md measures both)", low=0, high=98),
@@ -357,6 +361,7 @@ class Scenario:
     mode: str
     executor: str
     realtime_priority: int = 0
+    middleware_niceness: int = 10
     values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def with_values(self, **overrides: Any) -> Scenario:
@@ -403,7 +408,8 @@ def scenario_from_values(values: Mapping[str, Any]) -> Scenario:
         open_loop=full["control.open_loop"], gain_source=full["control.gain_source"],
         fixed_gain=(full["control.fixed_gain"][0], full["control.fixed_gain"][1]),
         seed=full["run.seed"], steps=full["run.steps"], mode=full["run.mode"], executor=full["run.executor"],
-        realtime_priority=full["run.realtime_priority"], values=full,
+        realtime_priority=full["run.realtime_priority"], middleware_niceness=full["run.middleware_niceness"],
+        values=full,
     )
 
 

@@ -571,6 +571,8 @@ def run_periodic(node: FsoNode, executor: Any) -> None:
     try:
         if priority > 0:
             set_fifo_priority(priority)
+        if node.scenario.middleware_niceness > 0:
+            renice_other_threads(node.scenario.middleware_niceness)
         while node.periodic_pending and stop_signal() is None and context.ok():
             node.serve_period(precise_sleep_until(clock.next_deadline()))
             if clock.served % SERVE_EXECUTOR_EVERY == 0:
@@ -585,6 +587,32 @@ def run_periodic(node: FsoNode, executor: Any) -> None:
     if node.done:
         node.write_report()
         node.get_logger().info(f"run done: {node.summary_line()}")
+
+
+def renice_other_threads(niceness: int) -> int:
+    """Raise the niceness of every thread of this process but the calling one (Linux; unprivileged).
+
+    In real time the calling thread is the periodic loop; the others are the middleware's (DDS
+    receive and event threads) and the report writer. Measured (BENCHMARKS.md): with them at
+    niceness 10 a waking loop preempts them at once, so more slots start on time, at the price of
+    inputs that arrive a little later (more stale/held samples). Returns the number of threads
+    changed; a niceness cannot be lowered again without privileges, which the run does not need.
+    """
+    me = threading.get_native_id()
+    changed = 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return 0
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), niceness))
+            changed += 1
+        except OSError:  # the thread ended meanwhile
+            continue
+    return changed
 
 
 def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, executor_kind: str | None = None,
