@@ -91,6 +91,7 @@ def realtime(duration: float, tmp: Path, priority: int = 0) -> dict[str, object]
     detector, controller = summary["nodes"]["photodetector_feedback"], summary["nodes"]["hinf_controller"]
     return {"duration_s": duration, "rate_hz": 1.0 / load_scenario(REPO / "config" / "paper.yaml").dt,
             "realtime_priority": priority,
+            "middleware_niceness": load_scenario(REPO / "config" / "paper.yaml").middleware_niceness,
             "worst_on_time_fraction": summary["worst_on_time_fraction"],
             "worst_lateness_p99_ms": summary["worst_lateness_p99_ms"], "nodes": nodes,
             # freshness: periods in which the detector's or the controller's input had not arrived yet
@@ -108,7 +109,7 @@ def _log_realtime(result: dict[str, object], floor: dict[str, object]) -> None:
     import json
     import time
 
-    keys = ("realtime_priority", "duration_s", "worst_on_time_fraction", "worst_lateness_p99_ms",
+    keys = ("realtime_priority", "middleware_niceness", "duration_s", "worst_on_time_fraction", "worst_lateness_p99_ms",
             "detector_stale_fraction", "controller_held_fraction", "steal_jiffies", "pointing_error_var")
     row = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), **{k: result[k] for k in keys},
            "floor_on_time_fraction": floor["on_time_fraction"], "floor_steal_jiffies": floor["steal_jiffies"]}

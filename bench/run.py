@@ -121,8 +121,8 @@ def main() -> int:
     if a.only and Path(a.out).is_file():
         # a partial run updates its benchmarks in the last full results and keeps the others
         previous = json.loads(Path(a.out).read_text(encoding="utf-8"))
-        results = {**previous, **results, "command": f"bench/run.py --only {' '.join(a.only)} (others: "
-                   f"{previous.get('date')})"}
+        results = {**previous, **results, "command": f"bench/run.py --only {' '.join(a.only)}",
+                   "others_from": previous.get("others_from", previous.get("date"))}
     t0 = time.perf_counter()
     for name, bench in _suite():
         if a.only and name not in a.only:
@@ -148,10 +148,12 @@ def main() -> int:
 def write_markdown(path: Path, results: dict[str, Any]) -> None:
     """BENCHMARKS.md: the table of this run, the machine and the command, and the latest soak if any."""
     m = results["machine"]
+    others = (f" The other benchmarks are from the full run of {results['others_from']}."
+              if results.get("others_from") else "")
     lines = ["# Benchmarks", "",
-             f"Latest run: {results['date']}, command `.venv/bin/python bench/run.py --markdown BENCHMARKS.md` "
-             f"({results['total_time_s']:.0f} s in all). Machine: {m['cpu']}, {m['cores']} cores, Python "
-             f"{m['python']}, {m['platform']}. Raw figures: `bench/results.json`.", "",
+             f"Latest run: {results['date']}, command `.venv/bin/python {results.get('command', 'bench/run.py')} "
+             f"--markdown BENCHMARKS.md` ({results['total_time_s']:.0f} s).{others} Machine: {m['cpu']}, "
+             f"{m['cores']} cores, Python {m['python']}, {m['platform']}. Raw figures: `bench/results.json`.", "",
              "| benchmark | measured | goal |", "|---|---|---|"]
     lines += [f"| {label.strip()} | {value} | {goal} |" for label, value, goal in _rows(results)]
     history = REPO / "bench" / "realtime_runs.jsonl"
@@ -160,12 +162,13 @@ def write_markdown(path: Path, results: dict[str, Any]) -> None:
                   "Appended by `bench/bench_graph.py` at each run (`bench/realtime_runs.jsonl`): on this VM the "
                   "real-time figures follow the host's load, which the hypervisor's steal time during the run and "
                   "the bare sleep loop measured just before (floor, no ROS) show.", "",
-                  "| date | scheduling | worst node on time | worst p99 lateness (ms) | stale / held | steal (jiffies) "
-                  "| floor on time |", "|---|---|---|---|---|---|---|"]
+                  "| date | loop scheduling | other threads' niceness | worst node on time | worst p99 lateness (ms) "
+                  "| stale / held | steal (jiffies) | floor on time |", "|---|---|---|---|---|---|---|---|"]
         for line in history.read_text(encoding="utf-8").splitlines():
             r = json.loads(line)
             sched = f"SCHED_FIFO {r['realtime_priority']}" if r.get("realtime_priority") else "normal"
-            lines.append(f"| {r['date']} | {sched} | {100 * r['worst_on_time_fraction']:.2f} % | "
+            nice = r.get("middleware_niceness", 0)  # rows before the option existed ran without it
+            lines.append(f"| {r['date']} | {sched} | {nice} | {100 * r['worst_on_time_fraction']:.2f} % | "
                          f"{r['worst_lateness_p99_ms']:.3f} | {100 * r['detector_stale_fraction']:.1f} % / "
                          f"{100 * r['controller_held_fraction']:.1f} % | {r['steal_jiffies']} | "
                          f"{100 * r['floor_on_time_fraction']:.2f} % |")

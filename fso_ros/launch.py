@@ -94,6 +94,11 @@ def _set_parent_death_signal() -> None:
 #: everything, KEEP_ALL), the four nodes are: measured in BENCHMARKS.md, with the recorder at
 #: niceness 0 its 10 ms bursts of takes and writes cost the nodes late slots.
 RECORDER_NICENESS = 10
+#: Once the nodes are done, how long the recorder's count may stand still before the launcher gives up
+#: on the missing samples (lockstep then exits 6). A sample lost in transport is resent by DDS's
+#: reliability protocol after the writer's next heartbeat (Fast DDS: every 3 s); seen in the test
+#: suite: a recorder whose samples from three writers stopped for more than 2 s after a fast run.
+RECORDER_REPAIR_WAIT_S = 8.0
 #: Real time: sample 0 of the shared schedule starts this long after the launcher sends fso/start
 #: (delivery and the switch of every node into its periodic loop take a few milliseconds).
 START_LEAD_S = 0.25
@@ -347,7 +352,7 @@ class Graph:
                 complete, recorded = self._recorder_complete(reports)
                 if recorded != last_recorded[0]:
                     last_recorded = (recorded, now)
-                if complete or now - last_recorded[1] > 2.0:
+                if complete or now - last_recorded[1] > RECORDER_REPAIR_WAIT_S:
                     return
             if now - last_progress[1] > self.options.stall_timeout_s:
                 raise GraphError(f"no progress for {self.options.stall_timeout_s:g} s at step {count} of "
