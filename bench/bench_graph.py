@@ -29,6 +29,7 @@ def lockstep(steps: int, bag: bool, tmp: Path, repeats: int = 1) -> dict[str, ob
     label = "bag" if bag else "nobag"
     runs = []
     for i in range(repeats):
+        wait_for_quiet_host()
         steal0 = _steal_jiffies()
         summary = launch(LaunchOptions(params=REPO / "config" / "paper.yaml", mode="lockstep", steps=steps,
                                        bag=tmp / f"lockstep_{label}_{i}" if bag else None,
@@ -54,6 +55,22 @@ def _steal_jiffies() -> int:
         return -1
 
 
+def wait_for_quiet_host(max_s: float = 30.0, window_s: float = 1.0) -> float:
+    """Idle until a ``window_s`` window passes with at most 1 jiffy of steal (or ``max_s``); return the
+    seconds waited. Seen here: right after the machine was saturated for a while (the ring, the
+    simulator) the hypervisor takes back time for seconds (600+ jiffies during the next 5 s run), so a
+    measurement started then measures the host's throttling rather than the code."""
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < max_s:
+        before = _steal_jiffies()
+        time.sleep(window_s)
+        if _steal_jiffies() - before <= 1:
+            break
+    return time.monotonic() - t0
+
+
 def sleep_loop_floor(duration: float, dt: float = 1e-3) -> dict[str, object]:
     """The machine's floor: a bare Python loop sleeping to 1 kHz slots (no ROS, no other work),
     with the same timer slack and the same slot accounting (RunClock) as the nodes' loops."""
@@ -63,6 +80,7 @@ def sleep_loop_floor(duration: float, dt: float = 1e-3) -> dict[str, object]:
     from fso_ros.rosutil import precise_sleep_until, set_timer_slack
 
     set_timer_slack(1)
+    wait_for_quiet_host()
     slots = round(duration / dt)
     clock = RunClock(dt, slots, time.monotonic() + 0.01)
     steal0 = _steal_jiffies()
@@ -75,6 +93,7 @@ def sleep_loop_floor(duration: float, dt: float = 1e-3) -> dict[str, object]:
 
 def realtime(duration: float, tmp: Path, priority: int = 0) -> dict[str, object]:
     label = f"prio{priority}"
+    wait_for_quiet_host()
     steal0 = _steal_jiffies()
     summary = launch(LaunchOptions(params=REPO / "config" / "paper.yaml", mode="realtime", duration=duration,
                                    bag=tmp / f"realtime_bag_{label}", run_dir=tmp / f"run_realtime_{label}",
@@ -120,8 +139,20 @@ def _log_realtime(result: dict[str, object], floor: dict[str, object]) -> None:
 def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> dict[str, object]:
     executor = load_scenario(REPO / "config" / "paper.yaml").executor
     out: dict[str, object] = {"machine": machine(), "executor": executor}
-    ring = measure_ring(n_processes=4, duration_s=ring_s, executor_kind=executor)
+    # median of 3, as for the graph: one run of either can fall into a burst of the host's load
+    rings = []
+    waited = []
+    for _ in range(3):
+        waited.append(wait_for_quiet_host())
+        steal0 = _steal_jiffies()
+        rate = measure_ring(n_processes=4, duration_s=ring_s, executor_kind=executor)["cycles_per_s"]
+        rings.append((rate, _steal_jiffies() - steal0))
+    rings.sort()
+    ring = {"cycles_per_s": rings[1][0]}
     out["ring_cycles_per_s"] = ring["cycles_per_s"]
+    out["ring_all_cycles_per_s"] = [r[0] for r in rings]
+    out["ring_all_steal_jiffies"] = [r[1] for r in rings]
+    out["quiet_wait_before_ring_s"] = waited
     with tempfile.TemporaryDirectory() as tmp:
         graph = lockstep(steps, bag=False, tmp=Path(tmp), repeats=3)
         out["lockstep"] = graph

@@ -69,7 +69,11 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
         rows.append((f"simulator 1000x10000, {scheme}",
                      f"{fmt(get('simulator', scheme, 'vectorised_msteps_per_s'))} M sample-steps/s", ">= 20"))
         rows.append((f"  vectorised / plain loop ({scheme})", f"{fmt(get('simulator', scheme, 'ratio'))} x", ">= 50"))
-    rows.append(("bare 4-process ring", f"{fmt(get('graph', 'ring_cycles_per_s'), '.0f')} cycles/s", ""))
+    ring_runs = get("graph", "ring_all_cycles_per_s") or []
+    rows.append(("bare 4-process ring (median of 3 runs)",
+                 f"{fmt(get('graph', 'ring_cycles_per_s'), '.0f')} cycles/s (runs: "
+                 f"{', '.join(f'{r:.0f}' for r in ring_runs)}; steal {get('graph', 'ring_all_steal_jiffies')} jiffies)",
+                 ""))
     runs = get("graph", "lockstep", "all_steps_per_s") or []
     lockstep_value = (f"{fmt(get('graph', 'lockstep', 'steps_per_s'), '.0f')} steps/s (runs: "
                       f"{', '.join(f'{r:.0f}' for r in runs)}; steal {get('graph', 'lockstep', 'all_steal_jiffies')} "
