@@ -148,6 +148,17 @@ def _n_legendre(a: float, w: float) -> int:
     return int(min(8192, 24 + math.ceil(5.0 * a / w)))
 
 
+def _quadrature(a: float, w: float) -> tuple[FloatArray, FloatArray]:
+    """Gauss–Legendre nodes ``rho`` and weights on ``[0, a]`` for the collected-fraction integral."""
+    nodes01, weights01 = _legendre(_n_legendre(a, w))
+    return a * nodes01, a * weights01
+
+
+def _integrand(rho: FloatArray, r: FloatArray | float, inv_w2: float) -> FloatArray:
+    """The Bessel-reduced integrand of :func:`collected_fraction` (``r`` broadcasts against ``rho``)."""
+    return rho * np.exp(-2.0 * (rho - r) ** 2 * inv_w2) * special.i0e(4.0 * r * rho * inv_w2)
+
+
 def collected_fraction(r: ArrayLike, radius: float, waist: float) -> FloatArray:
     r"""Exact fraction of the beam power on the detector for a displacement ``r``.
 
@@ -194,17 +205,14 @@ def collected_fraction(r: ArrayLike, radius: float, waist: float) -> FloatArray:
     a = _positive_length("radius", radius)
     w = _positive_length("waist", waist)
     rr = np.abs(_as_finite_array("r", r))
-    nodes01, weights01 = _legendre(_n_legendre(a, w))
-    rho = a * nodes01
-    wts = a * weights01
+    rho, wts = _quadrature(a, w)
     inv_w2 = 1.0 / (w * w)
     flat = rr.ravel()
     out = np.empty_like(flat)
     block = max(1, _BLOCK_ELEMENTS // rho.size)
     for start in range(0, flat.size, block):
         rb = flat[start : start + block, None]
-        integrand = rho * np.exp(-2.0 * (rho - rb) ** 2 * inv_w2) * special.i0e(4.0 * rb * rho * inv_w2)
-        out[start : start + block] = 4.0 * inv_w2 * (integrand @ wts)
+        out[start : start + block] = 4.0 * inv_w2 * (_integrand(rho, rb, inv_w2) @ wts)
     return np.asarray(np.clip(out, 0.0, 1.0).reshape(rr.shape), dtype=np.float64)
 
 
@@ -327,8 +335,8 @@ def received_irradiance(channel_gain: ArrayLike, r: ArrayLike, radius: float, wa
 class ScalarIrradiance:
     r""":func:`received_irradiance` for one sample at a time, for the photodetector node.
 
-    The same Gauss–Legendre quadrature of :func:`collected_fraction` (same nodes, same
-    integrand), with the nodes and weights prepared once: about 10 us per sample instead of 60 us
+    The quadrature of :func:`collected_fraction` (the same nodes and integrand functions), with
+    the nodes and weights prepared once: about 10 us per sample instead of 60 us
     for the general function, whose validation and array handling dominate for a scalar. Values
     agree with :func:`received_irradiance` to rounding (the tests bound the difference by 1e-14).
 
@@ -344,21 +352,15 @@ class ScalarIrradiance:
     def __init__(self, radius: float, waist: float) -> None:
         a = _positive_length("radius", radius)
         w = _positive_length("waist", waist)
-        nodes01, weights01 = _legendre(_n_legendre(a, w))
-        self._rho = a * nodes01
-        self._weights = a * weights01
+        self._rho, self._weights = _quadrature(a, w)
         self._inv_w2 = 1.0 / (w * w)
-        self._bessel_scale = 4.0 * self._rho * self._inv_w2  # times r: the argument of i0e
 
     def __call__(self, channel_gain: float, r: float) -> float:
         if not (math.isfinite(channel_gain) and channel_gain >= 0.0):
             raise ParameterError(f"channel_gain must be finite and >= 0, got {channel_gain!r}")
         if not math.isfinite(r):
             raise ParameterError(f"r must be finite, got {r!r}")
-        rb = abs(r)
-        rho = self._rho
-        integrand = rho * np.exp(-2.0 * self._inv_w2 * (rho - rb) ** 2) * special.i0e(rb * self._bessel_scale)
-        fraction = 4.0 * self._inv_w2 * float(integrand @ self._weights)
+        fraction = 4.0 * self._inv_w2 * float(_integrand(self._rho, abs(r), self._inv_w2) @ self._weights)
         return channel_gain * min(max(fraction, 0.0), 1.0)
 
 
