@@ -56,6 +56,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import integrate, optimize, special
 
 from fso_ros.errors import ParameterError
+from fso_ros.validation import as_float_array
 
 FloatArray = NDArray[np.float64]
 
@@ -91,21 +92,6 @@ _LOG_SQRT_PI = 0.5 * math.log(math.pi)
 # --------------------------------------------------------------------------------------
 # Validation helpers
 # --------------------------------------------------------------------------------------
-def _as_float_array(name: str, value: ArrayLike, *, finite: bool = True) -> FloatArray:
-    """Convert ``value`` to a float array; reject empty, NaN and (optionally) inf."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} must be a real number or array of real numbers, got {value!r}") from exc
-    if arr.size == 0:
-        raise ParameterError(f"{name} must not be empty (got an array of shape {arr.shape})")
-    if np.isnan(arr).any():
-        raise ParameterError(f"{name} must not contain NaN (allowed: finite real values)")
-    if finite and not np.isfinite(arr).all():
-        raise ParameterError(f"{name} must be finite, got a value of {arr[~np.isfinite(arr)].flat[0]}")
-    return arr
-
-
 def _as_float(name: str, value: float, low: float, high: float, *, low_open: bool, high_open: bool) -> float:
     """Validate a scalar against an interval and return it as a Python float."""
     try:
@@ -132,7 +118,7 @@ def _check_p_outage(p_outage: float) -> float:
 
 def _check_irradiance(name: str, irradiance: ArrayLike, *, positive: bool) -> FloatArray:
     """Flatten and validate irradiance samples (finite, >= 0 or > 0, non-zero mean)."""
-    arr = _as_float_array(name, irradiance).ravel()
+    arr = as_float_array(name, irradiance).ravel()
     if positive and (arr <= 0.0).any():
         raise ParameterError(
             f"{name} must be > 0 everywhere (the logarithm is taken), got minimum {arr.min()!r}"
@@ -196,7 +182,7 @@ def pointing_error_stats(y: ArrayLike) -> PointingStats:
     ParameterError
         If ``y`` is empty or contains NaN or inf.
     """
-    arr = _as_float_array("y", y).ravel()
+    arr = as_float_array("y", y).ravel()
     var = float(np.var(arr, ddof=0))
     return PointingStats(
         mean=float(np.mean(arr)),
@@ -238,7 +224,7 @@ def lognormal_pdf(irradiance: ArrayLike, sigma2: float, i0: float = 1.0) -> Floa
     """
     s2 = _check_sigma2(sigma2)
     i0f = _as_float("i0", i0, 0.0, math.inf, low_open=True, high_open=True)
-    x = _as_float_array("irradiance", irradiance)
+    x = as_float_array("irradiance", irradiance)
     if (x < 0.0).any():
         raise ParameterError(f"irradiance must be >= 0, got minimum {x.min()!r}")
     out = np.zeros_like(x)
@@ -278,7 +264,7 @@ def outage_probability(margin: ArrayLike, sigma2: float) -> FloatArray:
         If ``sigma2 <= 0``, ``margin <= 0``, NaN or empty input.
     """
     s2 = _check_sigma2(sigma2)
-    m = _as_float_array("margin", margin, finite=False)
+    m = as_float_array("margin", margin, finite=False)
     if (m <= 0.0).any():
         raise ParameterError(f"margin must be > 0 (a power ratio, not dB), got minimum {m.min()!r}")
     s = math.sqrt(s2)
@@ -309,7 +295,7 @@ def outage_probability_quadrature(margin: ArrayLike, sigma2: float) -> FloatArra
         :math:`P_o(m)`, same shape as ``margin``.
     """
     s2 = _check_sigma2(sigma2)
-    m = _as_float_array("margin", margin)
+    m = as_float_array("margin", margin)
     if (m <= 0.0).any():
         raise ParameterError(f"margin must be > 0 (a power ratio, not dB), got minimum {m.min()!r}")
     norm = 1.0 / math.sqrt(2.0 * math.pi * s2)
@@ -401,7 +387,7 @@ def ratio_to_db(m: ArrayLike) -> FloatArray:
     ndarray
         Same shape as ``m`` (0-d for a scalar; use ``float(...)``).
     """
-    arr = _as_float_array("m", m)
+    arr = as_float_array("m", m)
     if (arr <= 0.0).any():
         raise ParameterError(f"m must be > 0 (a power ratio), got minimum {arr.min()!r}")
     return np.asarray(10.0 * np.log10(arr), dtype=np.float64)
@@ -428,7 +414,7 @@ def db_to_dbm_paper(db: ArrayLike) -> FloatArray:
     ndarray
         ``db + 30``.
     """
-    return np.asarray(_as_float_array("db", db) + 30.0, dtype=np.float64)
+    return np.asarray(as_float_array("db", db) + 30.0, dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------
@@ -443,12 +429,12 @@ def q_function(x: ArrayLike) -> FloatArray:
     eq-ber1 of the paper prints the integral without :math:`1/\sqrt{2\pi}`; this is the
     standard, normalised definition.
     """
-    return np.asarray(special.ndtr(-_as_float_array("x", x, finite=False)), dtype=np.float64)
+    return np.asarray(special.ndtr(-as_float_array("x", x, finite=False)), dtype=np.float64)
 
 
 def _snr_amplitude(snr_db: ArrayLike) -> FloatArray:
     """``sqrt(SNR/2)`` for an SNR in dB: the argument of Q for ``I = E[I]``."""
-    s = _as_float_array("snr_db", snr_db, finite=False)
+    s = as_float_array("snr_db", snr_db, finite=False)
     return np.asarray(np.sqrt(10.0 ** (s / 10.0) / 2.0), dtype=np.float64)
 
 

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import special
 
 from fso_ros.errors import ParameterError
+from fso_ros.validation import as_float_array
 
 FloatArray = NDArray[np.float64]
 
@@ -71,19 +72,6 @@ def _positive_length(name: str, value: float) -> float:
     return x
 
 
-def _as_finite_array(name: str, value: ArrayLike) -> FloatArray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} must be a real number or array of real numbers, got {value!r}") from exc
-    if arr.size == 0:
-        raise ParameterError(f"{name} must not be empty (got an array of shape {arr.shape})")
-    if not np.isfinite(arr).all():
-        bad = arr[~np.isfinite(arr)].flat[0]
-        raise ParameterError(f"{name} must be finite (allowed: finite real values), got {bad!r}")
-    return arr
-
-
 # --------------------------------------------------------------------------------------
 # Beam profile and collected fraction
 # --------------------------------------------------------------------------------------
@@ -105,7 +93,7 @@ def gaussian_beam_intensity(rho: ArrayLike, waist: float) -> FloatArray:
         Intensity per unit area (1/length^2), same shape as ``rho``.
     """
     w = _positive_length("waist", waist)
-    x = _as_finite_array("rho", rho)
+    x = as_float_array("rho", rho)
     return np.asarray(2.0 / (math.pi * w * w) * np.exp(-2.0 * x * x / (w * w)), dtype=np.float64)
 
 
@@ -204,7 +192,7 @@ def collected_fraction(r: ArrayLike, radius: float, waist: float) -> FloatArray:
     """
     a = _positive_length("radius", radius)
     w = _positive_length("waist", waist)
-    rr = np.abs(_as_finite_array("r", r))
+    rr = np.abs(as_float_array("r", r))
     rho, wts = _quadrature(a, w)
     inv_w2 = 1.0 / (w * w)
     flat = rr.ravel()
@@ -280,7 +268,7 @@ def collected_fraction_approx(r: ArrayLike, radius: float, waist: float) -> Floa
     """
     a = _positive_length("radius", radius)
     w = _positive_length("waist", waist)
-    rr = _as_finite_array("r", r)
+    rr = as_float_array("r", r)
     a0, w_eq2 = _approx_parameters(a, w)
     return np.asarray(a0 * np.exp(-2.0 * rr * rr / w_eq2), dtype=np.float64)
 
@@ -319,10 +307,10 @@ def received_irradiance(channel_gain: ArrayLike, r: ArrayLike, radius: float, wa
     """
     a = _positive_length("radius", radius)
     w = _positive_length("waist", waist)
-    gain = _as_finite_array("channel_gain", channel_gain)
+    gain = as_float_array("channel_gain", channel_gain)
     if (gain < 0.0).any():
         raise ParameterError(f"channel_gain must be >= 0, got minimum {gain.min()!r}")
-    rr = _as_finite_array("r", r)
+    rr = as_float_array("r", r)
     try:
         g_b, r_b = np.broadcast_arrays(gain, rr)
     except ValueError as exc:
