@@ -432,7 +432,8 @@ class PolledSubscription:
         taken = self._handle.take_message(self.msg_type, True)
         return None if taken is None else taken[0]
 
-    def publisher_count(self) -> int:
+    def get_publisher_count(self) -> int:
+        """Matched publishers, reader side (the name of rclpy's ``Subscription`` method)."""
         return int(self._handle.get_publisher_count())
 
     def destroy(self) -> None:

@@ -637,9 +637,9 @@ def test_polled_subscription_is_taken_not_dispatched(ros_context):
         assert not list(node.subscriptions)  # invisible to executors
         pub = talker.create_publisher(Float64, "fso/x", rosutil.fso_qos())
         deadline = time.monotonic() + 10.0
-        while (pub.get_subscription_count() < 1 or polled.publisher_count() < 1) and time.monotonic() < deadline:
+        while (pub.get_subscription_count() < 1 or polled.get_publisher_count() < 1) and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert polled.publisher_count() == 1
+        assert polled.get_publisher_count() == 1
         assert node.count_subscribers("/rig7/fso/x") == 1
         values = [0.5 * i for i in range(20)]
         for v in values:

@@ -308,12 +308,18 @@ class FsoNode(Node):
         self._fso_publishers[key].publish(_CDR_FLOAT64.pack(_CDR_HEADER, value))
         self.published[key] += 1
 
-    def _flush_when_matched(self) -> None:
-        """Publish the held samples, in order, once every publisher has its expected subscriptions."""
+    def _outputs_matched(self) -> bool:
+        """Every publisher has its expected matched subscriptions (writer side)."""
         for key, need in self._expected_subscribers.items():
             pub = self._fso_publishers.get(key)
             if pub is not None and pub.get_subscription_count() < need:
-                return
+                return False
+        return True
+
+    def _flush_when_matched(self) -> None:
+        """Publish the held samples, in order, once every publisher has its expected subscriptions."""
+        if not self._outputs_matched():
+            return
         self._all_matched = True
         self.destroy_timer(self._match_timer)
         pending, self._pending = self._pending, []
@@ -368,13 +374,7 @@ class FsoNode(Node):
     # ----- start, timing, reports -------------------------------------------------------
     def connections_matched(self) -> bool:
         """Every input has a matched publisher and every output its expected matched subscriptions."""
-        if any(sub_publisher_count(sub) < 1 for sub in self._inputs):
-            return False
-        for key, need in self._expected_subscribers.items():
-            pub = self._fso_publishers.get(key)
-            if pub is not None and pub.get_subscription_count() < need:
-                return False
-        return True
+        return all(sub.get_publisher_count() >= 1 for sub in self._inputs) and self._outputs_matched()
 
     def _check_ready(self) -> None:
         if self.ready or self._start_sub is None:
@@ -459,8 +459,12 @@ class FsoNode(Node):
         if self.run_clock is not None:
             out.update(self.run_clock.report(percentiles=not progress))
             out["start_margin_ms"] = self.start_margin_ms
-        out.update(self.extra_report)
+        out.update(self.report_extras())
         return out
+
+    def report_extras(self) -> dict[str, Any]:
+        """Hook: node-specific report fields (default: ``extra_report``), computed when a report is made."""
+        return self.extra_report
 
     def summary_line(self) -> str:
         r = self.report()
@@ -469,7 +473,7 @@ class FsoNode(Node):
             parts.append(f"rejected non-finite {r['rejected_nonfinite']}")
         if self.run_clock is not None:
             parts.append(f"late periods {r['late_periods']}, missed periods {r['missed_periods']}")
-        parts.extend(f"{k} {v}" for k, v in self.extra_report.items())
+        parts.extend(f"{k} {v}" for k, v in self.report_extras().items())
         return "; ".join(parts)
 
     def write_report(self, progress: bool = False) -> None:
@@ -524,13 +528,6 @@ class _ReportWriter:
                 self.write(text)
             except OSError:
                 pass  # a progress report is advisory; the final report is written synchronously
-
-
-def sub_publisher_count(sub: Any) -> int:
-    """Matched publishers of a subscription (rclpy's or a :class:`PolledSubscription`), reader side."""
-    if isinstance(sub, PolledSubscription):
-        return sub.publisher_count()
-    return int(sub.get_publisher_count())
 
 
 def _parse_expected(entries: list[str]) -> dict[str, int]:

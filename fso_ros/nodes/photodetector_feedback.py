@@ -13,6 +13,7 @@ sample, so the controller in lockstep knows what to wait for (lockstep only).
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 
 from fso_ros import noise
@@ -96,12 +97,15 @@ class PhotodetectorFeedback(FsoNode):
         self.publish("irradiance", irradiance)
         self.y_stats.add(y)
         self.k += 1
-        self.extra_report = {"feedback_sent": self.link.sent, "feedback_lost": self.link.lost,
-                             "feedback_delivered": self.delivered, "pointing_error": self.y_stats.as_dict()}
-        if sc.mode == "realtime":
-            self.extra_report["stale_inputs"] = self.stale_inputs
         if self.k >= sc.steps:
             self.finish()
+
+    def report_extras(self) -> dict[str, Any]:
+        extras: dict[str, Any] = {"feedback_sent": self.link.sent, "feedback_lost": self.link.lost,
+                                  "feedback_delivered": self.delivered, "pointing_error": self.y_stats.as_dict()}
+        if self.scenario.mode == "realtime":
+            extras["stale_inputs"] = self.stale_inputs
+        return extras
 
     def on_period(self) -> None:
         # Real time: a period whose beam or aperture sample had not arrived uses the held one.
