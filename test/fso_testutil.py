@@ -66,6 +66,28 @@ def start_endless_launch(run_dir: Path, bag: Path | None = None, mode: str = "lo
     return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def read_report(path: Path) -> dict[str, Any] | None:
+    """A node's JSON report, or None while it is not written yet (nodes replace it atomically)."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def wait_for_report(launcher: subprocess.Popen[str], report_file: Path, ready: Any, timeout_s: float,
+                    poll_s: float = 0.2) -> dict[str, Any] | None:
+    """Poll ``report_file`` while ``launcher`` runs until ``ready(report)`` holds; return that report,
+    or None after ``timeout_s``. Fails the test (with the launcher's output) if the launcher exits."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        time.sleep(poll_s)
+        assert launcher.poll() is None, launcher.communicate()
+        report = read_report(report_file)
+        if report is not None and ready(report):
+            return report
+    return None
+
+
 def launcher_child(launcher: subprocess.Popen[str], marker: str) -> Any:
     """The launcher's child process whose command line contains ``marker`` (e.g. a node module), or None."""
     import psutil

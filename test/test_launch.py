@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fso_testutil import PAPER, fso_processes, launcher_child, run_launch, start_endless_launch
+from fso_testutil import PAPER, fso_processes, launcher_child, run_launch, start_endless_launch, wait_for_report
 from numpy.testing import assert_allclose
 
 from fso_ros import noise
@@ -87,13 +87,9 @@ def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
     bag = no_leftovers / "bag"
     launcher = start_endless_launch(run_dir, bag)
     try:
-        deadline = time.monotonic() + 60
-        report = run_dir / "mcap_recorder.json"
-        while time.monotonic() < deadline:  # the loop is running and recorded
-            time.sleep(0.2)
-            assert launcher.poll() is None, launcher.communicate()
-            if report.exists() and json.loads(report.read_text())["received"]["control"] > 500:
-                break
+        # the loop is running and recorded
+        wait_for_report(launcher, run_dir / "mcap_recorder.json",
+                        lambda r: r["received"].get("control", 0) > 500, timeout_s=60)
         victim = launcher_child(launcher, "fso_ros.nodes.photodetector_feedback")
         assert victim is not None, "the photodetector never started"
         assert launcher.poll() is None
@@ -123,13 +119,8 @@ def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path) -> None:
     bag = no_leftovers / "bag"
     launcher = start_endless_launch(run_dir, bag)
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            time.sleep(0.5)
-            assert launcher.poll() is None, launcher.communicate()
-            report = run_dir / "mcap_recorder.json"
-            if report.exists() and json.loads(report.read_text()).get("received", {}).get("control", 0) > 0:
-                break
+        wait_for_report(launcher, run_dir / "mcap_recorder.json",
+                        lambda r: r.get("received", {}).get("control", 0) > 0, timeout_s=90, poll_s=0.5)
         time.sleep(1.0)
         launcher.send_signal(signal.SIGINT)
         out, err = launcher.communicate(timeout=30)
@@ -152,13 +143,8 @@ def test_ctrl_c_stops_a_real_time_run_cleanly(no_leftovers: Path) -> None:
     bag = no_leftovers / "bag"
     launcher = start_endless_launch(run_dir, bag, mode="realtime")
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            time.sleep(0.5)
-            assert launcher.poll() is None, launcher.communicate()
-            report = run_dir / "hinf_controller.json"
-            if report.exists() and json.loads(report.read_text()).get("periods_served", 0) > 500:
-                break
+        wait_for_report(launcher, run_dir / "hinf_controller.json",
+                        lambda r: r.get("periods_served", 0) > 500, timeout_s=90, poll_s=0.5)
         launcher.send_signal(signal.SIGINT)
         t_stop = time.monotonic()
         out, err = launcher.communicate(timeout=30)

@@ -21,11 +21,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from fso_testutil import PAPER, REPO, launcher_child, start_endless_launch
+from fso_testutil import PAPER, REPO, launcher_child, read_report, start_endless_launch, wait_for_report
 from numpy.testing import assert_allclose
 
 from fso_ros.bag import BagWriter, read_bag, recover_bag
@@ -43,13 +42,6 @@ def _fso(*args: str, env: dict[str, str] | None = None, timeout: float = 60.0) -
     """Run ``python -m fso_ros.cli ARGS`` (the ``fso`` tool)."""
     return subprocess.run([sys.executable, "-m", "fso_ros.cli", *args], cwd=REPO, env=env, capture_output=True,
                           text=True, timeout=timeout)
-
-
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):  # not written yet (the node replaces it atomically)
-        return None
 
 
 def _stop(proc: subprocess.Popen[str], timeout: float = 10.0) -> None:
@@ -90,15 +82,8 @@ def test_recorder_sigkill_stops_the_graph_and_the_bag_is_recovered(no_leftovers:
     report_file = run_dir / "mcap_recorder.json"
     launcher = start_endless_launch(run_dir, bag)
     try:
-        last_report: dict[str, Any] | None = None
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            time.sleep(0.1)
-            assert launcher.poll() is None, launcher.communicate()
-            report = _read_json(report_file)
-            if report and report["received"].get("control", 0) > 3000:
-                last_report = report
-                break
+        last_report = wait_for_report(launcher, report_file, lambda r: r["received"].get("control", 0) > 3000,
+                                      timeout_s=90, poll_s=0.1)
         assert last_report is not None, "the recorder never reported 3000 control messages"
         victim = launcher_child(launcher, "fso_ros.nodes.mcap_recorder")
         assert victim is not None, "no recorder process among the launcher's children"
@@ -143,7 +128,7 @@ def test_recorder_sigkill_stops_the_graph_and_the_bag_is_recovered(no_leftovers:
     # the nodes, stopped with SIGINT after the recorder died, wrote their final reports.
     published: dict[str, int] = {}
     for name in ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller"):
-        node_report = _read_json(run_dir / f"{name}.json")
+        node_report = read_report(run_dir / f"{name}.json")
         assert node_report is not None, f"{name} wrote no report: it was not stopped cleanly"
         for key, n in node_report["published"].items():
             published[KEY_TOPICS[key]] = published.get(KEY_TOPICS[key], 0) + n
@@ -197,7 +182,7 @@ class Recorder:
                                         text=True)
 
     def received(self) -> dict[str, int]:
-        report = _read_json(self.stats)
+        report = read_report(self.stats)
         return report["received"] if report else {}
 
     def wait_for(self, expected: dict[str, int], timeout: float = 10.0) -> dict[str, int]:
