@@ -20,6 +20,7 @@ from fso_ros.launch import LaunchOptions, launch
 
 #: SCHED_FIFO priority of the second real-time run (low: above normal tasks, below kernel threads).
 FIFO_PRIORITY = 10
+PAPER_SCENARIO = load_scenario(REPO / "config" / "paper.yaml")
 NODES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
 
 
@@ -108,9 +109,9 @@ def realtime(duration: float, tmp: Path, priority: int = 0) -> dict[str, object]
                        "missed_gaps": r["missed_gaps"]}
     lost = {k: n - (summary["recorded"] or {}).get(k, 0) for k, n in summary["published"].items()}
     detector, controller = summary["nodes"]["photodetector_feedback"], summary["nodes"]["hinf_controller"]
-    return {"duration_s": duration, "rate_hz": 1.0 / load_scenario(REPO / "config" / "paper.yaml").dt,
+    return {"duration_s": duration, "rate_hz": 1.0 / PAPER_SCENARIO.dt,
             "realtime_priority": priority,
-            "middleware_niceness": load_scenario(REPO / "config" / "paper.yaml").middleware_niceness,
+            "middleware_niceness": PAPER_SCENARIO.middleware_niceness,
             "worst_on_time_fraction": summary["worst_on_time_fraction"],
             "worst_lateness_p99_ms": summary["worst_lateness_p99_ms"], "nodes": nodes,
             # freshness: periods in which the detector's or the controller's input had not arrived yet
@@ -137,7 +138,7 @@ def _log_realtime(result: dict[str, object], floor: dict[str, object]) -> None:
 
 
 def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> dict[str, object]:
-    executor = load_scenario(REPO / "config" / "paper.yaml").executor
+    executor = PAPER_SCENARIO.executor
     out: dict[str, object] = {"machine": machine(), "executor": executor}
     # median of 3, as for the graph: one run of either can fall into a burst of the host's load
     rings = []

@@ -133,9 +133,9 @@ class RunClock:
 
     MAX_GAPS = 20
 
-    def __init__(self, dt: float, capacity: int, t0: float | None = None) -> None:
+    def __init__(self, dt: float, capacity: int, t0: float) -> None:
         self.dt = dt
-        self.t0 = time.monotonic() if t0 is None else t0
+        self.t0 = t0
         self.next_slot = 0
         self.late = 0
         self.missed = 0
@@ -148,10 +148,8 @@ class RunClock:
         """Start of the next slot to serve (monotonic seconds)."""
         return self.t0 + self.next_slot * self.dt
 
-    def tick(self, now: float | None = None) -> int:
-        """Account one period served at ``now``; return the number of slots it advances (1 + missed)."""
-        if now is None:
-            now = time.monotonic()
+    def tick(self, now: float) -> int:
+        """Account one period served at ``now`` (monotonic); return the slots it advances (1 + missed)."""
         slot = max(int((now - self.t0) / self.dt), self.next_slot)
         advanced = slot - self.next_slot + 1
         if advanced > 1:
