@@ -189,6 +189,9 @@ class RunClock:
 class FsoNode(Node):
     """Base class: scenario parameters, publishers/subscriptions with the package QoS, reports."""
 
+    #: Seconds between progress reports to ``stats_file`` (None: the node writes its own).
+    progress_period_s: float | None = 1.0
+
     def __init__(self, node_name: str) -> None:
         super().__init__(node_name)
         self.qos = fso_qos()
@@ -236,9 +239,9 @@ class FsoNode(Node):
             # (measured: a start message arriving 0.43 s after it was sent).
             self._ready_timer = self.create_timer(0.005, self._check_ready,
                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
-        if self.stats_file:
+        if self.stats_file and self.progress_period_s is not None:
             # progress for the launcher (stall detection, soak monitoring): one small file write a second
-            self.create_timer(1.0, lambda: self.write_report(progress=True),
+            self.create_timer(self.progress_period_s, lambda: self.write_report(progress=True),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ----- parameters -------------------------------------------------------------------
@@ -493,24 +496,43 @@ class FsoNode(Node):
 
 
 class _ReportWriter:
-    """Atomic writes of one report file; :meth:`submit` hands the text to a daemon thread."""
+    """Atomic writes of one report file; :meth:`submit` hands the text to a daemon thread.
+
+    Every text gets a sequence number when it is made, and the file only ever moves forward: a
+    progress report still waiting in the thread never replaces a newer report written directly
+    (e.g. the final one).
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._lock = threading.Lock()  # one writer of the temporary file at a time
-        self._wake = threading.Condition()
-        self._pending: str | None = None
+        self._lock = threading.Lock()  # one writer of the file at a time; guards _written
+        self._wake = threading.Condition()  # guards _pending and _made
+        self._pending: tuple[int, str] | None = None
+        self._made = 0
+        self._written = 0
         self._thread: threading.Thread | None = None
 
-    def write(self, text: str) -> None:
+    def _number(self) -> int:
+        with self._wake:
+            self._made += 1
+            return self._made
+
+    def _write_if_newer(self, number: int, text: str) -> None:
         with self._lock:
+            if number <= self._written:
+                return
             tmp = self.path.with_name(self.path.name + ".tmp")
             tmp.write_text(text, encoding="utf-8")
             os.replace(tmp, self.path)
+            self._written = number
+
+    def write(self, text: str) -> None:
+        self._write_if_newer(self._number(), text)
 
     def submit(self, text: str) -> None:
+        number = self._number()
         with self._wake:
-            self._pending = text  # a newer progress report replaces one not yet written
+            self._pending = (number, text)  # a newer progress report replaces one not yet written
             self._wake.notify()
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="fso_report_writer", daemon=True)
@@ -521,9 +543,9 @@ class _ReportWriter:
             with self._wake:
                 while self._pending is None:
                     self._wake.wait()
-                text, self._pending = self._pending, None
+                (number, text), self._pending = self._pending, None
             try:
-                self.write(text)
+                self._write_if_newer(number, text)
             except OSError:
                 pass  # a progress report is advisory; the final report is written synchronously
 

@@ -36,6 +36,11 @@ _CDR_DOUBLE = struct.Struct("<d")  # after the 4-byte CDR encapsulation header
 
 
 class McapRecorder(FsoNode):
+    # Every report flushes first (write_report), so what a report counts is on disk: that is what
+    # `fso bag recover` can promise after a SIGKILL. It reports after each periodic flush, so the
+    # generic 1 s progress report is not needed.
+    progress_period_s = None
+
     def __init__(self) -> None:
         super().__init__("mcap_recorder")
         bag_dir = self.declare_parameter("bag_dir", "", ParameterDescriptor(
@@ -98,8 +103,11 @@ class McapRecorder(FsoNode):
         now = time.monotonic()
         if now >= self._next_flush:
             self._next_flush = now + self.flush_period_s
-            self.writer.flush()
-            self.write_report()
+            self.write_report()  # flushes first
+
+    def write_report(self, progress: bool = False) -> None:
+        self.writer.flush()  # the open chunk first: a report never counts what is not in the file
+        super().write_report(progress)
 
     def report(self, progress: bool = False) -> dict[str, Any]:
         out = super().report(progress)

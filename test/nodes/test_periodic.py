@@ -54,3 +54,24 @@ def test_renice_other_threads_spares_the_calling_thread() -> None:
     assert out["workers"] == [expected] * 3
     assert out["main"] == out["base"]
     assert out["workers_after"] == [expected] * 3
+
+
+def test_report_file_only_moves_forward(tmp_path) -> None:
+    # A progress report made before the final one but written after it (the writer thread lagging)
+    # must not replace the final report.
+    import time
+
+    from fso_ros.nodes.common import _ReportWriter
+
+    path = tmp_path / "node.json"
+    writer = _ReportWriter(path)
+    made_earlier = writer._number()  # a progress report's number, taken when its text was made
+    writer.write('{"final": true}')
+    writer._write_if_newer(made_earlier, '{"final": false}')
+    assert path.read_text() == '{"final": true}'
+    writer.submit('{"progress": 1}')  # newer than the final one: written by the thread
+    deadline = time.monotonic() + 5.0
+    while path.read_text() != '{"progress": 1}' and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert path.read_text() == '{"progress": 1}'
+    assert not (tmp_path / "node.json.tmp").exists()
