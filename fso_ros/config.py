@@ -160,6 +160,10 @@ PARAMETERS: dict[str, ParameterSpec] = {
            "process except its periodic loop (DDS receive/event threads; 0 = leave them alone)",
            "measured (BENCHMARKS.md): more slots on time, slightly staler inputs; needs no privileges",
            low=0, high=19),
+        _p("run.watchdog_s", "float", 1.0, "longest time a running node may go without serving its slots "
+           "(its progress report stands still) before the launcher names it and ends the run with exit 6; "
+           "armed after the node's first input of the run", "assumption: 1,000 samples at 1 kHz; a healthy node "
+           "reports every 0.25 s", unit="s", low=0.5, high=3600.0),
         _p("run.realtime_priority", "int", 0, "real time only: SCHED_FIFO priority of each node's periodic "
            "loop thread (0 = normal scheduling; > 0 needs CAP_SYS_NICE or an RLIMIT_RTPRIO that allows it)",
            "run option: normal scheduling needs no privileges (BENCHMARKS.md measures both)", low=0, high=98),
@@ -449,6 +453,7 @@ class Scenario:
     executor: str
     realtime_priority: int = 0
     middleware_niceness: int = 10
+    watchdog_s: float = 1.0
     delay_margin_target: int = 1
     extra_latency_variance_factor: float = 4.0
     values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -527,6 +532,7 @@ def scenario_from_values(values: Mapping[str, Any]) -> Scenario:
         fixed_gain=(full["control.fixed_gain"][0], full["control.fixed_gain"][1]),
         seed=full["run.seed"], steps=full["run.steps"], mode=full["run.mode"], executor=full["run.executor"],
         realtime_priority=full["run.realtime_priority"], middleware_niceness=full["run.middleware_niceness"],
+        watchdog_s=full["run.watchdog_s"],
         delay_margin_target=full["synthesis.delay_margin_target"],
         extra_latency_variance_factor=full["synthesis.extra_latency_variance_factor"],
         values=full,

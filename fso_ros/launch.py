@@ -251,6 +251,9 @@ class Graph:
                 break
             for child in alive:
                 try:
+                    if sig == signal.SIGINT:
+                        # a stopped child (SIGSTOP, a stalled node) must run again to handle the stop
+                        os.killpg(child.process.pid, signal.SIGCONT)
                     os.killpg(child.process.pid, sig)
                 except ProcessLookupError:
                     pass
@@ -371,6 +374,7 @@ class Graph:
             next_poll = now + 0.2
             self.check_children()
             reports = self._reports()
+            self.check_watchdog(reports)
             count = _exchanged(reports)
             if count != last_progress[0]:
                 last_progress = (count, now)
@@ -394,8 +398,29 @@ class Graph:
                 if complete or now - last_recorded[1] > RECORDER_REPAIR_WAIT_S:
                     return
             if now - last_progress[1] > self.options.stall_timeout_s:
-                raise GraphError(f"no progress for {self.options.stall_timeout_s:g} s at step {count} of "
-                                 f"{self.scenario.steps}; node reports: {json.dumps(reports)}")
+                counts = "; ".join(f"{name}: published {sum((r or {}).get('published', {}).values())}, received "
+                                   f"{sum((r or {}).get('received', {}).values())}" for name, r in reports.items())
+                raise GraphError(f"no sample exchanged for {self.options.stall_timeout_s:g} s at step {count} of "
+                                 f"{self.scenario.steps} (every node still reports); {counts}; logs in "
+                                 f"{self.options.run_dir}")
+
+    def check_watchdog(self, reports: Mapping[str, dict[str, Any] | None]) -> None:
+        """Exit 6 naming every node whose own loop stopped serving its samples (:mod:`fso_ros.watchdog`)."""
+        from fso_ros.watchdog import stalls
+
+        state = {}
+        for child in self.children:
+            try:
+                mtime: float | None = child.stats_file.stat().st_mtime
+            except OSError:
+                mtime = None
+            state[child.name] = (reports.get(child.name), mtime, child.process.pid)
+        stalled = stalls(state, time.time(), self.scenario.watchdog_s)
+        if stalled:
+            text = "; ".join(stall.describe() for stall in stalled)
+            # said now: stopping the graph cleanly (the recorder finalising its bag) takes a while longer
+            print(f"fso launch: watchdog: {text}", file=sys.stderr, flush=True)
+            raise GraphError(f"{text}; logs in {self.options.run_dir}")
 
     def _recorder_complete(self, reports: dict[str, dict[str, Any] | None]) -> tuple[bool, int]:
         """Whether the recorder received every published message, and how many it received."""
@@ -497,12 +522,15 @@ def _summary(graph: Graph) -> dict[str, Any]:
                if n in NODE_EXECUTABLES and r.get("on_time_fraction") is not None]
     p99 = [r["lateness_p99_ms"] for n, r in reports.items()
            if n in NODE_EXECUTABLES and r.get("lateness_p99_ms") is not None]
+    # every process of the graph (recorder included), all of its threads, from its start of the run on
+    cpu = {n: r["run_cpu_s"] for n, r in reports.items() if r.get("run_cpu_s") is not None}
     return {
         "mode": graph.scenario.mode, "steps": steps, "elapsed_s": elapsed,
         "steps_per_s": steps / elapsed if elapsed > 0 else None,
         "late_periods": late, "missed_periods": missed,
         "worst_on_time_fraction": min(on_time) if on_time else None,
         "worst_lateness_p99_ms": max(p99) if p99 else None,
+        "run_cpu_s": cpu, "cpu_cores": sum(cpu.values()) / elapsed if cpu and elapsed > 0 else None,
         "dropped_feedback": int(photodetector.get("feedback_lost", 0)),
         "held_measurements": int(controller.get("held_measurements", 0)),
         "epsilon": controller.get("epsilon"), "K": controller.get("K"),
@@ -673,6 +701,9 @@ def print_summary(summary: dict[str, Any]) -> None:
     if summary.get("worst_on_time_fraction") is not None:
         print(f"  real time: worst node {100 * summary['worst_on_time_fraction']:.2f} % of periods on time, "
               f"worst p99 lateness {summary['worst_lateness_p99_ms']:.3f} ms")
+    if summary.get("cpu_cores") is not None:
+        print(f"  CPU of the graph's processes: {summary['cpu_cores']:.2f} cores over the run "
+              + ", ".join(f"{name} {seconds:.2f} s" for name, seconds in summary["run_cpu_s"].items()))
     if pe["mean"] is not None:
         print(f"  pointing error exchanged on fso/pointing_error [mm]: mean {pe['mean']:.6g}, var {pe['var']:.6g}, "
               f"std {pe['std']:.6g}, range [{pe['min']:.4g}, {pe['max']:.4g}]")

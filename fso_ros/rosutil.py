@@ -450,6 +450,29 @@ class PolledSubscription:
         self._handle.destroy_when_not_in_use()
 
 
+class InputWaiter:
+    """Block until one of a node's :class:`PolledSubscription` s has a message waiting, or a timeout.
+
+    An rcl wait set over the polled endpoints (the ones no executor sees): the calling thread sleeps
+    in the middleware and is woken by the arrival of a message, so a stage that needs the inputs of
+    the sample in progress reacts within microseconds of their arrival instead of polling on a
+    timer (one wake-up per arriving message, none while nothing arrives).
+    """
+
+    def __init__(self, context: Any, subscriptions: Iterable[PolledSubscription]) -> None:
+        self._handles = [sub._handle for sub in subscriptions]
+        self._wait_set = _rclpy_impl.WaitSet(len(self._handles), 0, 0, 0, 0, 0, context.handle)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait at most ``timeout_s`` seconds for a message; True if one is waiting."""
+        wait_set = self._wait_set
+        wait_set.clear_entities()
+        for handle in self._handles:
+            wait_set.add_subscription(handle)
+        wait_set.wait(max(0, int(timeout_s * 1e9)))
+        return bool(wait_set.get_ready_entities("subscription"))
+
+
 #: prctl(2) option of Linux; the default timer slack of a thread is 50 us.
 _PR_SET_TIMERSLACK = 29
 

@@ -74,7 +74,7 @@ from fso_ros import config
 from fso_ros import cdr
 from fso_ros.errors import FsoError, GraphError, ParameterError
 from fso_ros.models.bounds import signal_ranges
-from fso_ros.rosutil import PolledSubscription, fso_data_qos, fso_sync_qos, install_stop_handlers, \
+from fso_ros.rosutil import InputWaiter, PolledSubscription, fso_data_qos, fso_sync_qos, install_stop_handlers, \
     make_executor, precise_sleep_until, qos_to_dict, set_fifo_priority, set_timer_slack, spin_until_shutdown, \
     stop_signal
 
@@ -325,8 +325,10 @@ class FsoNode(Node):
     """Base class: scenario parameters, publishers/subscriptions with the mode's QoS, the graph's
     synchronisation on ``fso/sync``, reports."""
 
-    #: Seconds between progress reports to ``stats_file`` (None: the node writes its own).
-    progress_period_s: float | None = 1.0
+    #: Seconds between progress reports to ``stats_file`` (None: the node writes its own). The
+    #: launcher's watchdog (``run.watchdog_s``, at least 0.5 s) takes a report file that stands still
+    #: for longer than that as a stalled node, so this stays well below it.
+    progress_period_s: float | None = 0.25
     #: Node-level parameters of the subclass (declared read-only with the common ones).
     node_parameters: tuple[NodeParameter, ...] = ()
     #: Read-only *output* parameters the subclass declares once known (:meth:`declare_outputs`), as
@@ -381,6 +383,13 @@ class FsoNode(Node):
         self.start_margin_ms: float | None = None
         self.in_periodic_loop = False
         self.period_now = 0.0
+        #: real time: slots that waited for their inputs, and those whose wait ended at the deadline
+        self.input_waits = 0
+        self.input_timeouts = 0
+        self._input_waiter: InputWaiter | None = None
+        #: process CPU time (s) when the run began and when it was done (None: not yet)
+        self.cpu_at_begin: float | None = None
+        self.cpu_at_done: float | None = None
         self.extra_report: dict[str, Any] = {}
         self._report_writer: _ReportWriter | None = None
         self._inputs: list[Any] = []
@@ -689,6 +698,7 @@ class FsoNode(Node):
         already running starts at its next slot.
         """
         self.started = True
+        self.cpu_at_begin = time.process_time()
         now = time.monotonic()
         if epoch is None:
             epoch = now + (START_LEAD_S if self.scenario.mode == "realtime" else 0.0)
@@ -727,12 +737,45 @@ class FsoNode(Node):
         return self.run_clock is not None and not self.done
 
     def serve_period(self, now: float) -> None:
-        """One real-time slot: account it, take the newest inputs, run :meth:`on_period`."""
-        assert self.run_clock is not None
-        self.run_clock.tick(now)
+        """One real-time slot: account it, take the newest inputs, run :meth:`on_period`.
+
+        A stage with an :attr:`input_deadline_phase` whose inputs for the sample in progress have
+        not all arrived (:meth:`inputs_complete`) waits for them, woken by each arriving message,
+        until that phase of the sample; then it runs on what it has (a held or older input).
+        """
+        clock = self.run_clock
+        assert clock is not None
+        clock.tick(now)
         self.period_now = now
         self.poll_inputs()
+        if self.input_deadline_phase is not None:
+            sample = self.sample_in_progress(now)
+            if not self.inputs_complete(sample):
+                self.input_waits += 1
+                deadline = clock.t0 + (sample + self.input_deadline_phase - self.period_phase) * clock.dt
+                if self._input_waiter is None:
+                    self._input_waiter = InputWaiter(self.context, (polled for polled, _, _ in self._polled))
+                while True:
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        self.input_timeouts += 1
+                        break
+                    if self._input_waiter.wait(left):
+                        self.poll_inputs()
+                        if self.inputs_complete(sample):
+                            break
+                self.period_now = time.monotonic()
         self.on_period()
+
+    #: Real time, for the stages that consume the sample in progress (photodetector, controller): the
+    #: phase of the sample (fraction of dt) until which a slot waits for its inputs of that sample
+    #: (:meth:`inputs_complete`); None: the slot runs on what has arrived at its start.
+    input_deadline_phase: float | None = None
+
+    def inputs_complete(self, sample: int) -> bool:
+        """Hook (real time): whether the inputs the slot of ``sample`` needs have arrived."""
+        del sample
+        return True
 
     def sample_in_progress(self, now: float) -> int:
         """Real time: the sample (slot of the shared schedule, phase 0) in progress at ``now``."""
@@ -754,6 +797,7 @@ class FsoNode(Node):
         if not self.done:
             self.done = True
             self.done_at = time.monotonic()
+            self.cpu_at_done = time.process_time()
             if not self.in_periodic_loop:
                 self.write_report()
                 self.get_logger().info(f"run done: {self.summary_line()}")
@@ -767,12 +811,27 @@ class FsoNode(Node):
             "epochs_followed": self.epochs_followed, "steps_bounded": self.steps_bounded,
             "published": dict(self.published), "received": dict(self.received),
             "rejected_nonfinite": dict(self.rejected),
+            # how often this file is rewritten while the process runs (the launcher's watchdog)
+            "report_period_s": self.report_period_s,
         }
+        if self.cpu_at_begin is not None:
+            # CPU of the whole process (every thread: the middleware's too) from the start of the run
+            # to its end (or to now): what the run costs the machine, whatever the load around it
+            end = self.cpu_at_done if self.cpu_at_done is not None else time.process_time()
+            out["run_cpu_s"] = end - self.cpu_at_begin
         if self.run_clock is not None:
             out.update(self.run_clock.report(percentiles=not progress))
             out["start_margin_ms"] = self.start_margin_ms
+            if self.input_deadline_phase is not None:
+                out["input_waits"] = self.input_waits
+                out["input_timeouts"] = self.input_timeouts
         out.update(self.report_extras())
         return out
+
+    @property
+    def report_period_s(self) -> float | None:
+        """Seconds between rewrites of the report file while the process runs."""
+        return self.progress_period_s
 
     def report_extras(self) -> dict[str, Any]:
         """Hook: node-specific report fields (default: ``extra_report``), computed when a report is made."""

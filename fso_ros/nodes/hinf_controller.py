@@ -27,7 +27,11 @@ from fso_ros.nodes.common import FsoNode, run_node
 
 
 class HinfController(FsoNode):
-    period_phase = 0.65
+    # Real time: the slot opens once the photodetector usually has relayed the sample and waits,
+    # woken by each arrival, for the delivery the link owes this sample (taken L samples ago) until
+    # late in the sample, leaving the channel time to receive the control before its next step.
+    period_phase = 0.3
+    input_deadline_phase = 0.85
     output_parameters = (
         ("control.gain", "the gain K in use, on z = (x~_{k-L}, u~_{k-L}, ..., u~_{k-1}) (2 + L entries; 2 for the "
                          "fixed law; absent in open loop)"),
@@ -164,6 +168,11 @@ class HinfController(FsoNode):
             for stale in [s for s in self.partial if s < sequence]:
                 del self.partial[stale]
                 self.unpaired += 1
+
+    def inputs_complete(self, sample: int) -> bool:
+        # the newest complete delivery is unused and was taken in the sample the link delivers now
+        return (self.newest is not None and self.newest[0] > self.used_sequence
+                and self.newest[3] >= sample - self.scenario.feedback.latency_steps)
 
     def on_period(self) -> None:
         # The control computed now is applied by the channel at the next sample after now, so it is

@@ -99,6 +99,7 @@ class McapRecorder(FsoNode):
         del epoch
         # The recorder has no sample period: it records whatever arrives, in every mode.
         self.started = True
+        self.cpu_at_begin = time.process_time()
 
     def _drain(self) -> None:
         if self.writer.error is not None:
@@ -130,6 +131,10 @@ class McapRecorder(FsoNode):
         if now >= self._next_flush:
             self._next_flush = now + self.flush_period_s
             self.write_report()  # flushes first
+
+    @property
+    def report_period_s(self) -> float | None:
+        return self.flush_period_s
 
     def write_report(self, progress: bool = False) -> None:
         try:

@@ -30,7 +30,11 @@ from fso_ros.nodes.common import FsoNode, RunningStats, run_node
 
 
 class PhotodetectorFeedback(FsoNode):
-    period_phase = 0.3
+    # Real time: the slot opens soon after the sources publish (phase 0) and waits, woken by each
+    # arrival, for the beam and aperture samples of the sample in progress until mid-sample; what
+    # has not arrived by then is held (a stale input).
+    period_phase = 0.1
+    input_deadline_phase = 0.55
 
     def __init__(self) -> None:
         super().__init__("photodetector_feedback")
@@ -145,9 +149,13 @@ class PhotodetectorFeedback(FsoNode):
             extras["stale_inputs"] = self.stale_inputs
         return extras
 
+    def inputs_complete(self, sample: int) -> bool:
+        return (self.fresh_theta and self.fresh_alpha and self.theta_slot >= sample
+                and self.alpha_slot >= sample)
+
     def on_period(self) -> None:
         # Real time: a period whose beam or aperture sample had not arrived uses the held one.
-        if not (self.fresh_theta and self.fresh_alpha):
+        if not self.inputs_complete(self.sample_in_progress(self.period_now)):
             self.stale_inputs += 1
         self.fresh_theta = self.fresh_alpha = False
         self.process(self.theta_latest, self.alpha_latest)

@@ -1,0 +1,74 @@
+"""The launcher's watchdog: which node of a running graph has stalled (pure; no ROS import).
+
+Every node process rewrites its report file every ``report_period_s`` (0.25 s) from the loop that
+serves its samples, in both modes: in real time the report timer is served between slots by the
+periodic loop, in lockstep by the executor that also runs the sample callbacks. A report file that
+stands still for longer than ``run.watchdog_s`` therefore means that this process stopped serving
+its samples — stopped (SIGSTOP), hung, or starved of CPU — whatever its peers do. The nodes left
+waiting on it keep rewriting their reports, so they are not named: the watchdog names the root
+cause, the node whose own loop stopped, not the ones whose inputs stopped arriving.
+
+It arms per node after the node's first input of the run (its first received message, or its
+first served slot for a node without inputs), so start-up (imports, the design) never counts, and
+it disarms once the node reports its run done.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+#: A report file may stand still for this many of its own periods before the node counts as stalled,
+#: whatever ``run.watchdog_s`` says (a node that reports rarely, e.g. a recorder with a long flush period).
+MIN_PERIODS_STILL = 2.0
+
+
+@dataclass(frozen=True)
+class Stall:
+    """A node whose report file stood still for ``still_s`` seconds (more than ``limit_s``)."""
+
+    node: str
+    pid: int | None
+    still_s: float
+    limit_s: float
+
+    def describe(self) -> str:
+        pid = f" (pid {self.pid})" if self.pid is not None else ""
+        return (f"node '{self.node}'{pid} stopped serving its samples: no progress report for {self.still_s:.1f} s "
+                f"(run.watchdog_s = {self.limit_s:g} s); it is stopped, hung or starved of CPU")
+
+
+def armed(report: Mapping[str, Any] | None) -> bool:
+    """Whether the watchdog watches a node with this report: started, not done, and it had an input
+    (a received message) or, without inputs, served a slot."""
+    if not report or not report.get("started") or report.get("done"):
+        return False
+    received = report.get("received") or {}
+    return sum(int(n or 0) for n in received.values()) > 0 or int(report.get("periods_served") or 0) > 0
+
+
+def stalls(reports: Mapping[str, tuple[Mapping[str, Any] | None, float | None, int | None]], now: float,
+           watchdog_s: float) -> list[Stall]:
+    """The armed nodes whose report file stood still for longer than their limit.
+
+    Parameters
+    ----------
+    reports
+        node name -> (its last report, the report file's modification time, its pid); times on the
+        same clock as ``now`` (the file system's: ``time.time()``).
+    now
+        The current time.
+    watchdog_s
+        ``run.watchdog_s``: the longest a node may go without serving its samples.
+    """
+    found = []
+    for name, (report, mtime, pid) in reports.items():
+        if mtime is None or not armed(report):
+            continue
+        assert report is not None
+        period = float(report.get("report_period_s") or 0.0)
+        limit = max(watchdog_s, MIN_PERIODS_STILL * period)
+        still = now - mtime
+        if still > limit:
+            found.append(Stall(name, pid, still, limit))
+    return found

@@ -1,0 +1,85 @@
+"""The launcher's watchdog (issue 12): a node that stops serving its samples is named, exit 6.
+
+Unit tests of :mod:`fso_ros.watchdog` on synthetic reports, then real graphs in which one node
+process is stopped with SIGSTOP: the launcher must name that node (the root cause, not the nodes
+left waiting on it) within 2 s and end the run with exit 6, and the recorder's bag is finalised.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from fso_testutil import launcher_child, read_report, start_endless_launch, wait_for_report
+from fso_ros.watchdog import MIN_PERIODS_STILL, armed, stalls
+
+
+def _report(**fields: object) -> dict[str, object]:
+    base: dict[str, object] = {"started": True, "done": False, "received": {"control": 5}, "report_period_s": 0.25}
+    base.update(fields)
+    return base
+
+
+def test_armed_after_the_first_input_and_until_done() -> None:
+    assert not armed(None)
+    assert not armed(_report(started=False))
+    assert not armed(_report(received={"control": 0}))  # started, no input yet: start-up never counts
+    assert armed(_report())
+    assert armed(_report(received={}, periods_served=3))  # a source without inputs: its first slot
+    assert not armed(_report(done=True))
+
+
+def test_only_the_node_whose_report_stands_still_is_named() -> None:
+    now = 1000.0
+    found = stalls({"a": (_report(), now - 1.2, 11), "b": (_report(), now - 0.3, 12),
+                    "c": (_report(received={"x": 0}), now - 50.0, 13), "d": (_report(), None, 14)},
+                   now, watchdog_s=1.0)
+    assert [(s.node, s.pid) for s in found] == [("a", 11)]
+    assert found[0].still_s == pytest.approx(1.2)
+    assert "node 'a' (pid 11)" in found[0].describe() and "run.watchdog_s = 1 s" in found[0].describe()
+
+
+def test_a_node_reporting_rarely_gets_its_own_periods() -> None:
+    now = 1000.0
+    slow = _report(report_period_s=2.0)  # e.g. a recorder with flush_period_s = 2
+    assert stalls({"r": (slow, now - 3.9, 1)}, now, 1.0) == []
+    assert [s.limit_s for s in stalls({"r": (slow, now - 4.1, 1)}, now, 1.0)] == [MIN_PERIODS_STILL * 2.0]
+
+
+@pytest.mark.parametrize("mode,victim", [("realtime", "hinf_controller"), ("lockstep", "photodetector_feedback")])
+def test_a_stopped_node_is_named_within_2_s(no_leftovers: Path, mode: str, victim: str) -> None:
+    run_dir, bag = no_leftovers / "run", no_leftovers / "bag"
+    launcher = start_endless_launch(run_dir, bag, mode=mode)
+    try:
+        report = wait_for_report(launcher, run_dir / f"{victim}.json",
+                                 lambda r: sum(r["received"].values()) > 2000, timeout_s=90)
+        assert report is not None, "the loop never ran"
+        process = launcher_child(launcher, f"fso_ros.nodes.{victim}")
+        assert process is not None
+        process.send_signal(signal.SIGSTOP)
+        stopped_at = time.monotonic()
+        # the watchdog's line comes before the graph is stopped; read stderr line by line
+        assert launcher.stderr is not None
+        line = launcher.stderr.readline()
+        named_after = time.monotonic() - stopped_at
+        rest_out, rest_err = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert "watchdog" in line and f"node '{victim}'" in line, line + rest_err
+    others = {"transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller",
+              "mcap_recorder"} - {victim}
+    assert not any(f"node '{name}'" in line for name in others), line  # the root cause only
+    assert named_after < 2.0, named_after
+    assert launcher.returncode == 6, rest_err
+    assert "Traceback" not in rest_err
+    # the stopped node was resumed and stopped cleanly, and the bag was finalised
+    assert (read_report(run_dir / f"{victim}.json") or {}).get("final"), rest_err
+    assert (bag / "metadata.yaml").exists()
+    recorder = json.loads((run_dir / "mcap_recorder.json").read_text())
+    assert recorder["bag_finalised"], recorder
