@@ -27,6 +27,13 @@ def aperture_step(x: FloatArray | float, w: FloatArray | float, params: Aperture
     return params.a_l * np.asarray(x, dtype=float) + params.r_l * np.asarray(w, dtype=float)
 
 
+def aperture_step_scalar(x: float, w: float, params: ApertureParams) -> float:
+    r""":func:`aperture_step` for one run in plain floats (the node steps one sample at a time, where
+    numpy's per-call overhead would dominate): the same two products and one sum in IEEE double, so
+    the same bits."""
+    return params.a_l * x + params.r_l * w
+
+
 def stationary_variance(params: ApertureParams) -> float:
     r"""Stationary variance of the AR(1) aperture state, :math:`(r^l)^2 / (1 - (a^l)^2)`."""
     return params.r_l**2 / (1.0 - params.a_l**2)

@@ -137,6 +137,12 @@ def pointing_error(theta: FloatArray | float, alpha: FloatArray | float, scenari
     return scenario.d * (np.asarray(theta, dtype=float) - np.asarray(alpha, dtype=float) - theta_star)
 
 
+def pointing_error_scalar(theta: float, alpha: float, theta_star: float, d: float) -> float:
+    r""":func:`pointing_error` of one sample in plain floats, with :math:`\theta^*` computed once by the
+    caller (the photodetector node): the same operations in the same order, so the same bits."""
+    return d * (theta - alpha - theta_star)
+
+
 def deviation_state(theta: FloatArray | float, alpha: FloatArray | float, scenario: Scenario) -> tuple[
         FloatArray, FloatArray]:
     r"""Recover :math:`\tilde x = (\theta/c^p - x^*_p, \alpha/c^l)` from the measured positions."""

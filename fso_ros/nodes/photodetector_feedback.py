@@ -25,7 +25,7 @@ from typing import Any
 from fso_ros import noise
 from fso_ros.models.feedback_link import ScalarFeedbackLink
 from fso_ros.models.photodetector import ScalarIrradiance
-from fso_ros.models.plant import pointing_error
+from fso_ros.models.plant import pointing_error_scalar
 from fso_ros.nodes.common import FsoNode, RunningStats, run_node
 
 
@@ -132,7 +132,7 @@ class PhotodetectorFeedback(FsoNode):
             self.delivered += 1
         if self.ticks:
             self.publish("feedback_delivered", float(self.delivered))
-        y = float(pointing_error(theta, alpha, sc))
+        y = pointing_error_scalar(theta, alpha, self.theta_star, sc.d)
         gain = theta / (sc.channel.c_p * sc.channel.I0)
         irradiance = self.irradiance(gain, y)
         self.publish("pointing_error", y)

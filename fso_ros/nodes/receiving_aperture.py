@@ -9,7 +9,7 @@ state published in slot k is x^l_k (missed slots are caught up).
 from __future__ import annotations
 
 from fso_ros import noise
-from fso_ros.models.aperture import aperture_step
+from fso_ros.models.aperture import aperture_step_scalar
 from fso_ros.nodes.common import FsoNode, run_node
 
 
@@ -36,7 +36,7 @@ class ReceivingAperture(FsoNode):
             self.publish("aperture_position", self.scenario.aperture.c_l * self.x_l)
 
     def advance(self) -> None:
-        self.x_l = float(aperture_step(self.x_l, self.rng.standard_normal(), self.scenario.aperture))
+        self.x_l = aperture_step_scalar(self.x_l, float(self.rng.standard_normal()), self.scenario.aperture)
         self.k += 1
 
     def on_control(self, u: float) -> None:

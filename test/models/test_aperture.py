@@ -24,7 +24,8 @@ from numpy.testing import assert_allclose
 from fso_ros import noise
 from fso_ros.config import ApertureParams
 from fso_ros.errors import ParameterError
-from fso_ros.models.aperture import aperture_step, coefficients_from_physics, stationary_variance
+from fso_ros.models.aperture import aperture_step, aperture_step_scalar, coefficients_from_physics, \
+    stationary_variance
 
 
 @pytest.mark.parametrize("a, r", [(0.995, 0.01), (0.9, 0.05), (-0.5, 1.0), (0.0, 2.0)])
@@ -89,3 +90,12 @@ def test_coefficients_from_physics_refuses_bad_input(name: str, kwargs: dict[str
     args.update(kwargs)
     with pytest.raises(ParameterError, match=f"'{name}'"):
         coefficients_from_physics(**args)
+
+
+def test_scalar_step_gives_the_array_steps_bits() -> None:
+    """The node's float path and the simulator's array path: the same IEEE operations, equal bits."""
+    params = ApertureParams(a_l=0.999, r_l=0.0013, c_l=1.0)
+    rng = np.random.default_rng(7)
+    x, w = rng.normal(scale=0.05, size=20_000), rng.standard_normal(20_000)
+    scalar = np.array([aperture_step_scalar(float(a), float(b), params) for a, b in zip(x, w)])
+    assert np.array_equal(scalar, aperture_step(x, w, params))

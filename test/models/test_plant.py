@@ -153,3 +153,13 @@ def test_inside_region() -> None:
     region = P.Region(p=2.0, l=1.0)
     inside = P.inside_region(np.array([0.0, 2.0, -2.0, 2.1, 0.0]), np.array([0.0, 1.0, -1.0, 0.0, -1.1]), region)
     assert inside.tolist() == [True, True, True, False, False]
+
+
+def test_scalar_pointing_error_gives_the_array_bits() -> None:
+    """The photodetector node's float path against :func:`pointing_error` on arrays: equal bits."""
+    sc = load_scenario(None)
+    rng = np.random.default_rng(3)
+    theta_star = sc.channel.c_p * sc.channel.operating_point
+    theta, alpha = theta_star + rng.normal(size=20_000), rng.normal(scale=0.1, size=20_000)
+    scalar = np.array([P.pointing_error_scalar(float(t), float(a), theta_star, sc.d) for t, a in zip(theta, alpha)])
+    assert np.array_equal(scalar, P.pointing_error(theta, alpha, sc))
