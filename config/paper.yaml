@@ -45,4 +45,5 @@
       executor: events     # measured (BENCHMARKS.md): EventsExecutor with spin_once timeouts is the fastest
       realtime_priority: 0  # run option: normal scheduling (no privileges); 1-98 = SCHED_FIFO loop threads
       middleware_niceness: 10  # measured (BENCHMARKS.md): DDS threads yield to the periodic loop
+      lockstep_inputs: executor  # measured (BENCHMARKS.md): see the lockstep table for yield and wait
       watchdog_s: 1.0      # assumption: a node that serves no sample for 1 s (1,000 at 1 kHz) has stalled: exit 6

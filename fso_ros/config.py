@@ -156,6 +156,10 @@ PARAMETERS: dict[str, ParameterSpec] = {
            "run option", choices=("lockstep", "realtime")),
         _p("run.executor", "str", "events", "rclpy executor: 'events' (EventsExecutor) or 'single'",
            "measured (BENCHMARKS.md): EventsExecutor with spin_once timeouts is 3-4x the SingleThreadedExecutor here", choices=("events", "single")),
+        _p("run.lockstep_inputs", "str", "executor", "lockstep only: how a node takes its inputs: 'yield' (direct "
+           "takes, busy polling with sched_yield while none is waiting), 'wait' (direct takes, blocking in an rcl "
+           "wait set) or 'executor' (a subscription callback per message)", "measured (BENCHMARKS.md): per hop the "
+           "cost is the wake-up of a sleeping process, which busy polling avoids", choices=("yield", "wait", "executor")),
         _p("run.middleware_niceness", "int", 10, "real time only: niceness given to every thread of a node "
            "process except its periodic loop (DDS receive/event threads; 0 = leave them alone)",
            "measured (BENCHMARKS.md): more slots on time, slightly staler inputs; needs no privileges",
@@ -454,6 +458,7 @@ class Scenario:
     realtime_priority: int = 0
     middleware_niceness: int = 10
     watchdog_s: float = 1.0
+    lockstep_inputs: str = "executor"
     delay_margin_target: int = 1
     extra_latency_variance_factor: float = 4.0
     values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -532,7 +537,7 @@ def scenario_from_values(values: Mapping[str, Any]) -> Scenario:
         fixed_gain=(full["control.fixed_gain"][0], full["control.fixed_gain"][1]),
         seed=full["run.seed"], steps=full["run.steps"], mode=full["run.mode"], executor=full["run.executor"],
         realtime_priority=full["run.realtime_priority"], middleware_niceness=full["run.middleware_niceness"],
-        watchdog_s=full["run.watchdog_s"],
+        watchdog_s=full["run.watchdog_s"], lockstep_inputs=full["run.lockstep_inputs"],
         delay_margin_target=full["synthesis.delay_margin_target"],
         extra_latency_variance_factor=full["synthesis.extra_latency_variance_factor"],
         values=full,

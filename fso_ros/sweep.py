@@ -58,6 +58,7 @@ NOT_AXES = {
     "run.realtime_priority": "the node graph's scheduling; the simulator has none",
     "run.middleware_niceness": "the node graph's scheduling; the simulator has none",
     "run.watchdog_s": "the node graph's stall detection; the simulator has none",
+    "run.lockstep_inputs": "the node graph's input handling; the simulator has none",
 }
 #: Most points of one sweep (every point is designed on the client before the first task).
 MAX_POINTS = 10_000

@@ -42,7 +42,10 @@ def _sets(overrides: dict[str, object]) -> list[str]:
     (False, {}),
     (True, {}),
     (False, {"feedback.latency_steps": 5, "feedback.drop_probability": 0.5}),
-], ids=["closed", "open", "closed-lossy-link"])
+    # the polled input paths (direct takes, busy polling / a wait set) keep lockstep's guarantees
+    (False, {"run.lockstep_inputs": "yield"}),
+    (False, {"feedback.latency_steps": 2, "feedback.drop_probability": 0.3, "run.lockstep_inputs": "wait"}),
+], ids=["closed", "open", "closed-lossy-link", "closed-polled-yield", "closed-lossy-polled-wait"])
 def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool,
                                              overrides: dict[str, object]) -> None:
     seed = 7
@@ -70,7 +73,7 @@ def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool
     # nothing lost: the bag holds every published message of every topic
     for key, n in summary["published"].items():
         assert summary["recorded"][key] == n, key
-    if overrides:
+    if "feedback.drop_probability" in overrides:
         q = float(overrides["feedback.drop_probability"])
         latency = int(overrides["feedback.latency_steps"])
         uniforms = noise.stream(seed, noise.FEEDBACK_STREAM, 0).random(STEPS)

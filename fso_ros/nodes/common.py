@@ -552,8 +552,9 @@ class FsoNode(Node):
             else:
                 callback(value)
 
-        if self.scenario.mode == "realtime":
-            # Taken once per period by poll_inputs(): no executor wake-up per message.
+        if self.scenario.mode == "realtime" or self.scenario.lockstep_inputs != "executor":
+            # Taken by poll_inputs() (once per period in real time, in a polling loop in lockstep): no
+            # executor wake-up per message.
             polled = PolledSubscription(self, Float64, TOPICS[key], self.qos)
             self._polled.append((polled, on_message, with_info))
             self._inputs.append(polled)
@@ -562,20 +563,30 @@ class FsoNode(Node):
         self._inputs.append(sub)
         return sub
 
-    def poll_inputs(self) -> None:
-        """Real time: hand every waiting input sample, in order, to its callback (the last one wins)."""
+    def poll_inputs(self) -> int:
+        """Hand every waiting input sample, in order, to its callback; return how many were taken."""
+        taken_count = 0
         for polled, on_message, with_info in self._polled:
             if with_info:
                 taken = polled.take_raw_with_info()
                 while taken is not None:
                     on_message(*taken)
+                    taken_count += 1
                     taken = polled.take_raw_with_info()
                 continue
             take = polled.take_raw
             raw = take()
             while raw is not None:
                 on_message(raw)
+                taken_count += 1
                 raw = take()
+        return taken_count
+
+    @property
+    def polling_pending(self) -> bool:
+        """True while a lockstep run with polled inputs has started and is not done: served by
+        :func:`run_lockstep_polling`."""
+        return (self.scenario.mode == "lockstep" and self.started and not self.done and bool(self._polled))
 
     def sanitize(self, key: str, value: float) -> float:
         """A finite input within its physical range passes (:mod:`fso_ros.models.bounds`); NaN, inf or a
@@ -976,6 +987,44 @@ def run_periodic(node: FsoNode, executor: Any) -> None:
         node.get_logger().info(f"run done: {node.summary_line()}")
 
 
+#: Lockstep polling: seconds between two servings of the executor (sync, parameters, reports).
+LOCKSTEP_SERVE_PERIOD_S = 0.005
+
+
+def run_lockstep_polling(node: FsoNode, executor: Any) -> None:
+    """The lockstep loop of ``node`` with polled inputs, until its run is done, a stop signal or shutdown.
+
+    Every waiting input is taken directly and handed to its callback in the order of its topic (the
+    same callbacks, hence the same results, as with executor dispatch); with nothing waiting the loop
+    yields the core (``run.lockstep_inputs: yield``: ``sched_yield``, no sleep, so the next sample is
+    taken microseconds after it arrives) or blocks in an rcl wait set (``wait``). The executor
+    (fso/sync, parameter services, the report timer) is served every
+    :data:`LOCKSTEP_SERVE_PERIOD_S`. Once the node's run is done the loop ends and the caller goes
+    back to spinning the executor, which costs nothing while idle.
+    """
+    ready = Future()  # never completed: spin_until_future_complete(timeout 0) only drains ready work
+    context = node.context
+    busy = node.scenario.lockstep_inputs == "yield"
+    waiter = None if busy else InputWaiter(context, (polled for polled, _, _ in node._polled))
+    executor.add_node(node)
+    next_serve = 0.0
+    try:
+        while node.polling_pending and node.fatal is None and stop_signal() is None and context.ok():
+            took = node.poll_inputs()
+            now = time.monotonic()
+            if now >= next_serve:
+                executor.spin_until_future_complete(ready, timeout_sec=0.0)
+                next_serve = now + LOCKSTEP_SERVE_PERIOD_S
+            if took:
+                continue
+            if waiter is None:
+                os.sched_yield()
+            else:
+                waiter.wait(LOCKSTEP_SERVE_PERIOD_S)
+    finally:
+        executor.remove_node(node)
+
+
 def renice_other_threads(niceness: int) -> int:
     """Raise the niceness of every thread of this process but the calling one (Linux; unprivileged).
 
@@ -1084,7 +1133,7 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
         executor = make_executor(executor_kind or node.scenario.executor, context=node.context)
 
         def should_stop() -> bool:
-            return (built.periodic_pending or built.fatal is not None
+            return (built.periodic_pending or built.polling_pending or built.fatal is not None
                     or (stop_when is not None and stop_when(built)))
 
         # Waiting for the epoch in real time, the loop must notice it within a few ms (the shared epoch
@@ -1096,7 +1145,15 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
             if node.fatal is not None:
                 node.let_peers_hear()
                 raise node.fatal
-            if not (node.periodic_pending and stop_signal() is None and node.context.ok()):
+            if stop_signal() is not None or not node.context.ok() or (stop_when is not None and stop_when(node)):
+                break
+            if node.polling_pending:
+                run_lockstep_polling(node, executor)
+                if node.fatal is not None:
+                    node.let_peers_hear()
+                    raise node.fatal
+                continue
+            if not node.periodic_pending:
                 break
             run_periodic(node, executor)
             if node.done and not node.launched:
