@@ -701,7 +701,7 @@ def format_table(results: Sequence[Mapping[str, Any]], labels: Sequence[str],
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from fso_ros.cli import print_json
+    from fso_ros.cliutil import print_json
 
     p = _check_p_outage(args.p_outage)
     targets = _check_ber_targets(args.ber_target or (1e-1, 1e-3))

@@ -9,49 +9,19 @@ on stderr and exits with the error's code (2 parameters, 3 synthesis, 4 simulati
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 import time
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+from fso_ros import analysis, bench_cli, launch, link_cli, reproduce, sweep
+from fso_ros.bag import cli as bag_cli
+from fso_ros.cliutil import OneLineArgumentParser, print_json, scenario_from_args
 from fso_ros.errors import FsoError, ParameterError
 
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        f = float(value)
-        return f if math.isfinite(f) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
-def print_json(obj: Any) -> None:
-    """Print one JSON object (non-finite floats become null) on stdout."""
-    print(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
-
-
-def _params_path(args: argparse.Namespace) -> Path:
-    from fso_ros.config import default_params_file
-
-    return Path(args.params) if args.params else default_params_file()
-
-
-def _scenario(args: argparse.Namespace) -> Any:
-    from fso_ros.config import load_scenario
-    from fso_ros.launch import parse_set
-
-    return load_scenario(_params_path(args), overrides=parse_set(getattr(args, "set", None) or []))
+#: The modules that add sub-commands (each has ``register(subparsers)``), in ``fso --help`` order.
+COMMAND_MODULES = (launch, analysis, bag_cli, reproduce, bench_cli, link_cli, sweep)
 
 
 def _gain_json(made: Any) -> dict[str, Any]:
@@ -66,7 +36,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     from fso_ros.synthesis import synthesize_line_search
 
     start = time.perf_counter()
-    scenario = _scenario(args)
+    scenario = scenario_from_args(args)
     made = design(scenario, args.solver)
     plant, result, aware = made.plant, made.min_epsilon.certificate, made.delay_aware_gain
     elapsed = time.perf_counter() - start
@@ -124,7 +94,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from fso_ros.simulation import simulate, write_csv
 
-    scenario = _scenario(args)
+    scenario = scenario_from_args(args)
     if args.csv and args.runs != 1:
         raise ParameterError(f"--csv writes one run; got --runs {args.runs}")
     check_simulate_arguments(args, scenario.steps)
@@ -186,13 +156,6 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
-class OneLineArgumentParser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line on stderr (the contract of every fso error), exit 2."""
-
-    def error(self, message: str) -> Any:
-        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineArgumentParser(prog="fso", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -222,21 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_params)
 
-    _register_extensions(sub)
-    return parser
-
-
-def _register_extensions(sub: Any) -> None:
-    """Sub-commands implemented in other modules (imported lazily when run)."""
-    for module_name in ("fso_ros.launch", "fso_ros.analysis", "fso_ros.bag.cli", "fso_ros.reproduce",
-                        "fso_ros.bench_cli", "fso_ros.link_cli", "fso_ros.sweep"):
-        try:
-            module = __import__(module_name, fromlist=["register"])
-        except ImportError as exc:
-            if exc.name and exc.name.startswith("fso_ros"):
-                continue
-            raise
+    for module in COMMAND_MODULES:
         module.register(sub)
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:

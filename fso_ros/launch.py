@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+from fso_ros.cliutil import parse_set  # noqa: F401  (also importable from here)
 from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
 NODE_EXECUTABLES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
@@ -701,24 +702,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true")
 
 
-def parse_set(items: Sequence[str]) -> dict[str, Any]:
-    """``--set NAME=VALUE`` items, each value typed as rcl types ``-p NAME:=VALUE`` (:mod:`fso_ros.paramfile`)."""
-    from fso_ros.config import validate_value
-    from fso_ros.paramfile import parse_value_text, shown
-
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ParameterError(f"--set {shown(item)}: expected NAME=VALUE")
-        key, text = item.split("=", 1)
-        key = key.strip()
-        if key in out:
-            raise ParameterError(f"--set {shown(item)}: parameter '{key}' is set twice")
-        value = parse_value_text(text, f"--set {shown(item)}")
-        out[key] = validate_value(key, value)
-    return out
-
-
 def options_from_args(args: argparse.Namespace) -> LaunchOptions:
     from fso_ros.config import default_params_file
 
@@ -736,12 +719,12 @@ def cmd_launch(args: argparse.Namespace) -> int:
         summary = launch(options_from_args(args))
     except (_Interrupted, IncompleteBag) as exc:
         if args.json:
-            from fso_ros.cli import print_json
+            from fso_ros.cliutil import print_json
 
             print_json(exc.summary)
         raise
     if args.json:
-        from fso_ros.cli import print_json
+        from fso_ros.cliutil import print_json
 
         print_json(summary)
     else:
@@ -756,7 +739,7 @@ def register(sub: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from fso_ros.cli import OneLineArgumentParser
+    from fso_ros.cliutil import OneLineArgumentParser
 
     parser = OneLineArgumentParser(prog="python -m fso_ros.launch", description="start the fso_ros node graph")
     add_arguments(parser)

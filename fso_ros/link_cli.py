@@ -96,7 +96,7 @@ def _jitter_from_args(args: Any) -> Jitter:
 
 def cmd_link(args: argparse.Namespace) -> int:
     """``fso link``: margin and BER of one channel."""
-    from fso_ros.cli import print_json
+    from fso_ros.cliutil import print_json
     from fso_ros.link_budget import INDEPENDENCE_NOTE, Pointing, _probability, link_budget
 
     (label, turbulence), = turbulence_from_args(args)
@@ -164,9 +164,9 @@ def analyze_requested(args: Any) -> bool:
 
 def check_analyze_arguments(args: Any) -> tuple[list[tuple[str, Turbulence]], Pointing]:
     """Every link-budget option of ``fso analyze``, checked before a bag is read (exit 2)."""
-    from fso_ros.cli import _scenario
+    from fso_ros.cliutil import scenario_from_args
     from fso_ros.link_budget import Pointing
 
     models = turbulence_from_args(args, allow_both=True)
-    scenario = _scenario(args)
+    scenario = scenario_from_args(args)
     return models, Pointing(scenario.detector_radius, scenario.detector_waist, args.pointing)

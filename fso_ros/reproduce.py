@@ -13,7 +13,6 @@ computed from stated tolerances, never chosen by hand.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fso_ros.cliutil import dumps
 from fso_ros.errors import ParameterError
 
 #: The paper's quantitative claims (Section 5).
@@ -166,17 +166,11 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
         "paper_formulas_at_paper_sigma2": paper_formulas, "rows": rows, "figures": figures,
         "tolerances": {"relative": REL_TOL, "range_mm": RANGE_TOL_MM}, "time_s": time.perf_counter() - start,
     }
-    (out_dir / "reproduction.json").write_text(json.dumps(_jsonable(document), indent=1, allow_nan=False),
+    (out_dir / "reproduction.json").write_text(dumps(document, indent=1),
                                                encoding="utf-8")
     (out_dir / "REPRODUCTION.md").write_text(render_markdown(document), encoding="utf-8")
     log(f"[reproduce] wrote {out_dir / 'REPRODUCTION.md'} in {document['time_s']:.1f} s")
     return document
-
-
-def _jsonable(value: Any) -> Any:
-    from fso_ros.cli import _jsonable as convert
-
-    return convert(value)
 
 
 def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparison: dict[str, Any],

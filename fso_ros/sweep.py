@@ -31,7 +31,6 @@ import argparse
 import csv
 import hashlib
 import itertools
-import json
 import logging
 import math
 import os
@@ -503,10 +502,10 @@ def write_outputs(outcome: SweepOutcome, axes: Sequence[tuple[str, Sequence[Any]
                           "model": "exact inverse of eq-outage1 (fso_ros.metrics.outage_margin_exact)"},
         "points": points_json,
     }
-    from fso_ros.cli import _jsonable
+    from fso_ros.cliutil import dumps
 
     json_path = out / "sweep.json"
-    json_path.write_text(json.dumps(_jsonable(doc), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    json_path.write_text(dumps(doc, indent=1) + "\n", encoding="utf-8")
     return [csv_path, json_path, *write_figures(outcome, axes, out / "figures")]
 
 
@@ -595,12 +594,11 @@ def write_figures(outcome: SweepOutcome, axes: Sequence[tuple[str, Sequence[Any]
 # ----------------------------------------------------------------------------------------------
 def cmd_sweep(args: argparse.Namespace) -> int:
     from fso_ros.argcheck import check_integer, check_output_dir
-    from fso_ros.cli import _params_path, print_json
+    from fso_ros.cliutil import params_path, parse_set, print_json
     from fso_ros.config import load_scenario
-    from fso_ros.launch import parse_set
     from fso_ros.simulation import MAX_RUNS, MAX_SAMPLE_STEPS
 
-    base = load_scenario(_params_path(args), overrides=parse_set(args.set or []))
+    base = load_scenario(params_path(args), overrides=parse_set(args.set or []))
     axes = parse_grid(args.grid or [])
     controllers = parse_controllers(args.controller, base.gain_source)
     steps = base.steps if args.steps is None else args.steps
@@ -630,7 +628,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         client.close()
         if cluster is not None:
             cluster.close()
-    outcome.files = write_outputs(outcome, axes, out, str(_params_path(args)), controllers)
+    outcome.files = write_outputs(outcome, axes, out, str(params_path(args)), controllers)
     summary = {"points": len(points), "runs": outcome.runs, "steps": outcome.steps, "time_s": outcome.time_s,
                "workers": outcome.workers, "scheduler": outcome.scheduler,
                "sample_steps_per_s": outcome.sample_steps_per_s, "out": str(out)}

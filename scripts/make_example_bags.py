@@ -21,7 +21,7 @@ sys.path.insert(0, str(REPO))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 from fso_ros.analysis import analyze_bag, compare  # noqa: E402
-from fso_ros.cli import _jsonable  # noqa: E402
+from fso_ros.cliutil import jsonable as _jsonable  # noqa: E402
 from fso_ros.launch import LaunchOptions, launch  # noqa: E402
 
 

@@ -474,7 +474,7 @@ def test_arbitrary_bytes_give_a_scenario_or_one_line(tmp_path: Path, data: bytes
 @settings(max_examples=150, deadline=1000)
 @given(text=TEXTISH)
 def test_arbitrary_set_values_give_a_value_or_one_line(text: str) -> None:
-    from fso_ros.launch import parse_set
+    from fso_ros.cliutil import parse_set
 
     try:
         parse_set([f"feedback.drop_probability={text}"])
@@ -498,7 +498,7 @@ def test_set_values(tmp_path: Path, value: str) -> None:
 
 
 def test_set_value_types_follow_rcl() -> None:
-    from fso_ros.launch import parse_set
+    from fso_ros.cliutil import parse_set
 
     assert parse_set(["channel.tau_c=1e-1", "run.seed=0x10", "control.open_loop=yes",
                       "control.fixed_gain=[0.5, -1e-1]", "channel.drift='lognormal'"]) == {

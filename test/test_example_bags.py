@@ -9,7 +9,7 @@ from fso_testutil import REPO
 
 from fso_ros.analysis import analyze_bag, compare
 from fso_ros.bag import read_bag
-from fso_ros.cli import _jsonable
+from fso_ros.cliutil import jsonable as _jsonable
 
 
 def _without_path(result: dict) -> dict:

@@ -10,7 +10,7 @@ from pathlib import Path
 from fso_testutil import PAPER, REPO
 
 from fso_ros.analysis import analyze_bag, compare
-from fso_ros.cli import _jsonable
+from fso_ros.cliutil import jsonable as _jsonable
 
 VERDICTS = {"reproduced", "not reproduced", "not comparable"}
 

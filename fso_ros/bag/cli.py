@@ -10,7 +10,7 @@ from typing import Any
 
 def cmd_info(args: argparse.Namespace) -> int:
     from fso_ros.bag import bag_info
-    from fso_ros.cli import print_json
+    from fso_ros.cliutil import print_json
 
     info = bag_info(args.bag)
     if args.json:
@@ -23,7 +23,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_recover(args: argparse.Namespace) -> int:
     from fso_ros.bag import recover_bag
-    from fso_ros.cli import print_json
+    from fso_ros.cliutil import print_json
 
     report = recover_bag(args.bag, out=args.out)
     where = (f"rebuilt into {report.out_dir}" if report.out_dir is not None
