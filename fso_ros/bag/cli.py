@@ -54,13 +54,13 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from fso_ros import argcheck
-    from fso_ros.nodes import bag_replay
+    from fso_ros.nodes.node_parameters import MAX_WAIT_SUBSCRIBERS, RATE_RANGE
     from fso_ros.paramfile import ros_string
 
     # Every argument is checked before ROS starts: one line and exit 2, not a node's traceback or a
     # replay that never ends (--rate 1e-300 spreads the bag over 1e297 seconds).
-    argcheck.check_number(args.rate, "--rate", *bag_replay.RATE_RANGE)
-    argcheck.check_integer(args.wait_for_subscribers, "--wait-for-subscribers", 0, bag_replay.MAX_WAIT_SUBSCRIBERS)
+    argcheck.check_number(args.rate, "--rate", *RATE_RANGE)
+    argcheck.check_integer(args.wait_for_subscribers, "--wait-for-subscribers", 0, MAX_WAIT_SUBSCRIBERS)
     for topic in args.topics or []:
         argcheck.check_topic_name(topic, "--topics")
     # Validate the bag before starting ROS, so a bad path is one line and exit 5.
@@ -79,6 +79,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         ros_args += ["-p", "topics:=[" + ",".join(ros_string(t) for t in args.topics) + "]"]
     if args.topic_prefix:
         ros_args += ["-p", f"topic_prefix:={ros_string(args.topic_prefix)}"]
+    from fso_ros.nodes import bag_replay  # rclpy: imported only once every argument is checked
+
     try:
         bag_replay.main([sys.argv[0], *ros_args])
     except SystemExit as exc:

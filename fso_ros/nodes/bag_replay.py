@@ -26,7 +26,8 @@ from std_msgs.msg import Float64
 from fso_ros.argcheck import check_topic_name, check_topic_prefix
 from fso_ros.bag import merged_order, read_bag, replay_schedule
 from fso_ros.errors import BagError, ParameterError
-from fso_ros.nodes.common import FsoNode, NodeParameter, run_node
+from fso_ros.nodes.common import FsoNode, run_node
+from fso_ros.nodes.node_parameters import MAX_WAIT_SUBSCRIBERS, RATE_RANGE, REPLAY_PARAMETERS
 
 #: Seconds to wait, once every publisher has its subscribers, before the first message. A
 #: publisher counts a subscription as soon as *it* has discovered the reader; the reader may
@@ -34,23 +35,11 @@ from fso_ros.nodes.common import FsoNode, NodeParameter, run_node
 #: repair, about 0.1 s late (measured on a busy 2-core machine: 3 of 20 replays received their
 #: first message 84-143 ms late; with this settle time, at most 5 ms late in 45).
 MATCH_SETTLE_S = 0.25
-#: Allowed playback rates: below 1e-3 a 10 s bag takes three hours, and 1e-300 never ends.
-RATE_RANGE = (1e-3, 1e3)
-#: More subscribers than any graph of this package has (the launcher's graphs need at most 3 per topic).
-MAX_WAIT_SUBSCRIBERS = 1000
 
 
 class BagReplay(FsoNode):
     periodic = False  # the replay keeps the recorded timing, not the graph's sample clock
-    node_parameters = (
-        NodeParameter("bag", "", "bag directory to replay"),
-        NodeParameter("rate", 1.0, "playback rate (2 = twice as fast)"),
-        NodeParameter("topics", [""], "topics to replay (default: all)"),
-        NodeParameter("loop", False, "start over at the end"),
-        NodeParameter("topic_prefix", "", "prefix added to every replayed topic name"),
-        NodeParameter("wait_for_subscribers", 1, "start once every publisher has this many matched subscriptions "
-                      "(0: start at once)"),
-    )
+    node_parameters = REPLAY_PARAMETERS
 
     def __init__(self) -> None:
         super().__init__("bag_replay")

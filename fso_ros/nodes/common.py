@@ -54,7 +54,6 @@ import os
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
@@ -74,6 +73,7 @@ from fso_ros import config
 from fso_ros import cdr
 from fso_ros.errors import FsoError, GraphError, ParameterError
 from fso_ros.models.bounds import signal_ranges
+from fso_ros.nodes.node_parameters import RECORDER_PARAMETERS, REPLAY_PARAMETERS, NodeParameter
 from fso_ros.rosutil import PolledSubscription, fso_data_qos, fso_sync_qos, install_stop_handlers, \
     make_executor, precise_sleep_until, qos_to_dict, set_fifo_priority, set_timer_slack, spin_until_shutdown, \
     stop_signal
@@ -154,32 +154,6 @@ _ROS_TYPES = {
 #: Why every scenario parameter is read-only (shown by ``ros2 param describe``).
 READ_ONLY_REASON = ("read-only: fixed for the run; every node of the graph uses the same scenario (the "
                     "controller's K is designed for it), restart the graph to change it")
-
-
-@dataclass(frozen=True)
-class NodeParameter:
-    """A node-level parameter (not part of the scenario): name, default (its type is the
-    parameter's type) and description. Declared read-only."""
-
-    name: str
-    default: Any
-    description: str
-
-    @property
-    def ros_type(self) -> int:
-        """The ROS parameter type of the default."""
-        value = self.default
-        if isinstance(value, bool):
-            return int(ParameterType.PARAMETER_BOOL)
-        if isinstance(value, int):
-            return int(ParameterType.PARAMETER_INTEGER)
-        if isinstance(value, float):
-            return int(ParameterType.PARAMETER_DOUBLE)
-        if isinstance(value, str):
-            return int(ParameterType.PARAMETER_STRING)
-        if isinstance(value, list) and all(isinstance(v, str) for v in value):
-            return int(ParameterType.PARAMETER_STRING_ARRAY)
-        raise TypeError(f"parameter {self.name!r}: unsupported default {value!r}")
 
 
 #: Parameters every fso_ros node declares besides the scenario.
@@ -1171,13 +1145,8 @@ def node_parameter_names(cls: type[FsoNode]) -> set[str]:
 
 def graph_parameter_names() -> set[str]:
     """The union of every fso_ros node's parameters: what a shared ``/**`` section may hold."""
-    from fso_ros.nodes.bag_replay import BagReplay
-    from fso_ros.nodes.mcap_recorder import McapRecorder
-
-    names = set(ROS_OWN_PARAMETERS)
-    for cls in (FsoNode, McapRecorder, BagReplay):
-        names |= node_parameter_names(cls)
-    return names
+    return (set(ROS_OWN_PARAMETERS) | node_parameter_names(FsoNode)
+            | {p.name for p in RECORDER_PARAMETERS + REPLAY_PARAMETERS})
 
 
 def nearest_name(name: str, candidates: Iterable[str]) -> str | None:

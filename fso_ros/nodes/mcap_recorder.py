@@ -37,7 +37,8 @@ from std_msgs.msg import Float64
 from fso_ros import cdr
 from fso_ros.bag import BagWriter, QosProfile
 from fso_ros.errors import BagError, ParameterError
-from fso_ros.nodes.common import TOPICS, FsoNode, NodeParameter, run_node
+from fso_ros.nodes.common import TOPICS, FsoNode, run_node
+from fso_ros.nodes.node_parameters import RECORDER_PARAMETERS
 from fso_ros.rosutil import fso_recorder_qos, qos_to_dict
 
 RECORDED = tuple(TOPICS)
@@ -48,11 +49,7 @@ class McapRecorder(FsoNode):
     # `fso bag recover` can promise after a SIGKILL. It reports after each periodic flush, so the
     # generic 1 s progress report is not needed.
     progress_period_s = None
-    node_parameters = (
-        NodeParameter("bag_dir", "", "bag directory to create (must not exist or be empty)"),
-        NodeParameter("flush_period_s", 0.25, "seconds between flushes of the open chunk (bounds what a SIGKILL "
-                      "can lose)"),
-    )
+    node_parameters = RECORDER_PARAMETERS
 
     def __init__(self) -> None:
         super().__init__("mcap_recorder")
