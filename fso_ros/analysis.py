@@ -43,6 +43,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from fso_ros.errors import BagError, ParameterError
+from fso_ros.topology import TOPIC_SUFFIXES  # role -> topic-name suffix of the graph's Float64 topics
 
 __all__ = [
     "TOPIC_SUFFIXES",
@@ -54,18 +55,6 @@ __all__ = [
     "resolve_topics",
 ]
 
-#: Role -> topic-name suffix of the graph's Float64 topics.
-TOPIC_SUFFIXES: dict[str, str] = {
-    "beam_position": "/fso/beam_position",
-    "aperture_position": "/fso/aperture_position",
-    "pointing_error": "/fso/pointing_error",
-    "irradiance": "/fso/irradiance",
-    "control": "/fso/control",
-    "feedback_beam_position": "/fso/feedback/beam_position",
-    "feedback_aperture_position": "/fso/feedback/aperture_position",
-    "feedback_delivered": "/fso/feedback/delivered",
-    "feedback_sample_slot": "/fso/feedback/sample_slot",
-}
 
 FLOAT64_TYPE = "std_msgs/msg/Float64"
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
+from fso_ros import topology
 from fso_ros.errors import ParameterError
 from fso_ros.paramfile import flatten_entries, read_document, shown
 
@@ -29,14 +30,7 @@ from fso_ros.paramfile import flatten_entries, read_document, shown
 MAX_LATENCY_STEPS = 20
 
 #: Node names whose sections a parameter file may contain, besides ``/**``.
-NODE_NAMES = (
-    "transmitter_channel",
-    "receiving_aperture",
-    "photodetector_feedback",
-    "hinf_controller",
-    "mcap_recorder",
-    "bag_replay",
-)
+NODE_NAMES = topology.NODE_NAMES
 
 
 @dataclass(frozen=True)

@@ -40,10 +40,9 @@ from typing import Any, Callable, Mapping, Sequence
 from fso_ros.cliutil import parse_set  # noqa: F401  (also importable from here)
 from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
-NODE_EXECUTABLES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
-RECORDER = "mcap_recorder"
-#: Name of the launcher's own node: the epoch source of the graphs it starts.
-MONITOR_NODE = "fso_launch_monitor"
+from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
+from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
+
 _PR_SET_PDEATHSIG = 1
 
 
@@ -143,6 +142,8 @@ class Graph:
         self.t_start = math.nan
         self.t_done = math.nan
         self.stop_signal: int | None = None
+        #: The nodes this graph starts (the recorder with --bag).
+        self.planned_nodes = NODE_EXECUTABLES + ((RECORDER,) if options.bag is not None else ())
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         del frame
@@ -176,11 +177,7 @@ class Graph:
             "run.mode": self.scenario.mode, "run.steps": self.scenario.steps, "run.seed": self.scenario.seed,
             "control.open_loop": self.scenario.open_loop, **opts.overrides,
         }
-        from fso_ros.nodes.common import NODE_TOPICS, TOPICS
-
-        names = list(NODE_EXECUTABLES) + ([RECORDER] if opts.bag is not None else [])
-        self.children_planned = len(names)
-        for name in names:
+        for name in self.planned_nodes:
             stats = run_dir / f"{name}.json"
             log = run_dir / f"{name}.log"
             cmd = [sys.executable, "-m", f"fso_ros.nodes.{name}", "--ros-args", "--params-file", str(opts.params)]
@@ -271,7 +268,6 @@ class Graph:
         import rclpy
         from std_msgs.msg import String
 
-        from fso_ros.nodes.common import SYNC_TOPIC
         from fso_ros.rosutil import fso_sync_qos, make_executor
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -297,30 +293,10 @@ class Graph:
                                                         MONITOR_NODE, epoch)))
 
     def expected_endpoints(self) -> dict[str, tuple[int, int]]:
-        """Topic -> (publishers, subscriptions) the complete graph must show."""
-        from fso_ros.nodes.common import SYNC_TOPIC, TOPICS
+        """Topic -> (publishers, subscriptions) the complete graph must show (:mod:`fso_ros.topology`)."""
+        from fso_ros.topology import expected_endpoints
 
-        rec = 1 if self.options.bag is not None else 0
-        lockstep = self.scenario.mode == "lockstep"
-        lossy = not self.scenario.feedback.ideal and lockstep  # the delivered-count clock is lockstep's
-        planned = getattr(self, "children_planned", len(self.children))
-        expected = {
-            TOPICS["beam_position"]: (1, 1 + rec),
-            TOPICS["aperture_position"]: (1, 1 + rec),
-            TOPICS["pointing_error"]: (1, rec),
-            TOPICS["irradiance"]: (1, rec),
-            TOPICS["feedback_beam_position"]: (1, 1 + rec),
-            TOPICS["feedback_aperture_position"]: (1, 1 + rec),
-            # the aperture listens to the control only as lockstep's step clock
-            TOPICS["control"]: (1, (2 if lockstep else 1) + rec),
-            # every node and the monitor announce; every node listens
-            SYNC_TOPIC: (1 + planned, planned),
-        }
-        if lossy:
-            expected[TOPICS["feedback_delivered"]] = (1, 1 + rec)
-        if not lockstep:  # real time: the slot each relayed measurement was taken in (its age)
-            expected[TOPICS["feedback_sample_slot"]] = (1, 1 + rec)
-        return {"/" + name: counts for name, counts in expected.items()}
+        return expected_endpoints(self.scenario.mode, not self.scenario.feedback.ideal, self.planned_nodes)
 
     def wait_for_graph(self) -> None:
         deadline = time.monotonic() + self.options.match_timeout_s

@@ -24,7 +24,7 @@ ROS_ROOTS = frozenset({"rclpy", "std_msgs", "rcl_interfaces", "builtin_interface
 PURE = ("fso_ros.models.", "fso_ros.models", "fso_ros.synthesis", "fso_ros.metrics", "fso_ros.simulation",
         "fso_ros.config", "fso_ros.design", "fso_ros.control_law", "fso_ros.delay_design", "fso_ros.degradation",
         "fso_ros.link_budget", "fso_ros.link_cli", "fso_ros.validation", "fso_ros.noise", "fso_ros.errors",
-        "fso_ros.paramfile", "fso_ros.cdr", "fso_ros.plots", "fso_ros.analysis",
+        "fso_ros.paramfile", "fso_ros.cdr", "fso_ros.plots", "fso_ros.analysis", "fso_ros.topology",
         "fso_ros.cliutil", "fso_ros.bag", "fso_ros.bag.")
 #: ... except these (``fso replay`` starts the rclpy node once its arguments are checked).
 NOT_PURE = ("fso_ros.bag.cli",)
@@ -215,7 +215,7 @@ def test_pure_modules_never_import_ros() -> None:
     pure = [m for m in graph if _is_pure(m)]
     assert len(pure) >= 25, sorted(pure)  # the list names modules that exist
     for name in ("fso_ros.synthesis", "fso_ros.metrics", "fso_ros.simulation", "fso_ros.config", "fso_ros.design",
-                 "fso_ros.models.plant", "fso_ros.analysis"):
+                 "fso_ros.models.plant", "fso_ros.analysis", "fso_ros.topology"):
         assert name in pure, name
     offending = {m: ros_path(graph, m) for m in pure if ros_path(graph, m) is not None}
     assert not offending, "pure modules that import ROS: " + "; ".join(

@@ -77,24 +77,10 @@ from fso_ros.nodes.node_parameters import RECORDER_PARAMETERS, REPLAY_PARAMETERS
 from fso_ros.rosutil import PolledSubscription, fso_data_qos, fso_sync_qos, install_stop_handlers, \
     make_executor, precise_sleep_until, qos_to_dict, set_fifo_priority, set_timer_slack, spin_until_shutdown, \
     stop_signal
+# the graph's topology lives in fso_ros.topology (re-exported here: TOPICS, SYNC_TOPIC, NODE_TOPICS)
+from fso_ros.topology import NODE_TOPICS, SYNC_TOPIC, TOPICS  # noqa: F401
 
 _RCLError = _rclpy_impl.RCLError
-
-#: Topic names (relative, so ``--ros-args -r __ns:=/rig1`` namespaces the whole graph).
-TOPICS = {
-    "beam_position": "fso/beam_position",
-    "aperture_position": "fso/aperture_position",
-    "pointing_error": "fso/pointing_error",
-    "irradiance": "fso/irradiance",
-    "feedback_beam_position": "fso/feedback/beam_position",
-    "feedback_aperture_position": "fso/feedback/aperture_position",
-    "feedback_delivered": "fso/feedback/delivered",
-    "feedback_sample_slot": "fso/feedback/sample_slot",
-    "control": "fso/control",
-}
-
-#: Graph announcements and the shared epoch (std_msgs/msg/String, JSON; QoS :func:`fso_sync_qos`).
-SYNC_TOPIC = "fso/sync"
 
 #: The node that announces the epoch unless ``sync.epoch_source`` names another.
 DEFAULT_EPOCH_SOURCE = "transmitter_channel"
@@ -106,20 +92,6 @@ START_LEAD_S = 0.25
 #: Lateness samples a real-time node keeps for its percentiles (10 minutes at 1 kHz, 4.8 MB); a
 #: longer run still counts late and missed periods.
 LATENESS_CAPACITY = 600_000
-
-#: Topics of each node (keys of TOPICS): publishes, subscribes in lockstep, subscribes in real time.
-#: ``feedback_delivered`` exists only in lockstep with a lossy feedback link.
-NODE_TOPICS: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {
-    "transmitter_channel": (("beam_position",), ("control",), ("control",)),
-    "receiving_aperture": (("aperture_position",), ("control",), ()),
-    "photodetector_feedback": (("pointing_error", "irradiance", "feedback_beam_position",
-                                "feedback_aperture_position", "feedback_delivered", "feedback_sample_slot"),
-                               ("beam_position", "aperture_position"), ("beam_position", "aperture_position")),
-    "hinf_controller": (("control",), ("feedback_beam_position", "feedback_aperture_position", "feedback_delivered"),
-                        ("feedback_beam_position", "feedback_aperture_position", "feedback_sample_slot")),
-    "mcap_recorder": ((), tuple(TOPICS), tuple(TOPICS)),
-    "bag_replay": ((), (), ()),
-}
 
 #: Parameters rclpy declares on every node itself (Jazzy), and the prefix of QoS overrides.
 ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
