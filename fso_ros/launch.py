@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import dataclasses
 import json
 import math
 import os
@@ -97,6 +98,34 @@ RECORDER_NICENESS = 10
 #: reliability protocol after the writer's next heartbeat (Fast DDS: every 3 s); seen in the test
 #: suite: a recorder whose samples from three writers stopped for more than 2 s after a fast run.
 RECORDER_REPAIR_WAIT_S = 8.0
+
+
+#: What :func:`launch` changes in its own process, and restores before it returns or raises.
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_ENVIRONMENT_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")
+
+
+@dataclass
+class _ProcessState:
+    """The caller's SIGINT/SIGTERM handlers and the environment variables the monitor node sets."""
+
+    handlers: dict[int, Any]
+    environment: dict[str, str | None]
+
+    @classmethod
+    def capture(cls) -> _ProcessState:
+        return cls({int(sig): signal.getsignal(sig) for sig in _STOP_SIGNALS},
+                   {key: os.environ.get(key) for key in _ENVIRONMENT_KEYS})
+
+    def restore(self) -> None:
+        for sig, handler in self.handlers.items():
+            # None: a handler not installed from Python; the default is the closest there is
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+        for key, value in self.environment.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 def _recorder_preexec() -> None:
@@ -526,11 +555,18 @@ def check_launch_arguments(options: LaunchOptions) -> None:
 
 
 def launch(options: LaunchOptions) -> dict[str, Any]:
-    """Run the graph once and return the summary (raises :class:`FsoError` subclasses)."""
+    """Run the graph once and return the summary (raises :class:`FsoError` subclasses).
+
+    ``options`` is not changed (the run directory chosen and the overrides applied are in the
+    summary), and the process is left as it was found: the SIGINT/SIGTERM handlers the run
+    replaces (an interrupt only sets a flag while the graph runs) and the environment variables
+    its monitor node sets are restored before :func:`launch` returns or raises.
+    """
     from fso_ros.config import PARAMETERS, load_scenario
     from fso_ros.models.plant import augmented_plant
 
     check_launch_arguments(options)
+    options = dataclasses.replace(options, overrides=dict(options.overrides))  # the caller's stays as it is
     overrides: dict[str, Any] = {"run.mode": options.mode}
     scenario = load_scenario(options.params)
     if options.duration is not None:
@@ -572,6 +608,7 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
     graph = Graph(options, scenario)
     interrupted = False
     failure: FsoError | None = None
+    caller_state = _ProcessState.capture()
     graph.install_signal_handlers()
     try:
         graph.start_processes()
@@ -585,9 +622,12 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
         try:
             graph.stop_processes()
         finally:
-            graph.close_monitor()
-            if graph.lease is not None:
-                graph.lease.release()
+            try:
+                graph.close_monitor()
+                if graph.lease is not None:
+                    graph.lease.release()
+            finally:
+                caller_state.restore()
     if math.isnan(graph.t_done):
         graph.t_done = time.monotonic()
     summary = _summary(graph)

@@ -261,3 +261,53 @@ def test_every_child_must_exit_0_with_a_final_report(tmp_path: Path) -> None:
     assert "something at shutdown" in problems[0]
     assert "node 'receiving_aperture'" in problems[1] and "without its final report" in problems[1]
     assert "node 'photodetector_feedback'" in problems[2] and "without its final report" in problems[2]
+
+
+_RESTORE_SCRIPT = r'''
+import dataclasses, json, os, signal, sys, time
+from pathlib import Path
+from fso_ros.launch import LaunchOptions, launch
+
+def caller_handler(signum, frame):
+    raise RuntimeError("the caller's handler ran")
+
+signal.signal(signal.SIGINT, caller_handler)
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+os.environ["ROS_DOMAIN_ID"] = "97"  # the caller's value (not the leased domain)
+os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the nodes' environment sets it itself
+tmp = Path(sys.argv[1])
+options = LaunchOptions(params=Path(sys.argv[2]), steps=40, seed=3, overrides={"feedback.latency_steps": 2})
+before = dataclasses.asdict(options)
+summary = launch(options)
+out = {"steps": summary["steps"], "options_unchanged": dataclasses.asdict(options) == before,
+       "run_dir_default": options.run_dir is None, "summary_run_dir": summary["run_dir"],
+       "sigint_is_callers": signal.getsignal(signal.SIGINT) is caller_handler,
+       "sigterm_is_callers": signal.getsignal(signal.SIGTERM) is signal.SIG_IGN,
+       "domain_env": os.environ.get("ROS_DOMAIN_ID"),
+       "range_env": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")}
+# Ctrl-C after the launch (e.g. during fso reproduce's analysis) reaches the caller's handler again
+signal.signal(signal.SIGINT, signal.default_int_handler)
+try:
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(5)
+    out["interrupt"] = "swallowed"
+except KeyboardInterrupt:
+    out["interrupt"] = "KeyboardInterrupt"
+print(json.dumps(out))
+'''
+
+
+def test_launch_restores_signal_handlers_environment_and_options(no_leftovers: Path) -> None:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _RESTORE_SCRIPT, str(no_leftovers), str(PAPER)],
+                          capture_output=True, text=True, timeout=240, cwd=no_leftovers)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["steps"] == 40
+    assert out["options_unchanged"] and out["run_dir_default"]
+    assert Path(no_leftovers, out["summary_run_dir"]).is_dir()  # the default runs/<stamp> went to the summary
+    assert out["sigint_is_callers"] and out["sigterm_is_callers"]
+    assert out["domain_env"] == "97" and out["range_env"] is None
+    assert out["interrupt"] == "KeyboardInterrupt"
