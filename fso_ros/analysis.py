@@ -44,6 +44,9 @@ import numpy as np
 
 from fso_ros.errors import BagError, ParameterError
 from fso_ros.topology import TOPIC_SUFFIXES  # role -> topic-name suffix of the graph's Float64 topics
+from fso_ros.validation import ber_key as _ber_key
+from fso_ros.validation import check_ber_targets as _check_ber_targets
+from fso_ros.validation import check_p_outage as _check_p_outage
 
 __all__ = [
     "TOPIC_SUFFIXES",
@@ -85,11 +88,6 @@ ProgressCallback = Callable[[int, int], None]
 # --------------------------------------------------------------------------------------
 # Small helpers
 # --------------------------------------------------------------------------------------
-def _ber_key(target: float) -> str:
-    """Key of a BER target in the result dicts (same as :mod:`fso_ros.metrics`: ``0.001``)."""
-    return f"{target:.6g}"
-
-
 def _clean(value: Any) -> Any:
     """JSON-friendly copy: str keys, Python floats/ints, NaN/inf -> None."""
     if isinstance(value, Mapping):
@@ -106,29 +104,6 @@ def _clean(value: Any) -> Any:
         f = float(value)
         return f if math.isfinite(f) else None
     return value
-
-
-def _check_p_outage(p_outage: Any) -> float:
-    try:
-        p = float(p_outage)
-    except (TypeError, ValueError):
-        raise ParameterError(f"p_outage must be a number in (0, 0.5), got {p_outage!r}") from None
-    if not 0.0 < p < 0.5:
-        raise ParameterError(f"p_outage = {p!r} is outside the allowed range (0, 0.5)")
-    return p
-
-
-def _check_ber_targets(ber_targets: Any) -> tuple[float, ...]:
-    try:
-        targets = tuple(float(t) for t in ber_targets)
-    except (TypeError, ValueError):
-        raise ParameterError(f"ber_targets must be a sequence of numbers in (0, 0.5), got {ber_targets!r}") from None
-    if not targets:
-        raise ParameterError("ber_targets must not be empty")
-    for t in targets:
-        if not 0.0 < t < 0.5:
-            raise ParameterError(f"ber target {t!r} is outside the allowed range (0, 0.5)")
-    return targets
 
 
 def resolve_topics(names: Sequence[str], where: str = "bag") -> dict[str, str]:

@@ -20,6 +20,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+import metrics_oracles as oracles
+
 from fso_ros import metrics
 from fso_ros.analysis import analyze_bag, compare
 from fso_ros.bag import BagWriter
@@ -158,8 +160,8 @@ def test_compare_reduction_and_gains(sim: dict[str, Any]) -> None:
         for key in ("0.1", "0.001"):
             assert g["snr_gain_db_at_ber"][key] == (o["ber"][route]["snr_db_at_ber"][key]
                                                     - c["ber"][route]["snr_db_at_ber"][key])
-    # Same numbers as metrics.compare_link_metrics on the paper route.
-    ref = metrics.compare_link_metrics(metrics.link_metrics(var_o), metrics.link_metrics(var_c))
+    # Same numbers as oracles.compare_link_metrics on the paper route.
+    ref = oracles.compare_link_metrics(metrics.link_metrics(var_o), metrics.link_metrics(var_c))
     assert_allclose(cmp["paper_route"]["sigma2_reduction_pct"], ref["variance_reduction_pct"], rtol=1e-12)
     assert_allclose(cmp["paper_route"]["margin_gain_exact_db"], ref["margin_gain_exact_db"], rtol=1e-12)
     assert_allclose(cmp["paper_route"]["snr_gain_db_at_ber"]["0.001"], ref["snr_gain_db_at_ber_0.001"], rtol=1e-12)
