@@ -121,7 +121,8 @@ def run(steps: int, repeat: int, workdir: Path) -> dict[str, Any]:
     write_s = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in bag.iterdir())
 
-    analyze_s, analyze_cpu, result = _best(lambda: analyze_bag(bag), repeat)
+    analyze_s, analyze_cpu, analysis = _best(lambda: analyze_bag(bag), repeat)
+    result = analysis.as_dict()
     assert result["steps"] == steps and sum(result["topics"].values()) == n
     read_s, read_cpu, data = _best(lambda: read_bag(bag), repeat)
     assert data.message_count == n

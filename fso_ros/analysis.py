@@ -37,11 +37,13 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
+from fso_ros.cliutil import jsonable
 from fso_ros.errors import BagError, ParameterError
 from fso_ros.topology import TOPIC_SUFFIXES  # role -> topic-name suffix of the graph's Float64 topics
 from fso_ros.validation import ber_key as _ber_key
@@ -50,6 +52,13 @@ from fso_ros.validation import check_p_outage as _check_p_outage
 
 __all__ = [
     "TOPIC_SUFFIXES",
+    "BagAnalysis",
+    "BerRoute",
+    "Comparison",
+    "IrradianceStats",
+    "Margin",
+    "OutageRoute",
+    "RouteGains",
     "analyze_bag",
     "analyze_data",
     "compare",
@@ -88,24 +97,6 @@ ProgressCallback = Callable[[int, int], None]
 # --------------------------------------------------------------------------------------
 # Small helpers
 # --------------------------------------------------------------------------------------
-def _clean(value: Any) -> Any:
-    """JSON-friendly copy: str keys, Python floats/ints, NaN/inf -> None."""
-    if isinstance(value, Mapping):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _clean(value.tolist())
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        f = float(value)
-        return f if math.isfinite(f) else None
-    return value
-
-
 def resolve_topics(names: Sequence[str], where: str = "bag") -> dict[str, str]:
     """Map each role of :data:`TOPIC_SUFFIXES` to the bag's topic that ends with its suffix.
 
@@ -165,30 +156,205 @@ def load_bag(path: str | os.PathLike[str], progress: ProgressCallback | None = N
 
 
 # --------------------------------------------------------------------------------------
+# Results (typed; ``as_dict()`` gives the JSON form of ``fso analyze --json``)
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Margin:
+    """A power margin as a ratio, in dB and in the paper's 'dBm' (dB + 30); None where not computable."""
+
+    ratio: float | None = None
+    db: float | None = None
+    dbm_paper: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"ratio": self.ratio, "db": self.db, "dbm_paper": self.dbm_paper}
+
+
+@dataclass(frozen=True)
+class OutageRoute:
+    """Outage margins of one route (``sigma2`` the variance used in eq-aa)."""
+
+    sigma2: float | None
+    margin_exact: Margin
+    margin_chernoff: Margin
+    note: str
+    #: Why (part of) the route could not be computed, else None.
+    unavailable: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"sigma2": self.sigma2, "margin_exact": self.margin_exact.as_dict(),
+                               "margin_chernoff": self.margin_chernoff.as_dict(), "note": self.note}
+        if self.unavailable is not None:
+            out["unavailable"] = self.unavailable
+        return out
+
+
+@dataclass(frozen=True)
+class BerRoute:
+    """Required SNR [dB] per BER target (keys :func:`fso_ros.validation.ber_key`) of one route."""
+
+    sigma2: float | None
+    model: str
+    snr_db_at_ber: Mapping[str, float | None]
+    note: str
+    #: Irradiance route only: the SNRs of the lognormal fit.
+    snr_db_lognormal_fit_at_ber: Mapping[str, float | None] | None = None
+    #: Irradiance route with zero samples: the BER no SNR can go below (Q(0) = 1/2 per zero sample).
+    ber_floor: float | None = None
+    unavailable: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"sigma2": self.sigma2, "model": self.model, "snr_db_at_ber": dict(self.snr_db_at_ber)}
+        if self.snr_db_lognormal_fit_at_ber is not None:
+            out["snr_db_lognormal_fit_at_ber"] = dict(self.snr_db_lognormal_fit_at_ber)
+        out["note"] = self.note
+        if self.ber_floor is not None:
+            out["ber_floor"] = self.ber_floor
+        if self.unavailable is not None:
+            out["unavailable"] = self.unavailable
+        return out
+
+
+@dataclass(frozen=True)
+class IrradianceStats:
+    """Statistics of the recorded irradiance (population variances)."""
+
+    n: int
+    mean: float
+    var: float
+    std: float
+    min: float
+    max: float
+    scintillation_index: float
+    #: Mean and variance of ln I; None when a sample is zero.
+    log_mean: float | None
+    log_variance: float | None
+    zero_samples: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class BagAnalysis:
+    """What :func:`analyze_bag` computes from one bag (:meth:`as_dict` documents the JSON form)."""
+
+    bag: str
+    steps: int
+    messages: int
+    topics: Mapping[str, int]
+    topic_roles: Mapping[str, str]
+    duration_s: float
+    pointing_error_rate_hz: float | None
+    pointing_error: Any  # fso_ros.metrics.PointingStats
+    #: None when the bag has no usable irradiance record (then ``irradiance_unavailable`` says why).
+    irradiance: IrradianceStats | None
+    irradiance_topic: str | None
+    irradiance_unavailable: str | None
+    p_outage: float
+    ber_targets: tuple[float, ...]
+    outage_paper: OutageRoute
+    outage_irradiance: OutageRoute
+    awgn_snr_db_at_ber: Mapping[str, float | None]
+    ber_paper: BerRoute
+    ber_irradiance: BerRoute
+
+    def outage(self, route: str) -> OutageRoute:
+        """``'paper_route'`` or ``'irradiance_route'``."""
+        return {"paper_route": self.outage_paper, "irradiance_route": self.outage_irradiance}[route]
+
+    def ber(self, route: str) -> BerRoute:
+        """``'paper_route'`` or ``'irradiance_route'``."""
+        return {"paper_route": self.ber_paper, "irradiance_route": self.ber_irradiance}[route]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON form (str keys, floats, None for what cannot be computed); see :func:`analyze_bag`."""
+        return jsonable({
+            "bag": self.bag,
+            "steps": self.steps,
+            "messages": self.messages,
+            "topics": dict(self.topics),
+            "topic_roles": dict(self.topic_roles),
+            "duration_s": self.duration_s,
+            "pointing_error_rate_hz": self.pointing_error_rate_hz,
+            "units": {"pointing_error": "mm", "pointing_error_var": "mm^2", "irradiance": "normalised",
+                      "margin": "ratio, dB, paper 'dBm' = dB + 30", "snr": "dB", "duration": "s"},
+            "pointing_error": self.pointing_error.as_dict(),
+            "irradiance": (self.irradiance.as_dict() if self.irradiance is not None
+                           else {"topic": self.irradiance_topic, "unavailable": self.irradiance_unavailable}),
+            "outage": {
+                "p_outage": self.p_outage,
+                "note": MARGIN_NOTE,
+                "paper_route": self.outage_paper.as_dict(),
+                "irradiance_route": self.outage_irradiance.as_dict(),
+            },
+            "ber": {
+                "targets": list(self.ber_targets),
+                "snr_definition": SNR_DEFINITION,
+                "awgn_snr_db_at_ber": dict(self.awgn_snr_db_at_ber),
+                "paper_route": self.ber_paper.as_dict(),
+                "irradiance_route": self.ber_irradiance.as_dict(),
+            },
+        })
+
+
+@dataclass(frozen=True)
+class RouteGains:
+    """Open- minus closed-loop figures of one route (positive = the closed loop needs less)."""
+
+    sigma2_open_loop: float | None
+    sigma2_closed_loop: float | None
+    sigma2_reduction_pct: float | None
+    margin_gain_exact_db: float | None
+    margin_gain_chernoff_db: float | None
+    snr_gain_db_at_ber: Mapping[str, float | None]
+    snr_gain_db_lognormal_fit_at_ber: Mapping[str, float | None] | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        if self.snr_gain_db_lognormal_fit_at_ber is None:
+            del out["snr_gain_db_lognormal_fit_at_ber"]
+        return out
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The paper's open- vs closed-loop comparison (:func:`compare`)."""
+
+    p_outage: float
+    ber_targets: tuple[float, ...]
+    var_open_loop: float
+    var_closed_loop: float
+    variance_reduction_pct: float | None
+    std_reduction_pct: float | None
+    paper_route: RouteGains
+    irradiance_route: RouteGains
+
+    def as_dict(self) -> dict[str, Any]:
+        return jsonable({
+            "p_outage": self.p_outage,
+            "ber_targets": list(self.ber_targets),
+            "sign": "positive = the closed loop has the smaller variance / needs less margin or SNR",
+            "pointing_error": {
+                "var_open_loop": self.var_open_loop,
+                "var_closed_loop": self.var_closed_loop,
+                "variance_reduction_pct": self.variance_reduction_pct,
+                "std_reduction_pct": self.std_reduction_pct,
+            },
+            "paper_route": self.paper_route.as_dict(),
+            "irradiance_route": self.irradiance_route.as_dict(),
+        })
+
+
+# --------------------------------------------------------------------------------------
 # Analysis
 # --------------------------------------------------------------------------------------
-def _margins(lm: Any) -> dict[str, Any]:
-    return {
-        "sigma2": lm.sigma2,
-        "margin_exact": {
-            "ratio": lm.margin_exact_ratio,
-            "db": lm.margin_exact_db,
-            "dbm_paper": lm.margin_exact_dbm_paper,
-        },
-        "margin_chernoff": {
-            "ratio": lm.margin_chernoff_ratio,
-            "db": lm.margin_chernoff_db,
-            "dbm_paper": lm.margin_chernoff_dbm_paper,
-        },
-    }
-
-
-def _no_margins(sigma2: float | None) -> dict[str, Any]:
-    empty = {"ratio": None, "db": None, "dbm_paper": None}
-    return {"sigma2": sigma2, "margin_exact": dict(empty), "margin_chernoff": dict(empty)}
-
-
 _NUMERIC_FAILURES = (ParameterError, OverflowError, ZeroDivisionError, FloatingPointError, ValueError)
+
+
+def _finite(value: Any) -> float | None:
+    f = float(value)
+    return f if math.isfinite(f) else None
 
 
 def _safe(func: Callable[[], float]) -> float | None:
@@ -200,35 +366,34 @@ def _safe(func: Callable[[], float]) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _margin_triplet(metrics: Any, func: Callable[[], float]) -> dict[str, float | None]:
+def _margin(metrics: Any, func: Callable[[], float]) -> Margin:
     try:
         ratio = float(func())
         db = float(metrics.ratio_to_db(ratio))
-        return {"ratio": ratio, "db": db, "dbm_paper": float(metrics.db_to_dbm_paper(db))}
+        return Margin(ratio, db, float(metrics.db_to_dbm_paper(db)))
     except _NUMERIC_FAILURES:
-        return {"ratio": None, "db": None, "dbm_paper": None}
+        return Margin()
 
 
 def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float], link: Callable[[], Any],
-                   snr: Callable[[float], float]) -> tuple[dict[str, Any], list[float | None], str | None]:
+                   snr: Callable[[float], float]) -> tuple[Margin, Margin, list[float | None], str | None]:
     """Margins and SNRs of one route from ``link()`` (a LinkMetrics); piece by piece if that fails."""
     try:
         lm = link()
-        return _margins(lm), list(lm.snr_db), None
+        return (Margin(lm.margin_exact_ratio, lm.margin_exact_db, lm.margin_exact_dbm_paper),
+                Margin(lm.margin_chernoff_ratio, lm.margin_chernoff_db, lm.margin_chernoff_dbm_paper),
+                list(lm.snr_db), None)
     except _NUMERIC_FAILURES as exc:
-        margins = {
-            "sigma2": sigma2,
-            "margin_exact": _margin_triplet(metrics, lambda: metrics.outage_margin_exact(p, sigma2)),
-            "margin_chernoff": _margin_triplet(metrics, lambda: metrics.outage_margin_chernoff(p, sigma2)),
-        }
-        return margins, [_safe(functools.partial(snr, t)) for t in targets], f"partly unavailable: {exc}"
+        return (_margin(metrics, lambda: metrics.outage_margin_exact(p, sigma2)),
+                _margin(metrics, lambda: metrics.outage_margin_chernoff(p, sigma2)),
+                [_safe(functools.partial(snr, t)) for t in targets], f"partly unavailable: {exc}")
 
 
 def _snr_dict(targets: Sequence[float], values: Sequence[float | None]) -> dict[str, float | None]:
-    return {_ber_key(t): v for t, v in zip(targets, values)}
+    return {_ber_key(t): None if v is None else _finite(v) for t, v in zip(targets, values)}
 
 
-def _irradiance_stats(values: np.ndarray) -> tuple[dict[str, Any] | None, np.ndarray | None, str | None]:
+def _irradiance_stats(values: np.ndarray) -> tuple[IrradianceStats | None, np.ndarray | None, str | None]:
     """Statistics of the irradiance record; (stats, usable samples, reason when unusable)."""
     if values.size == 0:
         return None, None, "the irradiance topic has no messages"
@@ -247,18 +412,9 @@ def _irradiance_stats(values: np.ndarray) -> tuple[dict[str, Any] | None, np.nda
         log_i = np.log(values)
         log_mean = float(log_i.mean())
         log_var = float(np.var(log_i))
-    stats = {
-        "n": int(values.size),
-        "mean": mean,
-        "var": var,
-        "std": math.sqrt(var),
-        "min": float(values.min()),
-        "max": float(values.max()),
-        "scintillation_index": var / mean**2,
-        "log_mean": log_mean,
-        "log_variance": log_var,
-        "zero_samples": nonpositive,
-    }
+    stats = IrradianceStats(n=int(values.size), mean=mean, var=var, std=math.sqrt(var), min=float(values.min()),
+                            max=float(values.max()), scintillation_index=var / mean**2, log_mean=log_mean,
+                            log_variance=log_var, zero_samples=nonpositive)
     return stats, values, None
 
 
@@ -268,7 +424,7 @@ def analyze_data(
     ber_targets: Sequence[float] = (1e-1, 1e-3),
     *,
     info: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
+) -> BagAnalysis:
     """Analyse a :class:`fso_ros.bag.BagData` (see :func:`analyze_bag` for the result)."""
     from fso_ros import metrics
 
@@ -298,32 +454,28 @@ def analyze_data(
     pe_span = (int(pe_logs[-1]) - int(pe_logs[0])) * 1e-9 if len(pe_logs) > 1 else 0.0
     rate = (len(pe_logs) - 1) / pe_span if pe_span > 0 else None
 
-    pe = metrics.pointing_error_stats(y).as_dict()
+    pe = metrics.pointing_error_stats(y)
     awgn = [metrics.snr_for_ber(t) for t in targets]
+    none: list[float | None] = [None] * len(targets)
 
     # ---- paper route: sigma^2 := var(y)
-    sigma2_paper = pe["var"]
+    sigma2_paper = float(pe.var)
+    why: str | None
     if sigma2_paper > 0.0:
-        margins, snr_paper, why = _route_metrics(
+        exact, chernoff, snr_paper, why = _route_metrics(
             metrics, sigma2_paper, p, targets,
             lambda: metrics.link_metrics(sigma2_paper, p, targets),
             lambda t: metrics.snr_for_ber(t, sigma2=sigma2_paper),
         )
     else:
         why = "the pointing-error variance is 0 (constant record): sigma^2 must be > 0"
-        margins, snr_paper = _no_margins(sigma2_paper), [None] * len(targets)
-    outage_paper = {**margins, "note": PAPER_ROUTE_NOTE}
-    ber_paper: dict[str, Any] = {
-        "sigma2": sigma2_paper,
-        "model": "eq-ber1 with the lognormal eq-aa, Gauss-Hermite (30 nodes)",
-        "snr_db_at_ber": _snr_dict(targets, snr_paper),
-        "note": PAPER_ROUTE_NOTE,
-    }
-    if why is not None:
-        outage_paper["unavailable"] = ber_paper["unavailable"] = why
+        exact, chernoff, snr_paper = Margin(), Margin(), list(none)
+    outage_paper = OutageRoute(sigma2_paper, exact, chernoff, PAPER_ROUTE_NOTE, why)
+    ber_paper = BerRoute(sigma2_paper, "eq-ber1 with the lognormal eq-aa, Gauss-Hermite (30 nodes)",
+                         _snr_dict(targets, snr_paper), PAPER_ROUTE_NOTE, unavailable=why)
 
     # ---- irradiance route: sigma^2 = var(ln I), empirical BER
-    irr_stats: dict[str, Any] | None = None
+    irr_stats: IrradianceStats | None = None
     samples: np.ndarray | None = None
     irr_name: str | None = None
     if "irradiance" in roles:
@@ -332,8 +484,7 @@ def analyze_data(
         irr_stats, samples, irr_reason = _irradiance_stats(np.asarray(irr_topic.values, dtype=np.float64))
     else:
         irr_reason = f"the bag has no {TOPIC_SUFFIXES['irradiance']} topic"
-    none = [None] * len(targets)
-    s2_irr = irr_stats["log_variance"] if irr_stats is not None else None
+    s2_irr = irr_stats.log_variance if irr_stats is not None else None
     snr_fit: list[float | None] = list(none)
     if irr_stats is not None and samples is not None:
         arr = samples
@@ -343,58 +494,29 @@ def analyze_data(
 
         if s2_irr is not None and s2_irr > 0.0:
             s2 = s2_irr
-            margins, snr_emp, why = _route_metrics(
+            exact, chernoff, snr_emp, why = _route_metrics(
                 metrics, s2, p, targets, lambda: metrics.link_metrics_from_irradiance(arr, p, targets), empirical)
             snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2)) for t in targets]
         else:
             why = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None
                    else "the irradiance is constant (var(ln I) = 0): no lognormal fit")
-            margins = _no_margins(s2_irr)
+            exact, chernoff = Margin(), Margin()
             snr_emp = [_safe(functools.partial(empirical, t)) for t in targets]  # None where below the BER floor
     else:
         why = irr_reason
-        margins, snr_emp = _no_margins(None), list(none)
-    outage_irr = {**margins, "note": IRRADIANCE_OUTAGE_NOTE}
-    ber_irr: dict[str, Any] = {
-        "sigma2": s2_irr,
-        "model": "empirical mean of the conditional OOK BER over the recorded irradiance",
-        "snr_db_at_ber": _snr_dict(targets, snr_emp),
-        "snr_db_lognormal_fit_at_ber": _snr_dict(targets, snr_fit),
-        "note": IRRADIANCE_BER_NOTE,
-    }
-    if irr_stats is not None and irr_stats["zero_samples"]:
-        # Q(0) = 1/2 for every zero sample at any SNR: targets below this floor are unreachable.
-        ber_irr["ber_floor"] = 0.5 * irr_stats["zero_samples"] / irr_stats["n"]
-    if why is not None:
-        outage_irr["unavailable"] = ber_irr["unavailable"] = why
-
-    result = {
-        "bag": where,
-        "steps": int(y.size),
-        "messages": total,
-        "topics": counts,
-        "topic_roles": roles,
-        "duration_s": duration_s,
-        "pointing_error_rate_hz": rate,
-        "units": {"pointing_error": "mm", "pointing_error_var": "mm^2", "irradiance": "normalised",
-                  "margin": "ratio, dB, paper 'dBm' = dB + 30", "snr": "dB", "duration": "s"},
-        "pointing_error": pe,
-        "irradiance": irr_stats if irr_stats is not None else {"topic": irr_name, "unavailable": irr_reason},
-        "outage": {
-            "p_outage": p,
-            "note": MARGIN_NOTE,
-            "paper_route": outage_paper,
-            "irradiance_route": outage_irr,
-        },
-        "ber": {
-            "targets": list(targets),
-            "snr_definition": SNR_DEFINITION,
-            "awgn_snr_db_at_ber": _snr_dict(targets, awgn),
-            "paper_route": ber_paper,
-            "irradiance_route": ber_irr,
-        },
-    }
-    return _clean(result)
+        exact, chernoff, snr_emp = Margin(), Margin(), list(none)
+    outage_irr = OutageRoute(s2_irr, exact, chernoff, IRRADIANCE_OUTAGE_NOTE, why)
+    # Q(0) = 1/2 for every zero sample at any SNR: targets below this floor are unreachable.
+    floor = (0.5 * irr_stats.zero_samples / irr_stats.n) if irr_stats is not None and irr_stats.zero_samples else None
+    ber_irr = BerRoute(s2_irr, "empirical mean of the conditional OOK BER over the recorded irradiance",
+                       _snr_dict(targets, snr_emp), IRRADIANCE_BER_NOTE,
+                       snr_db_lognormal_fit_at_ber=_snr_dict(targets, snr_fit), ber_floor=floor, unavailable=why)
+    return BagAnalysis(
+        bag=where, steps=int(y.size), messages=total, topics=counts, topic_roles=roles, duration_s=duration_s,
+        pointing_error_rate_hz=rate, pointing_error=pe, irradiance=irr_stats, irradiance_topic=irr_name,
+        irradiance_unavailable=irr_reason if irr_stats is None else None, p_outage=p, ber_targets=targets,
+        outage_paper=outage_paper, outage_irradiance=outage_irr, awgn_snr_db_at_ber=_snr_dict(targets, awgn),
+        ber_paper=ber_paper, ber_irradiance=ber_irr)
 
 
 def analyze_bag(
@@ -402,7 +524,7 @@ def analyze_bag(
     p_outage: float = 1e-6,
     ber_targets: Sequence[float] = (1e-1, 1e-3),
     progress: ProgressCallback | None = None,
-) -> dict[str, Any]:
+) -> BagAnalysis:
     """Pointing-error statistics, outage margins and required SNRs of one bag, by two routes.
 
     Parameters
@@ -418,8 +540,9 @@ def analyze_bag(
 
     Returns
     -------
-    dict
-        JSON-friendly (str keys, floats, ``None`` for what cannot be computed):
+    BagAnalysis
+        Typed; :meth:`BagAnalysis.as_dict` is the JSON form (str keys, floats, ``None`` for
+        what cannot be computed):
 
         * ``steps`` — messages on the pointing-error topic; ``messages``; ``topics`` —
           ``{topic: message count}`` of the whole bag; ``topic_roles`` — role -> topic;
@@ -464,31 +587,25 @@ def _diff(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None else a - b
 
 
-def _route_gains(open_result: Mapping[str, Any], closed_result: Mapping[str, Any], route: str,
-                 targets: Sequence[float]) -> dict[str, Any]:
-    o_out, c_out = open_result["outage"][route], closed_result["outage"][route]
-    o_ber, c_ber = open_result["ber"][route], closed_result["ber"][route]
-    gains: dict[str, Any] = {
-        "sigma2_open_loop": o_out["sigma2"],
-        "sigma2_closed_loop": c_out["sigma2"],
-        "sigma2_reduction_pct": _reduction_pct(o_out["sigma2"], c_out["sigma2"]),
-        "margin_gain_exact_db": _diff(o_out["margin_exact"]["db"], c_out["margin_exact"]["db"]),
-        "margin_gain_chernoff_db": _diff(o_out["margin_chernoff"]["db"], c_out["margin_chernoff"]["db"]),
-        "snr_gain_db_at_ber": {
-            _ber_key(t): _diff(o_ber["snr_db_at_ber"].get(_ber_key(t)), c_ber["snr_db_at_ber"].get(_ber_key(t)))
-            for t in targets
-        },
-    }
-    if "snr_db_lognormal_fit_at_ber" in o_ber and "snr_db_lognormal_fit_at_ber" in c_ber:
-        gains["snr_gain_db_lognormal_fit_at_ber"] = {
-            _ber_key(t): _diff(o_ber["snr_db_lognormal_fit_at_ber"].get(_ber_key(t)),
-                               c_ber["snr_db_lognormal_fit_at_ber"].get(_ber_key(t)))
-            for t in targets
-        }
-    return gains
+def _route_gains(open_result: BagAnalysis, closed_result: BagAnalysis, route: str,
+                 targets: Sequence[float]) -> RouteGains:
+    o_out, c_out = open_result.outage(route), closed_result.outage(route)
+    o_ber, c_ber = open_result.ber(route), closed_result.ber(route)
+    keys = [_ber_key(t) for t in targets]
+    fit = None
+    if o_ber.snr_db_lognormal_fit_at_ber is not None and c_ber.snr_db_lognormal_fit_at_ber is not None:
+        o_fit, c_fit = o_ber.snr_db_lognormal_fit_at_ber, c_ber.snr_db_lognormal_fit_at_ber
+        fit = {k: _diff(o_fit.get(k), c_fit.get(k)) for k in keys}
+    return RouteGains(
+        sigma2_open_loop=o_out.sigma2, sigma2_closed_loop=c_out.sigma2,
+        sigma2_reduction_pct=_reduction_pct(o_out.sigma2, c_out.sigma2),
+        margin_gain_exact_db=_diff(o_out.margin_exact.db, c_out.margin_exact.db),
+        margin_gain_chernoff_db=_diff(o_out.margin_chernoff.db, c_out.margin_chernoff.db),
+        snr_gain_db_at_ber={k: _diff(o_ber.snr_db_at_ber.get(k), c_ber.snr_db_at_ber.get(k)) for k in keys},
+        snr_gain_db_lognormal_fit_at_ber=fit)
 
 
-def compare(open_result: Mapping[str, Any], closed_result: Mapping[str, Any]) -> dict[str, Any]:
+def compare(open_result: BagAnalysis, closed_result: BagAnalysis) -> Comparison:
     r"""The paper's open- vs closed-loop comparison of two :func:`analyze_bag` results.
 
     .. math::
@@ -505,27 +622,19 @@ def compare(open_result: Mapping[str, Any], closed_result: Mapping[str, Any]) ->
     ParameterError
         If the two results were computed for different ``p_outage`` or BER targets.
     """
-    p_o, p_c = open_result["outage"]["p_outage"], closed_result["outage"]["p_outage"]
+    p_o, p_c = open_result.p_outage, closed_result.p_outage
     if p_o != p_c:
         raise ParameterError(f"p_outage differs: open loop {p_o!r}, closed loop {p_c!r}")
-    t_o, t_c = list(open_result["ber"]["targets"]), list(closed_result["ber"]["targets"])
+    t_o, t_c = list(open_result.ber_targets), list(closed_result.ber_targets)
     if t_o != t_c:
         raise ParameterError(f"BER targets differ: open loop {t_o!r}, closed loop {t_c!r}")
-    var_o, var_c = open_result["pointing_error"]["var"], closed_result["pointing_error"]["var"]
-    std_o, std_c = open_result["pointing_error"]["std"], closed_result["pointing_error"]["std"]
-    return _clean({
-        "p_outage": p_o,
-        "ber_targets": t_o,
-        "sign": "positive = the closed loop has the smaller variance / needs less margin or SNR",
-        "pointing_error": {
-            "var_open_loop": var_o,
-            "var_closed_loop": var_c,
-            "variance_reduction_pct": _reduction_pct(var_o, var_c),
-            "std_reduction_pct": _reduction_pct(std_o, std_c),
-        },
-        "paper_route": _route_gains(open_result, closed_result, "paper_route", t_o),
-        "irradiance_route": _route_gains(open_result, closed_result, "irradiance_route", t_o),
-    })
+    var_o, var_c = float(open_result.pointing_error.var), float(closed_result.pointing_error.var)
+    std_o, std_c = float(open_result.pointing_error.std), float(closed_result.pointing_error.std)
+    return Comparison(
+        p_outage=p_o, ber_targets=tuple(t_o), var_open_loop=var_o, var_closed_loop=var_c,
+        variance_reduction_pct=_reduction_pct(var_o, var_c), std_reduction_pct=_reduction_pct(std_o, std_c),
+        paper_route=_route_gains(open_result, closed_result, "paper_route", t_o),
+        irradiance_route=_route_gains(open_result, closed_result, "irradiance_route", t_o))
 
 
 # --------------------------------------------------------------------------------------
@@ -586,6 +695,7 @@ def _fmt(value: Any, spec: str = ".6g") -> str:
 
 
 def _table_rows(results: Sequence[Mapping[str, Any]], comparison: Mapping[str, Any] | None) -> list[list[str]]:
+    """The table's rows from the JSON forms of the results (their keys name the rows)."""
     targets = results[0]["ber"]["targets"]
 
     def get(r: Mapping[str, Any], *keys: str) -> Any:
@@ -649,11 +759,11 @@ def _table_rows(results: Sequence[Mapping[str, Any]], comparison: Mapping[str, A
     return table
 
 
-def format_table(results: Sequence[Mapping[str, Any]], labels: Sequence[str],
-                 comparison: Mapping[str, Any] | None = None) -> str:
+def format_table(results: Sequence[BagAnalysis], labels: Sequence[str], comparison: Comparison | None = None) -> str:
     """A compact human-readable table of one or two analyses (and the gains)."""
     header = ["", *labels] + (["gain (OL-CL; % = reduction)"] if comparison is not None else [])
-    rows = [header] + _table_rows(results, comparison)
+    rows = [header] + _table_rows([r.as_dict() for r in results],
+                                  None if comparison is None else comparison.as_dict())
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
     lines = []
     for i, row in enumerate(rows):
@@ -682,7 +792,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             plots_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ParameterError(f"--plots {plots_dir}: cannot create the directory ({exc.strerror or exc})") from None
-    results: list[dict[str, Any]] = []
+    results: list[BagAnalysis] = []
     datas: list[Any] = []
     for path, label in zip(paths, labels):
         reporter = _Progress(f"{path} ({label})" if len(paths) == 2 else str(path), sys.stderr, sys.stderr.isatty())
@@ -705,16 +815,16 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
         if show:
             print("fso analyze: writing plots", file=sys.stderr)
-        written = write_plots(list(zip(labels, results, datas)), plots_dir)
+        written = write_plots(list(zip(labels, [r.as_dict() for r in results], datas)), plots_dir)
         if link_args is not None:
             written += link_budget.write_link_plots(link_budget.link_plot_curves(*link_args, errors, labels),
                                                     plots_dir)
     if args.json:
         out: dict[str, Any]
         if comparison is not None:
-            out = {"open": results[0], "closed": results[1], "comparison": comparison}
+            out = {"open": results[0].as_dict(), "closed": results[1].as_dict(), "comparison": comparison.as_dict()}
         else:
-            out = dict(results[0])
+            out = results[0].as_dict()
         if plots_dir is not None:
             out["plots"] = [str(f) for f in written]
         if link is not None:
@@ -722,8 +832,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         print_json(out)
         return 0
     for r, label in zip(results, labels):
-        print(f"{label}: {r['bag']}  ({len(r['topics'])} topics, {r['messages']:,} messages, "
-              f"{r['duration_s']:.3f} s; {r['steps']:,} samples on {r['topic_roles']['pointing_error']})")
+        print(f"{label}: {r.bag}  ({len(r.topics)} topics, {r.messages:,} messages, "
+              f"{r.duration_s:.3f} s; {r.steps:,} samples on {r.topic_roles['pointing_error']})")
     print()
     print(format_table(results, labels, comparison))
     print()

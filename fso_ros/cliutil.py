@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any, Sequence
 
 import numpy as np
@@ -23,7 +24,7 @@ def jsonable(value: Any) -> Any:
     An object with an ``as_dict()`` method (the typed results of :mod:`fso_ros.analysis`) is
     converted through it.
     """
-    if isinstance(value, dict):
+    if isinstance(value, Mapping):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [jsonable(v) for v in value]
@@ -34,6 +35,8 @@ def jsonable(value: Any) -> Any:
         return f if math.isfinite(f) else None
     if isinstance(value, np.integer):
         return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
     as_dict = getattr(value, "as_dict", None)
     if callable(as_dict) and not isinstance(value, type):
         return jsonable(as_dict())

@@ -98,13 +98,15 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
         "closed_paper_gain": {"open_loop": False, "overrides": {"control.gain_source": "fixed"}},
         "closed_delay_aware": {"open_loop": False, "overrides": {"control.gain_source": "delay_aware"}},
     }
+    typed: dict[str, Any] = {}  # label -> analysis.BagAnalysis
     for label, variant in variants.items():
         bag = out_dir / "bags" / label
         log(f"[reproduce] {label}: {steps} lockstep steps through the node graph -> {bag}")
         summary = launch(LaunchOptions(params=Path(params), mode="lockstep", steps=steps, seed=seed,
                                        open_loop=bool(variant["open_loop"]), bag=bag,
                                        run_dir=out_dir / "runs" / label, overrides=dict(variant["overrides"])))
-        analysis = analyze_bag(bag)
+        typed[label] = analyze_bag(bag)
+        analysis = typed[label].as_dict()  # the report's JSON form
         positions = _bag_positions(bag)
         run_scenario = scenario.with_values(**variant["overrides"])
         absolute = scenario.d * (positions["beam_position"] - positions["aperture_position"])
@@ -116,8 +118,8 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
         }
         log(f"[reproduce] {label}: {summary['steps_per_s']:.0f} steps/s, pointing-error variance "
             f"{analysis['pointing_error']['var']:.6g} mm^2")
-    comparison = compare(runs["open"]["analysis"], runs["closed"]["analysis"])
-    comparison_paper_gain = compare(runs["open"]["analysis"], runs["closed_paper_gain"]["analysis"])
+    comparison = compare(typed["open"], typed["closed"]).as_dict()
+    comparison_paper_gain = compare(typed["open"], typed["closed_paper_gain"]).as_dict()
     paper_formulas = {"open": metrics.link_metrics(PAPER["open_var"]).as_dict(),
                       "closed": metrics.link_metrics(PAPER["closed_var"]).as_dict()}
     rows = _rows(design, plant, scenario, runs, comparison, comparison_paper_gain, paper_formulas)

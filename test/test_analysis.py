@@ -71,7 +71,8 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         traces = simulate(scenario, steps=STEPS, seed=SEED, open_loop=open_loop, record=True).traces
         assert traces is not None
         bag = write_trace_bag(root / f"{loop}_loop", traces)
-        out[loop] = {"traces": traces, "bag": bag, "result": analyze_bag(bag)}
+        analysis = analyze_bag(bag)  # typed; "result" is its JSON form
+        out[loop] = {"traces": traces, "bag": bag, "analysis": analysis, "result": analysis.as_dict()}
     return out
 
 
@@ -143,13 +144,13 @@ def test_result_is_strict_json(sim: dict[str, Any]) -> None:
     for loop in ("open", "closed"):
         text = json.dumps(sim[loop]["result"], allow_nan=False)
         assert json.loads(text) == sim[loop]["result"]
-    json.dumps(compare(sim["open"]["result"], sim["closed"]["result"]), allow_nan=False)
+    json.dumps(compare(sim["open"]["analysis"], sim["closed"]["analysis"]).as_dict(), allow_nan=False)
 
 
 def test_compare_reduction_and_gains(sim: dict[str, Any]) -> None:
     """compare(): 100 (1 - var_CL/var_OL) and the dB differences of both routes."""
     o, c = sim["open"]["result"], sim["closed"]["result"]
-    cmp = compare(o, c)
+    cmp = compare(sim["open"]["analysis"], sim["closed"]["analysis"]).as_dict()
     var_o, var_c = o["pointing_error"]["var"], c["pointing_error"]["var"]
     assert cmp["pointing_error"]["variance_reduction_pct"] == 100.0 * (1.0 - var_c / var_o)
     for route in ("paper_route", "irradiance_route"):
@@ -175,12 +176,12 @@ def test_compare_refuses_different_targets(sim: dict[str, Any]) -> None:
 
     other = analyze_bag(sim["closed"]["bag"], p_outage=1e-3)
     with pytest.raises(ParameterError, match="p_outage"):
-        compare(sim["open"]["result"], other)
+        compare(sim["open"]["analysis"], other)
 
 
 def test_namespaced_topics_match_by_suffix(sim: dict[str, Any], tmp_path: Path) -> None:
     bag = write_trace_bag(tmp_path / "ns", sim["open"]["traces"], prefix="/rig1", steps=500)
-    r = analyze_bag(bag)
+    r = analyze_bag(bag).as_dict()
     assert r["topic_roles"]["pointing_error"] == "/rig1/fso/pointing_error"
     assert r["steps"] == 500
     y = sim["open"]["traces"]["pointing_error"][:500, 0]
@@ -214,7 +215,7 @@ def test_cli_two_bags_json_and_plots(sim: dict[str, Any], tmp_path: Path) -> Non
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert {"open", "closed", "comparison"} <= set(out)
-    assert out["comparison"] == compare(sim["open"]["result"], sim["closed"]["result"])
+    assert out["comparison"] == compare(sim["open"]["analysis"], sim["closed"]["analysis"]).as_dict()
     files = sorted(plots.glob("*.png"))
     # beam, aperture, pointing error vs time; two histograms; outage; BER.
     assert len(files) == 7, [f.name for f in files]

@@ -50,6 +50,6 @@ def test_reproduce_report_matches_its_bags(no_leftovers: Path) -> None:
     assert rows["closed-loop pointing-error variance 0.0231"]["ours"] == round(
         fresh["closed"]["pointing_error"]["var"], 6)
     assert rows["variance reduction 39 %"]["ours"] == round(
-        compare(fresh["open"], fresh["closed"])["pointing_error"]["variance_reduction_pct"], 2)
+        compare(fresh["open"], fresh["closed"]).as_dict()["pointing_error"]["variance_reduction_pct"], 2)
     assert rows["gain K"]["ours"] == [round(v, 6) for v in doc["design"]["K"]]
     assert len(doc["figures"]) >= 7 and all(Path(f).stat().st_size > 1000 for f in doc["figures"])
