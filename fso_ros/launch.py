@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import dataclasses
 import json
 import math
 import os
@@ -37,12 +38,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+from fso_ros.cliutil import parse_set  # noqa: F401  (also importable from here)
 from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
-NODE_EXECUTABLES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
-RECORDER = "mcap_recorder"
-#: Name of the launcher's own node: the epoch source of the graphs it starts.
-MONITOR_NODE = "fso_launch_monitor"
+from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
+from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
+
 _PR_SET_PDEATHSIG = 1
 
 
@@ -99,6 +100,34 @@ RECORDER_NICENESS = 10
 RECORDER_REPAIR_WAIT_S = 8.0
 
 
+#: What :func:`launch` changes in its own process, and restores before it returns or raises.
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_ENVIRONMENT_KEYS = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")
+
+
+@dataclass
+class _ProcessState:
+    """The caller's SIGINT/SIGTERM handlers and the environment variables the monitor node sets."""
+
+    handlers: dict[int, Any]
+    environment: dict[str, str | None]
+
+    @classmethod
+    def capture(cls) -> _ProcessState:
+        return cls({int(sig): signal.getsignal(sig) for sig in _STOP_SIGNALS},
+                   {key: os.environ.get(key) for key in _ENVIRONMENT_KEYS})
+
+    def restore(self) -> None:
+        for sig, handler in self.handlers.items():
+            # None: a handler not installed from Python; the default is the closest there is
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+        for key, value in self.environment.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
 def _recorder_preexec() -> None:
     _set_parent_death_signal()
     os.nice(RECORDER_NICENESS)
@@ -142,6 +171,8 @@ class Graph:
         self.t_start = math.nan
         self.t_done = math.nan
         self.stop_signal: int | None = None
+        #: The nodes this graph starts (the recorder with --bag).
+        self.planned_nodes = NODE_EXECUTABLES + ((RECORDER,) if options.bag is not None else ())
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         del frame
@@ -175,11 +206,7 @@ class Graph:
             "run.mode": self.scenario.mode, "run.steps": self.scenario.steps, "run.seed": self.scenario.seed,
             "control.open_loop": self.scenario.open_loop, **opts.overrides,
         }
-        from fso_ros.nodes.common import NODE_TOPICS, TOPICS
-
-        names = list(NODE_EXECUTABLES) + ([RECORDER] if opts.bag is not None else [])
-        self.children_planned = len(names)
-        for name in names:
+        for name in self.planned_nodes:
             stats = run_dir / f"{name}.json"
             log = run_dir / f"{name}.log"
             cmd = [sys.executable, "-m", f"fso_ros.nodes.{name}", "--ros-args", "--params-file", str(opts.params)]
@@ -273,7 +300,6 @@ class Graph:
         import rclpy
         from std_msgs.msg import String
 
-        from fso_ros.nodes.common import SYNC_TOPIC
         from fso_ros.rosutil import fso_sync_qos, make_executor
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -299,30 +325,10 @@ class Graph:
                                                         MONITOR_NODE, epoch)))
 
     def expected_endpoints(self) -> dict[str, tuple[int, int]]:
-        """Topic -> (publishers, subscriptions) the complete graph must show."""
-        from fso_ros.nodes.common import SYNC_TOPIC, TOPICS
+        """Topic -> (publishers, subscriptions) the complete graph must show (:mod:`fso_ros.topology`)."""
+        from fso_ros.topology import expected_endpoints
 
-        rec = 1 if self.options.bag is not None else 0
-        lockstep = self.scenario.mode == "lockstep"
-        lossy = not self.scenario.feedback.ideal and lockstep  # the delivered-count clock is lockstep's
-        planned = getattr(self, "children_planned", len(self.children))
-        expected = {
-            TOPICS["beam_position"]: (1, 1 + rec),
-            TOPICS["aperture_position"]: (1, 1 + rec),
-            TOPICS["pointing_error"]: (1, rec),
-            TOPICS["irradiance"]: (1, rec),
-            TOPICS["feedback_beam_position"]: (1, 1 + rec),
-            TOPICS["feedback_aperture_position"]: (1, 1 + rec),
-            # the aperture listens to the control only as lockstep's step clock
-            TOPICS["control"]: (1, (2 if lockstep else 1) + rec),
-            # every node and the monitor announce; every node listens
-            SYNC_TOPIC: (1 + planned, planned),
-        }
-        if lossy:
-            expected[TOPICS["feedback_delivered"]] = (1, 1 + rec)
-        if not lockstep:  # real time: the slot each relayed measurement was taken in (its age)
-            expected[TOPICS["feedback_sample_slot"]] = (1, 1 + rec)
-        return {"/" + name: counts for name, counts in expected.items()}
+        return expected_endpoints(self.scenario.mode, not self.scenario.feedback.ideal, self.planned_nodes)
 
     def wait_for_graph(self) -> None:
         deadline = time.monotonic() + self.options.match_timeout_s
@@ -577,11 +583,18 @@ def check_launch_arguments(options: LaunchOptions) -> None:
 
 
 def launch(options: LaunchOptions) -> dict[str, Any]:
-    """Run the graph once and return the summary (raises :class:`FsoError` subclasses)."""
+    """Run the graph once and return the summary (raises :class:`FsoError` subclasses).
+
+    ``options`` is not changed (the run directory chosen and the overrides applied are in the
+    summary), and the process is left as it was found: the SIGINT/SIGTERM handlers the run
+    replaces (an interrupt only sets a flag while the graph runs) and the environment variables
+    its monitor node sets are restored before :func:`launch` returns or raises.
+    """
     from fso_ros.config import PARAMETERS, load_scenario
     from fso_ros.models.plant import augmented_plant
 
     check_launch_arguments(options)
+    options = dataclasses.replace(options, overrides=dict(options.overrides))  # the caller's stays as it is
     overrides: dict[str, Any] = {"run.mode": options.mode}
     scenario = load_scenario(options.params)
     if options.duration is not None:
@@ -623,6 +636,7 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
     graph = Graph(options, scenario)
     interrupted = False
     failure: FsoError | None = None
+    caller_state = _ProcessState.capture()
     graph.install_signal_handlers()
     try:
         graph.start_processes()
@@ -636,9 +650,12 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
         try:
             graph.stop_processes()
         finally:
-            graph.close_monitor()
-            if graph.lease is not None:
-                graph.lease.release()
+            try:
+                graph.close_monitor()
+                if graph.lease is not None:
+                    graph.lease.release()
+            finally:
+                caller_state.restore()
     if math.isnan(graph.t_done):
         graph.t_done = time.monotonic()
     summary = _summary(graph)
@@ -732,24 +749,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true")
 
 
-def parse_set(items: Sequence[str]) -> dict[str, Any]:
-    """``--set NAME=VALUE`` items, each value typed as rcl types ``-p NAME:=VALUE`` (:mod:`fso_ros.paramfile`)."""
-    from fso_ros.config import validate_value
-    from fso_ros.paramfile import parse_value_text, shown
-
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ParameterError(f"--set {shown(item)}: expected NAME=VALUE")
-        key, text = item.split("=", 1)
-        key = key.strip()
-        if key in out:
-            raise ParameterError(f"--set {shown(item)}: parameter '{key}' is set twice")
-        value = parse_value_text(text, f"--set {shown(item)}")
-        out[key] = validate_value(key, value)
-    return out
-
-
 def options_from_args(args: argparse.Namespace) -> LaunchOptions:
     from fso_ros.config import default_params_file
 
@@ -767,12 +766,12 @@ def cmd_launch(args: argparse.Namespace) -> int:
         summary = launch(options_from_args(args))
     except (_Interrupted, IncompleteBag) as exc:
         if args.json:
-            from fso_ros.cli import print_json
+            from fso_ros.cliutil import print_json
 
             print_json(exc.summary)
         raise
     if args.json:
-        from fso_ros.cli import print_json
+        from fso_ros.cliutil import print_json
 
         print_json(summary)
     else:
@@ -787,7 +786,7 @@ def register(sub: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from fso_ros.cli import OneLineArgumentParser
+    from fso_ros.cliutil import OneLineArgumentParser
 
     parser = OneLineArgumentParser(prog="python -m fso_ros.launch", description="start the fso_ros node graph")
     add_arguments(parser)

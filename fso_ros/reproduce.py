@@ -13,7 +13,6 @@ computed from stated tolerances, never chosen by hand.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fso_ros.cliutil import dumps
 from fso_ros.errors import ParameterError
 
 #: The paper's quantitative claims (Section 5).
@@ -98,13 +98,15 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
         "closed_paper_gain": {"open_loop": False, "overrides": {"control.gain_source": "fixed"}},
         "closed_delay_aware": {"open_loop": False, "overrides": {"control.gain_source": "delay_aware"}},
     }
+    typed: dict[str, Any] = {}  # label -> analysis.BagAnalysis
     for label, variant in variants.items():
         bag = out_dir / "bags" / label
         log(f"[reproduce] {label}: {steps} lockstep steps through the node graph -> {bag}")
         summary = launch(LaunchOptions(params=Path(params), mode="lockstep", steps=steps, seed=seed,
                                        open_loop=bool(variant["open_loop"]), bag=bag,
                                        run_dir=out_dir / "runs" / label, overrides=dict(variant["overrides"])))
-        analysis = analyze_bag(bag)
+        typed[label] = analyze_bag(bag)
+        analysis = typed[label].as_dict()  # the report's JSON form
         positions = _bag_positions(bag)
         run_scenario = scenario.with_values(**variant["overrides"])
         absolute = scenario.d * (positions["beam_position"] - positions["aperture_position"])
@@ -116,8 +118,8 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
         }
         log(f"[reproduce] {label}: {summary['steps_per_s']:.0f} steps/s, pointing-error variance "
             f"{analysis['pointing_error']['var']:.6g} mm^2")
-    comparison = compare(runs["open"]["analysis"], runs["closed"]["analysis"])
-    comparison_paper_gain = compare(runs["open"]["analysis"], runs["closed_paper_gain"]["analysis"])
+    comparison = compare(typed["open"], typed["closed"]).as_dict()
+    comparison_paper_gain = compare(typed["open"], typed["closed_paper_gain"]).as_dict()
     paper_formulas = {"open": metrics.link_metrics(PAPER["open_var"]).as_dict(),
                       "closed": metrics.link_metrics(PAPER["closed_var"]).as_dict()}
     rows = _rows(design, plant, scenario, runs, comparison, comparison_paper_gain, paper_formulas)
@@ -166,17 +168,11 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
         "paper_formulas_at_paper_sigma2": paper_formulas, "rows": rows, "figures": figures,
         "tolerances": {"relative": REL_TOL, "range_mm": RANGE_TOL_MM}, "time_s": time.perf_counter() - start,
     }
-    (out_dir / "reproduction.json").write_text(json.dumps(_jsonable(document), indent=1, allow_nan=False),
+    (out_dir / "reproduction.json").write_text(dumps(document, indent=1),
                                                encoding="utf-8")
     (out_dir / "REPRODUCTION.md").write_text(render_markdown(document), encoding="utf-8")
     log(f"[reproduce] wrote {out_dir / 'REPRODUCTION.md'} in {document['time_s']:.1f} s")
     return document
-
-
-def _jsonable(value: Any) -> Any:
-    from fso_ros.cli import _jsonable as convert
-
-    return convert(value)
 
 
 def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparison: dict[str, Any],
