@@ -43,12 +43,12 @@ def test_reproduce_report_matches_its_bags(no_leftovers: Path) -> None:
     for label, run in doc["runs"].items():
         fresh[label] = analyze_bag(run["bag"])
         assert json.loads(json.dumps(_jsonable(fresh[label]))) == run["analysis"], label
-        assert fresh[label]["steps"] == 400
+        assert fresh[label].steps == 400
     assert json.loads(json.dumps(_jsonable(compare(fresh["open"], fresh["closed"])))) == doc["comparison"]
     rows = {row["claim"]: row for row in doc["rows"]}
-    assert rows["open-loop pointing-error variance 0.0380"]["ours"] == round(fresh["open"]["pointing_error"]["var"], 6)
+    assert rows["open-loop pointing-error variance 0.0380"]["ours"] == round(fresh["open"].pointing_error.var, 6)
     assert rows["closed-loop pointing-error variance 0.0231"]["ours"] == round(
-        fresh["closed"]["pointing_error"]["var"], 6)
+        fresh["closed"].pointing_error.var, 6)
     assert rows["variance reduction 39 %"]["ours"] == round(
         compare(fresh["open"], fresh["closed"]).as_dict()["pointing_error"]["variance_reduction_pct"], 2)
     assert rows["gain K"]["ours"] == [round(v, 6) for v in doc["design"]["K"]]
