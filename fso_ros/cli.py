@@ -58,7 +58,8 @@ def _gain_json(made: Any) -> dict[str, Any]:
     r = made.certificate
     return {"K": made.K.ravel().tolist(), "epsilon": r.epsilon, "delta": r.delta, "status": r.status,
             "solver": r.solver, "verification": r.verification.as_dict(),
-            "delay_margin_steps": made.delay_margin_steps, "predicted_var": made.predicted_var}
+            "delay_margin_steps": made.delay_margin_steps, "predicted_var": made.predicted_var,
+            "source": made.source}
 
 
 def cmd_design(args: argparse.Namespace) -> int:
@@ -73,7 +74,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {
         # the minimum-epsilon gain of Theorem 1 on the delay-augmented plant (L = 0: the paper's plant)
         "epsilon": result.epsilon, "K": result.K.ravel().tolist(), "delta": result.delta,
-        "status": result.status, "solver": result.solver, **plant.as_dict(),
+        "status": result.status, "solver": result.solver, "source": made.min_epsilon.source, **plant.as_dict(),
         "region": plant.region.as_dict(), "operating_point": [plant.x_star, 0.0],
         "verification": result.verification.as_dict(),
         "latency_steps": made.latency_steps, "state_order": made.state_order,
@@ -117,6 +118,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     if "line_search" in out:
         print(f"  cross-check (paper's six-block LMI, line search over delta): epsilon = "
               f"{out['line_search']['epsilon']:.6g}")
+    if "cache" in (made.min_epsilon.source, made.delay_aware.source):
+        print("  from the design cache (both certificates re-verified now with numpy; optimality is not re-proved; "
+              "fso --design-cache off designs afresh)")
     print(f"  time {elapsed * 1e3:.1f} ms")
     return 0
 
@@ -195,6 +199,9 @@ class OneLineArgumentParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineArgumentParser(prog="fso", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--design-cache", metavar="DIR|off",
+                        help="directory of the certified-design cache (default $FSO_ROS_DESIGN_CACHE, else "
+                             "$XDG_CACHE_HOME/fso_ros/designs); 'off' disables it; inherited by launched nodes")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("design", help="synthesise the H-infinity gain of Theorem 1")
@@ -242,6 +249,10 @@ def _register_extensions(sub: Any) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.design_cache is not None:
+        from fso_ros.design_cache import set_cache_dir
+
+        set_cache_dir(args.design_cache)
     try:
         return int(args.func(args))
     except FsoError as exc:

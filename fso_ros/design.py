@@ -10,7 +10,9 @@ plant :math:`z_k = (\tilde x_{k-L}, \tilde u_{k-L}, \dots, \tilde u_{k-1})` are 
   it (:func:`fso_ros.synthesis.certify_gain`).
 
 Either raises :class:`~fso_ros.errors.SynthesisError` (exit 3) rather than return an
-uncertified gain. :func:`law_spec` turns ``control.gain_source`` into the
+uncertified gain. Both look in the design cache first (:mod:`fso_ros.design_cache`: an entry is
+re-verified with numpy only, which proves its certificate, not its optimality; ``source`` says
+which it was) and write what they design there. :func:`law_spec` turns ``control.gain_source`` into the
 :class:`~fso_ros.control_law.LawSpec` the simulator and the controller node run.
 """
 
@@ -37,12 +39,16 @@ class GainDesign:
     certificate: Any  # fso_ros.synthesis.HinfResult (not imported here: it pulls cvxpy in lazily)
     delay_margin_steps: int
     predicted_var: float
+    #: "solver": designed now; "cache": loaded from :mod:`fso_ros.design_cache` and its certificate
+    #: re-verified (which proves the certificate, not that epsilon is the optimum)
+    source: str = "solver"
 
     def as_dict(self) -> dict[str, Any]:
         r = self.certificate
         return {"K": self.K.ravel().tolist(), "epsilon": r.epsilon, "delta": r.delta, "status": r.status,
                 "solver": r.solver, "verification": r.verification.as_dict(),
-                "delay_margin_steps": self.delay_margin_steps, "predicted_var": self.predicted_var}
+                "delay_margin_steps": self.delay_margin_steps, "predicted_var": self.predicted_var,
+                "source": self.source}
 
 
 @dataclass(frozen=True)
@@ -69,27 +75,54 @@ def _gain_design(plant: AugmentedPlant, plant_z: AugmentedPlant, L: int, certifi
                       predicted_var=stationary_output_variance(plant_z, K))
 
 
+def min_epsilon_gain(plant: AugmentedPlant, latency_steps: int, solver: str) -> GainDesign:
+    """Theorem 1's minimum-epsilon gain on the plant delay-augmented by ``latency_steps`` (design cache first)."""
+    from fso_ros import design_cache
+
+    L = int(latency_steps)
+    plant_z = delay_augmented(plant, L)
+    key = design_cache.design_key("min_epsilon", plant, L, solver)
+    cached = design_cache.load(key, plant, plant_z)
+    if cached is not None:
+        return GainDesign(K=np.asarray(cached.certificate.K, dtype=float).reshape(1, -1),
+                          certificate=cached.certificate, delay_margin_steps=cached.delay_margin_steps,
+                          predicted_var=cached.predicted_var, source="cache")
+    from fso_ros.synthesis import synthesize
+
+    made = _gain_design(plant, plant_z, L, synthesize(plant_z, solver))
+    design_cache.store(key, made.certificate, made.delay_margin_steps, made.predicted_var)
+    return made
+
+
 def design_min_epsilon(scenario: Scenario, plant: AugmentedPlant | None = None,
                        solver: str | None = None) -> GainDesign:
     """Theorem 1's minimum-epsilon gain on the delay-augmented plant of the scenario's latency."""
-    from fso_ros.synthesis import synthesize
-
     plant = plant or augmented_plant(scenario)
-    L = scenario.feedback.latency_steps
-    plant_z = delay_augmented(plant, L)
-    return _gain_design(plant, plant_z, L, synthesize(plant_z, solver or scenario.solver))
+    return min_epsilon_gain(plant, scenario.feedback.latency_steps, solver or scenario.solver)
 
 
 def design_delay_aware(scenario: Scenario, plant: AugmentedPlant | None = None,
                        solver: str | None = None) -> tuple[GainDesign, DelayAwareGain]:
-    """The ``delay_aware`` gain and its Theorem 1 certificate."""
-    from fso_ros.synthesis import certify_gain
+    """The ``delay_aware`` gain and its Theorem 1 certificate (design cache first)."""
+    from fso_ros import design_cache
 
     plant = plant or augmented_plant(scenario)
     L = scenario.feedback.latency_steps
+    solver = solver or scenario.solver
     plant_z = delay_augmented(plant, L)
+    key = design_cache.design_key("delay_aware", plant, L, solver, design_cache.delay_aware_params(
+        scenario.delay_margin_target, scenario.extra_latency_variance_factor))
+    cached = design_cache.load(key, plant, plant_z)
+    if cached is not None and cached.gain is not None:
+        return GainDesign(K=np.asarray(cached.certificate.K, dtype=float).reshape(1, -1),
+                          certificate=cached.certificate, delay_margin_steps=cached.delay_margin_steps,
+                          predicted_var=cached.predicted_var, source="cache"), cached.gain
+    from fso_ros.synthesis import certify_gain
+
     gain = delay_aware_gain(plant, L, scenario.delay_margin_target, scenario.extra_latency_variance_factor)
-    return _gain_design(plant, plant_z, L, certify_gain(plant_z, gain.K, solver or scenario.solver)), gain
+    made = _gain_design(plant, plant_z, L, certify_gain(plant_z, gain.K, solver))
+    design_cache.store(key, made.certificate, made.delay_margin_steps, made.predicted_var, gain)
+    return made, gain
 
 
 def design(scenario: Scenario, solver: str | None = None) -> Design:
@@ -122,6 +155,8 @@ class ResolvedLaw:
     gain_source: str
     epsilon: float | None
     certificate: Any | None
+    #: "solver", "cache" (see :class:`GainDesign`), or None for the fixed gain
+    source: str | None = None
 
     def describe(self) -> dict[str, Any]:
         out: dict[str, Any] = {"gain_source": self.gain_source, "K": list(self.spec.K),
@@ -129,6 +164,7 @@ class ResolvedLaw:
                                "epsilon": self.epsilon}
         if self.certificate is not None:
             out["verification"] = self.certificate.verification.as_dict()
+            out["source"] = self.source
         return out
 
 
@@ -143,4 +179,4 @@ def resolve_law(scenario: Scenario, plant: AugmentedPlant | None = None) -> Reso
     else:
         made, _ = design_delay_aware(scenario, plant)
     return ResolvedLaw(spec_from_gain(scenario, plant, made.K, predict=True), source, made.certificate.epsilon,
-                       made.certificate)
+                       made.certificate, made.source)

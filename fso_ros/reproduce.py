@@ -72,8 +72,7 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
     from fso_ros.config import default_params_file, load_scenario
     from fso_ros.launch import LaunchOptions, launch
     from fso_ros.models.plant import augmented_plant
-    from fso_ros.design import design_delay_aware
-    from fso_ros.synthesis import synthesize
+    from fso_ros.design import design_delay_aware, min_epsilon_gain
 
     start = time.perf_counter()
     params = params or default_params_file()
@@ -85,7 +84,7 @@ def reproduce(out_dir: Path, params: Path | None = None, steps: int | None = Non
     steps = steps or scenario.steps
     seed = scenario.seed if seed is None else seed
     plant = augmented_plant(scenario)
-    design = synthesize(plant, scenario.solver)
+    design = min_epsilon_gain(plant, 0, scenario.solver).certificate  # the paper's plant (L = 0); design cache first
     log(f"[reproduce] design: epsilon = {design.epsilon:.6g}, K = {design.K.ravel().tolist()}")
     aware, aware_gain = design_delay_aware(scenario, plant)
     log(f"[reproduce] delay_aware: epsilon = {aware.certificate.epsilon:.6g}, K = {aware.K.ravel().tolist()}")

@@ -38,10 +38,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import minimize_scalar
-
 from fso_ros.errors import SynthesisError
 from fso_ros.models.plant import AugmentedPlant, check_stabilisable
+from fso_ros.numerics import refine_maxima
 
 FloatArray = NDArray[np.float64]
 
@@ -82,6 +81,18 @@ class HinfResult:
     solver: str
     verification: Verification
     time_s: float
+    #: F of the coordinates zeta = F z the certificate was verified in (None: the plant's own), and
+    #: the certificate's Y there (:func:`certify_gain` whitens; the design cache re-verifies there)
+    frame: FloatArray | None = None
+    frame_Y: FloatArray | None = None
+
+
+def in_frame(plant: AugmentedPlant, factor: FloatArray, K: FloatArray) -> tuple[AugmentedPlant, FloatArray]:
+    """The plant and gain in the coordinates ``zeta = factor z`` (Theorem 1's condition is invariant)."""
+    T = np.linalg.inv(factor)
+    return AugmentedPlant(A=factor @ plant.A @ T, B=factor @ plant.B, E=factor @ plant.E, R=factor @ plant.R,
+                          C=plant.C @ T, H=plant.H @ T, region=plant.region, x_star=plant.x_star,
+                          u_star=plant.u_star), K @ T
 
 
 def _require_solver(solver: str) -> None:
@@ -266,25 +277,39 @@ def _finish(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float, 
             solver: str, start: float, verify_result: bool) -> HinfResult:
     verification = verify(plant, K, epsilon, delta, Y)
     if verify_result:
-        h = float(np.abs(plant.H).max())
-        if h > 0.0 and not (math.isfinite(delta) and 1.0 / delta > 2.0 * LMI_MARGIN):
-            raise SynthesisError(
-                f"H-infinity synthesis failed: the S-procedure multiplier 1/delta collapsed to its bound, so no "
-                f"certificate exists: the sector bound |phi| <= {h:.4g} |x| of the region |x^p - x*| <= "
-                f"{plant.region.p:g} mm is too wide for any stabilising state feedback (epsilon would be "
-                f"{epsilon:.4g}); hint: shrink synthesis.region_p so that H stays well below 1")
-        if not verification.lmi_max_eigenvalue < 0.0:
-            raise SynthesisError(
-                f"the solver's result fails the independent check: eq-proof16 assembled from K, P = Y^-1 has "
-                f"eigenvalue {verification.lmi_max_eigenvalue:.3g} >= 0 (numerically marginal problem)")
-        if verification.closed_loop_spectral_radius >= 1.0:
-            raise SynthesisError(f"the synthesised K leaves A - BK unstable (spectral radius "
-                                 f"{verification.closed_loop_spectral_radius:.6g})")
-        if verification.scaled_hinf_norm > 1.0 + NORM_TOLERANCE:
-            raise SynthesisError(f"the scaled H-infinity norm {verification.scaled_hinf_norm:.8g} exceeds 1: the "
-                                 "solver's epsilon is not certified")
+        check_certificate(plant, verification, epsilon, delta)
     return HinfResult(epsilon=epsilon, K=K.reshape(1, -1), delta=delta, Y=Y, status=status, solver=solver,
                       verification=verification, time_s=time.perf_counter() - start)
+
+
+def check_certificate(plant: AugmentedPlant, verification: Verification, epsilon: float, delta: float) -> None:
+    """Accept :func:`verify`'s figures as a Theorem 1 certificate of ``epsilon``, or raise.
+
+    The multiplier ``1/delta`` is above its bound (when the plant has a nonlinearity), eq-proof16 is
+    negative definite, ``A - BK`` is Schur and the scaled H-infinity norm is at most 1 (+ NORM_TOLERANCE).
+
+    Raises
+    ------
+    SynthesisError
+        Naming the check that failed.
+    """
+    h = float(np.abs(plant.H).max())
+    if h > 0.0 and not (math.isfinite(delta) and 1.0 / delta > 2.0 * LMI_MARGIN):
+        raise SynthesisError(
+            f"H-infinity synthesis failed: the S-procedure multiplier 1/delta collapsed to its bound, so no "
+            f"certificate exists: the sector bound |phi| <= {h:.4g} |x| of the region |x^p - x*| <= "
+            f"{plant.region.p:g} mm is too wide for any stabilising state feedback (epsilon would be "
+            f"{epsilon:.4g}); hint: shrink synthesis.region_p so that H stays well below 1")
+    if not verification.lmi_max_eigenvalue < 0.0:
+        raise SynthesisError(
+            f"the solver's result fails the independent check: eq-proof16 assembled from K, P = Y^-1 has "
+            f"eigenvalue {verification.lmi_max_eigenvalue:.3g} >= 0 (numerically marginal problem)")
+    if verification.closed_loop_spectral_radius >= 1.0:
+        raise SynthesisError(f"the synthesised K leaves A - BK unstable (spectral radius "
+                             f"{verification.closed_loop_spectral_radius:.6g})")
+    if verification.scaled_hinf_norm > 1.0 + NORM_TOLERANCE:
+        raise SynthesisError(f"the scaled H-infinity norm {verification.scaled_hinf_norm:.8g} exceeds 1: the "
+                             "solver's epsilon is not certified")
 
 
 def certify_gain(plant: AugmentedPlant, K: FloatArray, solver: str = "CLARABEL",
@@ -335,9 +360,7 @@ def certify_gain(plant: AugmentedPlant, K: FloatArray, solver: str = "CLARABEL",
     for attempt, attempt_solver in enumerate(attempts):
         factor: FloatArray = np.asarray(np.linalg.cholesky(metric).T, dtype=np.float64)  # zeta = factor z
         T = np.linalg.inv(factor)
-        whitened = AugmentedPlant(A=factor @ plant.A @ T, B=factor @ plant.B, E=factor @ plant.E,
-                                  R=factor @ plant.R, C=plant.C @ T, H=plant.H @ T, region=plant.region,
-                                  x_star=plant.x_star, u_star=plant.u_star)
+        whitened, K_w = in_frame(plant, factor, K)
         if attempt == 0:
             metric = lyapunov_metric(factor @ Acl @ T, factor)  # for the next attempt, if any
         try:
@@ -362,13 +385,13 @@ def certify_gain(plant: AugmentedPlant, K: FloatArray, solver: str = "CLARABEL",
             Y_w = (Y_w + Y_w.T) / 2
             # Verified in the coordinates it was solved in: eq-proof16 there is D' M D of the plant's
             # (D = diag(T, I, I, T, I, I)), the same condition, assembled from a well-conditioned P.
-            checked = _finish(whitened, K @ T, math.sqrt(t), delta, Y_w, status, attempt_solver, start,
+            checked = _finish(whitened, K_w, math.sqrt(t), delta, Y_w, status, attempt_solver, start,
                               verify_result)
         except SynthesisError as exc:
             failure = exc
             continue
         Y = T @ Y_w @ T.T  # the certificate's Y = P^-1 in the plant's coordinates
-        return dataclasses.replace(checked, K=K.reshape(1, -1), Y=(Y + Y.T) / 2)
+        return dataclasses.replace(checked, K=K.reshape(1, -1), Y=(Y + Y.T) / 2, frame=factor, frame_Y=Y_w)
     assert failure is not None
     raise SynthesisError(f"{failure} (after {len(attempts)} solves in re-scaled coordinates: "
                          f"{', '.join(attempts)})") from None
@@ -410,6 +433,8 @@ def synthesize_line_search(plant: AugmentedPlant, solver: str = "CLARABEL", mu_b
     problem), so a log-grid bracket followed by a bounded golden-section search
     finds its minimum.
     """
+    from scipy.optimize import minimize_scalar
+
     start = time.perf_counter()
     check_stabilisable(plant)
 
@@ -434,41 +459,88 @@ def synthesize_line_search(plant: AugmentedPlant, solver: str = "CLARABEL", mu_b
     return _finish(plant, K, epsilon, 1.0 / mu, Y, "optimal", solver, start, verify_result=True)
 
 
+#: Largest condition number of A's eigenvector matrix for which :func:`hinf_norm` evaluates the
+#: frequency response through the eigendecomposition (else: one linear solve per frequency).
+MODAL_CONDITION_LIMIT = 1e6
+
+
+def frequency_response(A: FloatArray, B: FloatArray, C: FloatArray) -> Any:
+    r"""``theta -> C (e^{j theta} I - A)^{-1} B`` for a 1-D array of ``theta``, stacked ``(N, p, q)``.
+
+    When ``A`` is diagonalisable with a well-conditioned eigenvector matrix
+    (:data:`MODAL_CONDITION_LIMIT`), :math:`A = V \Lambda V^{-1}` gives
+    :math:`G(z) = (CV)\,\mathrm{diag}(1/(z - \lambda_i))\,(V^{-1}B)`, a few array products per
+    frequency grid (relative error about ``cond(V)`` times the machine epsilon); otherwise (e.g.
+    the Jordan blocks at 0 of a dead-beat predictor loop) each frequency is one linear solve.
+    """
+    n = A.shape[0]
+    with np.errstate(all="ignore"):
+        lam, V = np.linalg.eig(A)
+        modal = bool(np.all(np.isfinite(V))) and float(np.linalg.cond(V)) <= MODAL_CONDITION_LIMIT
+    if modal:
+        W = np.linalg.solve(V, B.astype(complex))
+        CV = C @ V
+
+        def modal_response(theta: FloatArray) -> NDArray[np.complex128]:
+            resolvent = 1.0 / (np.exp(1j * theta)[:, None] - lam[None, :])  # (N, n)
+            scaled = (resolvent[:, None, :] * CV[None, :, :]).reshape(-1, n)  # (N p, n): one 2-D product
+            return np.asarray(scaled @ W).reshape(theta.size, CV.shape[0], W.shape[1])
+
+        return modal_response
+    eye = np.eye(n)
+
+    def solved_response(theta: FloatArray) -> NDArray[np.complex128]:
+        z = np.exp(1j * theta)[:, None, None]
+        return np.asarray(C @ np.linalg.solve(z * eye - A, np.broadcast_to(B, (theta.size,) + B.shape)))
+
+    return solved_response
+
+
+def largest_singular_values(G: NDArray[np.complex128]) -> FloatArray:
+    """``sigma_max`` of each matrix of a stack ``(N, p, q)`` (closed forms for min(p, q) <= 2)."""
+    if G.shape[1] > G.shape[2]:
+        G = np.conj(np.swapaxes(G, 1, 2))
+    p = G.shape[1]
+    if p == 1:
+        return np.asarray(np.sqrt(np.sum(G.real**2 + G.imag**2, axis=(1, 2))), dtype=np.float64)
+    if p == 2:
+        # largest eigenvalue of G G^H = [[a, b], [b*, d]]: (a + d)/2 + sqrt(((a - d)/2)^2 + |b|^2)
+        g0, g1 = G[:, 0, :], G[:, 1, :]
+        a = np.sum(g0.real**2 + g0.imag**2, axis=1)
+        d = np.sum(g1.real**2 + g1.imag**2, axis=1)
+        b = np.sum(g0 * np.conj(g1), axis=1)
+        top = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b.real**2 + b.imag**2)
+        return np.asarray(np.sqrt(np.maximum(top, 0.0)), dtype=np.float64)
+    GGh = G @ np.conj(np.swapaxes(G, 1, 2))
+    return np.asarray(np.sqrt(np.maximum(np.linalg.eigvalsh(GGh)[:, -1], 0.0)), dtype=np.float64)
+
+
 def hinf_norm(A: FloatArray, B: FloatArray, C: FloatArray, points: int = 2048) -> float:
     r"""H-infinity norm :math:`\sup_\theta \sigma_{max}(C(e^{j\theta}I - A)^{-1}B)` of a stable discrete system.
 
     A dense sweep of :math:`\theta \in [0, \pi]` (real system: the spectrum is
     symmetric), linear plus geometric near :math:`\theta = 0` where lightly damped
-    poles near :math:`z = 1` peak, followed by a bounded scalar refinement around
-    the three best grid points. :math:`\sigma_{max}^2` is the largest eigenvalue
-    of :math:`G G^H`.
+    poles near :math:`z = 1` peak, followed by a bracketed refinement around
+    the three best grid points (:func:`fso_ros.numerics.refine_maxima`). Numpy only:
+    :func:`frequency_response` and :func:`largest_singular_values`.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     C = np.asarray(C, dtype=float)
-    n = A.shape[0]
-    eye = np.eye(n)
+    response = frequency_response(A, B, C)
 
     def gain(theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        z = np.exp(1j * theta)[:, None, None]
-        G = C @ np.linalg.solve(z * eye - A, np.broadcast_to(B, (theta.size,) + B.shape))
-        GGh = G @ np.conj(np.swapaxes(G, 1, 2))
-        if GGh.shape[1] == 1:
-            return np.sqrt(np.abs(GGh[:, 0, 0]))
-        return np.sqrt(np.maximum(np.linalg.eigvalsh(GGh)[:, -1], 0.0))
+        return largest_singular_values(response(theta))
 
-    thetas = np.unique(np.concatenate([np.linspace(0.0, math.pi, points), np.geomspace(1e-7, 0.2, points // 4)]))
+    thetas = np.sort(np.concatenate([np.linspace(0.0, math.pi, points), np.geomspace(1e-7, 0.2, points // 4)]))
+    thetas = thetas[np.concatenate(([True], np.diff(thetas) > 0.0))]  # np.unique without numpy.ma's import
     gains = gain(thetas)
     best = float(gains.max())
-    for index in np.argsort(gains)[-3:]:
-        lo = thetas[max(index - 1, 0)]
-        hi = thetas[min(index + 1, thetas.size - 1)]
-        if hi <= lo:
-            continue
-        refined = minimize_scalar(lambda th: -float(gain(np.array([th]))[0]), bounds=(lo, hi), method="bounded",
-                                  options={"xatol": 1e-13})
-        best = max(best, -float(refined.fun))
-    return best
+    top = np.argsort(gains)[-3:]
+    lo = thetas[np.maximum(top - 1, 0)]
+    hi = thetas[np.minimum(top + 1, thetas.size - 1)]
+    refined = refine_maxima(gain, lo, hi, xatol=1e-13)
+    return max(best, float(refined.max()))
 
 
 def verify(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float,

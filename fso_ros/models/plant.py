@@ -29,11 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import minimize_scalar
 
 from fso_ros.config import ChannelParams, Scenario
 from fso_ros.errors import SynthesisError
 from fso_ros.models.channel import drift_increment
+from fso_ros.numerics import refine_maxima
 
 FloatArray = NDArray[np.float64]
 
@@ -84,8 +84,8 @@ def _ratio(x_dev: FloatArray, params: ChannelParams) -> FloatArray:
 def lipschitz_bound(params: ChannelParams, region_p: float, grid_points: int = 4001) -> float:
     r"""The sector gain :math:`h` of condition1aa over :math:`|\tilde x_p| \le \rho_p`.
 
-    A dense grid locates the maximum of :math:`|\tilde\varphi(x)/x|`; a bounded
-    scalar search refines it around the best grid point.
+    A dense grid locates the maximum of :math:`|\tilde\varphi(x)/x|`; a bracketed
+    search refines it around the best grid point (numpy only: :func:`fso_ros.numerics.refine_maxima`).
 
     Raises
     ------
@@ -103,9 +103,8 @@ def lipschitz_bound(params: ChannelParams, region_p: float, grid_points: int = 4
     best = int(np.argmax(values))
     lo = grid[max(best - 1, 0)]
     hi = grid[min(best + 1, grid_points - 1)]
-    refined = minimize_scalar(lambda v: -float(_ratio(np.array([v]), params)[0]), bounds=(lo, hi),
-                              method="bounded", options={"xatol": 1e-12})
-    return float(max(values[best], -refined.fun))
+    refined = refine_maxima(lambda v: _ratio(v, params), np.array([lo]), np.array([hi]), xatol=1e-12)
+    return float(max(values[best], refined[0]))
 
 
 def augmented_plant(scenario: Scenario, H: FloatArray | None = None) -> AugmentedPlant:

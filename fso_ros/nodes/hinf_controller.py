@@ -53,8 +53,10 @@ class HinfController(FsoNode):
             certified = ""
             if resolved.certificate is not None:
                 v = resolved.certificate.verification
+                origin = ("; from the design cache: certificate re-verified, optimality not re-proved"
+                          if resolved.source == "cache" else "")
                 certified = (f", epsilon = {resolved.epsilon:.6g} (Theorem 1, verified: scaled Hinf norm "
-                             f"{v.scaled_hinf_norm:.6f} <= 1, rho = {v.closed_loop_spectral_radius:.4f})")
+                             f"{v.scaled_hinf_norm:.6f} <= 1, rho = {v.closed_loop_spectral_radius:.4f}{origin})")
             self.get_logger().info(f"{resolved.gain_source} law for latency {sc.feedback.latency_steps}: "
                                    f"K = {self.gain}{certified}")
             outputs: dict[str, object] = {"control.gain": self.gain, "control.epsilon": resolved.epsilon,
