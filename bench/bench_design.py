@@ -1,14 +1,27 @@
-"""Full `fso design` time warm (Clarabel; SCS and CVXOPT where installed, as ratios), in one run.
+"""Design time warm, and in a fresh process uncached and cached, in one run (issue 16).
 
-"Full" = load the parameter file, build the plant (with the Lipschitz bound H), solve the joint LMI and run
-the independent verification: what `fso design` does after the imports.
+* warm (Clarabel; SCS and CVXOPT where installed, as ratios): load the parameter file, build the plant (with
+  the Lipschitz bound H), solve the joint LMI and run the independent verification, in a process that has
+  solved once (imports done, the problem compiled); also `verify()` alone, and the whole `design()` (both
+  gains) warm with the design cache off and on;
+* fresh process to a verified K (`load_scenario` + `resolve_law`, the controller's start, imports included),
+  timed from the parent around the child: uncached (an empty cache directory; the child also times its
+  own `import cvxpy`, so its share is measured in the same run) and cached-and-re-verified (the child
+  reports whether cvxpy or scipy got imported); the anchors are a bare interpreter and `import numpy`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 from _common import REPO, emit, machine
 
@@ -32,12 +45,111 @@ def design_time(solver: str, repeats: int) -> dict[str, float]:
     return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times), "epsilon": epsilon}
 
 
-def run(repeats: int = 20) -> dict[str, object]:
+CHILD = """
+import json, sys, time
+t0 = time.perf_counter()
+if sys.argv[2] == "cvxpy":
+    import cvxpy
+t1 = time.perf_counter()
+from fso_ros.config import load_scenario
+from fso_ros.design import resolve_law
+law = resolve_law(load_scenario(sys.argv[1]))
+t2 = time.perf_counter()
+assert law.certificate.verification.scaled_hinf_norm <= 1 + 1e-6
+print(json.dumps({"cvxpy_import_s": t1 - t0, "rest_s": t2 - t1, "source": law.source, "K": list(law.spec.K),
+                  "heavy": sorted({m.split(".")[0] for m in sys.modules} & {"cvxpy", "scipy"})}))
+"""
+
+
+def _child(args: list[str], env: dict[str, str]) -> tuple[float, dict[str, Any]]:
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, *args], env=env, check=True, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    lines = done.stdout.strip().splitlines()
+    return wall, (json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {})
+
+
+def fresh_process(repeats: int) -> dict[str, Any]:
+    """Fresh-process times (ms, medians of ``repeats``) with their anchors, all in this run."""
+    params = str(REPO / "config" / "paper.yaml")
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        cached_dir = Path(tmp) / "warm-cache"
+        env = {**os.environ, "FSO_ROS_DESIGN_CACHE": str(cached_dir)}
+        _child(["-c", CHILD, params, "-"], env)  # populates the cache
+        walls: dict[str, list[float]] = {"python": [], "numpy": [], "uncached": [], "cached": []}
+        cvxpy_s: list[float] = []
+        heavy: set[str] = set()
+        sources: set[str] = set()
+        for i in range(repeats):
+            walls["python"].append(_child(["-c", "pass"], env)[0])
+            walls["numpy"].append(_child(["-c", "import numpy"], env)[0])
+            empty = {**env, "FSO_ROS_DESIGN_CACHE": str(Path(tmp) / f"empty-{i}")}
+            wall, report = _child(["-c", CHILD, params, "cvxpy"], empty)
+            walls["uncached"].append(wall)
+            cvxpy_s.append(report["cvxpy_import_s"])
+            sources.add("uncached:" + report["source"])
+            wall, report = _child(["-c", CHILD, params, "-"], env)
+            walls["cached"].append(wall)
+            heavy |= set(report["heavy"])
+            sources.add("cached:" + report["source"])
+    for name, values in walls.items():
+        out[f"{name}_ms"] = 1e3 * statistics.median(values)
+    out["uncached_cvxpy_import_ms"] = 1e3 * statistics.median(cvxpy_s)
+    out["uncached_cvxpy_import_share"] = statistics.median(c / w for c, w in zip(cvxpy_s, walls["uncached"]))
+    out["uncached_over_cached"] = out["uncached_ms"] / out["cached_ms"]
+    out["cached_over_import_numpy"] = out["cached_ms"] / out["numpy_ms"]
+    out["cached_imported"] = sorted(heavy)
+    out["sources"] = sorted(sources)
+    out["cached_goal_ms"] = 300.0
+    out["cached_goal_met"] = out["cached_ms"] <= 300.0
+    return out
+
+
+def warm_design(repeats: int) -> dict[str, Any]:
+    """``design()`` (both gains) and ``verify()`` warm, cache off and on (ms, medians)."""
+    from fso_ros.design import design
+    from fso_ros.synthesis import verify
+
+    scenario = load_scenario(REPO / "config" / "paper.yaml")
+    out: dict[str, Any] = {}
+    saved = os.environ.get("FSO_ROS_DESIGN_CACHE")
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for label, value in (("off", "off"), ("cached", tmp)):
+                os.environ["FSO_ROS_DESIGN_CACHE"] = value
+                made = design(scenario)
+                times = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    made = design(scenario)
+                    times.append(time.perf_counter() - t0)
+                assert made.min_epsilon.source == ("solver" if label == "off" else "cache")
+                out[f"design_both_cache_{label}_ms"] = 1e3 * statistics.median(times)
+    finally:
+        if saved is None:
+            os.environ.pop("FSO_ROS_DESIGN_CACHE", None)
+        else:
+            os.environ["FSO_ROS_DESIGN_CACHE"] = saved
+    r = made.min_epsilon.certificate
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        verify(made.plant_z, r.K, r.epsilon, r.delta, r.Y)
+        times.append(time.perf_counter() - t0)
+    out["verify_ms"] = 1e3 * statistics.median(times)
+    return out
+
+
+def run(repeats: int = 20, fresh_repeats: int = 5) -> dict[str, object]:
     import cvxpy as cp
 
-    out: dict[str, object] = {"machine": machine(), "goal_ms": 50.0}
+    out: dict[str, object] = {"machine": machine(), "goal_ms": 10.0}
     base = design_time("CLARABEL", repeats)
+    base["goal_met"] = base["median_ms"] <= 10.0
     out["CLARABEL"] = base
+    out["warm"] = warm_design(max(3, repeats // 2))
+    out["fresh_process"] = fresh_process(fresh_repeats)
     for solver in ("SCS", "CVXOPT"):
         if solver in cp.installed_solvers():
             r = design_time(solver, max(3, repeats // 4))
@@ -50,6 +162,7 @@ def run(repeats: int = 20) -> dict[str, object]:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--fresh-repeats", type=int, default=5, help="fresh processes of each kind")
     parser.add_argument("--json", action="store_true")
     a = parser.parse_args()
-    emit(run(a.repeats), a.json)
+    emit(run(a.repeats, a.fresh_repeats), a.json)

@@ -61,7 +61,21 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
     def fmt(value: Any, spec: str = ".3g") -> str:
         return "n/a" if value is None else format(value, spec)
 
-    rows.append(("fso design warm (Clarabel)", f"{fmt(get('design', 'CLARABEL', 'median_ms'))} ms", "<= 50 ms"))
+    rows.append(("fso design warm (Clarabel)", f"{fmt(get('design', 'CLARABEL', 'median_ms'))} ms", "<= 10 ms"))
+    rows.append(("  verify() warm", f"{fmt(get('design', 'warm', 'verify_ms'))} ms", ""))
+    rows.append(("  design() both gains warm: cache off / cached",
+                 f"{fmt(get('design', 'warm', 'design_both_cache_off_ms'))} / "
+                 f"{fmt(get('design', 'warm', 'design_both_cache_cached_ms'))} ms", ""))
+    rows.append(("fresh process to a verified K, cached + re-verified",
+                 f"{fmt(get('design', 'fresh_process', 'cached_ms'))} ms (imported: "
+                 f"{get('design', 'fresh_process', 'cached_imported')}; bare python "
+                 f"{fmt(get('design', 'fresh_process', 'python_ms'))} ms, import numpy "
+                 f"{fmt(get('design', 'fresh_process', 'numpy_ms'))} ms)", "<= 300 ms"))
+    rows.append(("fresh process to a verified K, uncached",
+                 f"{fmt(get('design', 'fresh_process', 'uncached_ms'))} ms (import cvxpy "
+                 f"{fmt(get('design', 'fresh_process', 'uncached_cvxpy_import_ms'))} ms = "
+                 f"{fmt(100 * (get('design', 'fresh_process', 'uncached_cvxpy_import_share') or float('nan')), '.0f')}"
+                 " %)", "reported"))
     for solver in ("SCS", "CVXOPT"):
         if get("design", solver):
             rows.append((f"  {solver} / Clarabel", f"{fmt(get('design', solver, 'ratio_to_clarabel'))} x", ""))

@@ -25,8 +25,8 @@ does not match, that cannot be parsed or whose certificate fails the re-verifica
 (one warning on stderr) and the design is made afresh and written over it.
 
 Directory: ``$FSO_ROS_DESIGN_CACHE`` if set (``off`` disables the cache), else
-``$XDG_CACHE_HOME/fso_ros/designs`` (default ``~/.cache/fso_ros/designs``); ``fso design``,
-``fso simulate``, ``fso sweep`` and ``fso launch`` take ``--design-cache DIR|off``. Entries are
+``$XDG_CACHE_HOME/fso_ros/designs`` (default ``~/.cache/fso_ros/designs``); ``fso --design-cache
+DIR|off <command>`` sets it for any command and the nodes it launches. Entries are
 written atomically (a temporary file in the same directory, then :func:`os.replace`), so
 concurrent writers (Dask workers, parallel controller starts) leave one complete entry.
 """
@@ -122,7 +122,11 @@ def _environment() -> dict[str, Any]:
     root = Path(__file__).resolve().parent
     code = hashlib.sha256()
     for name in CODE:
-        code.update(name.encode() + b"\0" + (root / name).read_bytes() + b"\0")
+        try:
+            source = (root / name).read_bytes()
+        except OSError:  # e.g. an installation without sources: the package version must do
+            source = b"unavailable"
+        code.update(name.encode() + b"\0" + source + b"\0")
     return {"versions": versions, "python": platform.python_version(), "fso_ros": __version__,
             "code_sha256": code.hexdigest()}
 
