@@ -15,7 +15,7 @@ REFINE_POINTS = 33
 
 
 def refine_maxima(f: Callable[[FloatArray], FloatArray], lo: FloatArray, hi: FloatArray, xatol: float,
-                  points: int = REFINE_POINTS, max_rounds: int = 200) -> FloatArray:
+                  points: int = REFINE_POINTS, max_rounds: int = 200, rtol: float = 0.0) -> FloatArray:
     """Largest value of ``f`` found in each bracket ``[lo[i], hi[i]]`` by a vectorised zoom.
 
     Every round evaluates ``points`` equally spaced abscissae of every bracket in *one* call of ``f``
@@ -32,6 +32,9 @@ def refine_maxima(f: Callable[[FloatArray], FloatArray], lo: FloatArray, hi: Flo
         Bracket ends (``lo <= hi``), one bracket per entry.
     xatol : float
         Absolute width at which a bracket stops shrinking (> 0).
+    rtol : float
+        Also stop once two consecutive rounds raised no bracket's best value by more than
+        ``rtol`` times its size (the value has converged; 0: only ``xatol`` stops).
 
     Returns
     -------
@@ -47,13 +50,19 @@ def refine_maxima(f: Callable[[FloatArray], FloatArray], lo: FloatArray, hi: Flo
     best = np.full(lo.shape, -np.inf)
     fractions = np.linspace(0.0, 1.0, points)
     rows = np.arange(lo.size)
+    settled = 0
     for _ in range(max_rounds):
         width = hi - lo
         xs = lo[:, None] + width[:, None] * fractions[None, :]
         values = np.asarray(f(xs.ravel()), dtype=float).reshape(xs.shape)
         index = np.argmax(values, axis=1)
+        previous = best
         best = np.maximum(best, values[rows, index])
         if np.all(width <= xatol):
+            break
+        # the bracket's centre is a grid point of the next round, so ``best`` never decreases
+        settled = settled + 1 if rtol > 0.0 and np.all(best - previous <= rtol * np.abs(best)) else 0
+        if settled >= 2:
             break
         step = width / (points - 1)
         centre = xs[rows, index]

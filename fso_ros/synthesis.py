@@ -30,6 +30,7 @@ by a dense unit-circle sweep.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -95,13 +96,20 @@ def in_frame(plant: AugmentedPlant, factor: FloatArray, K: FloatArray) -> tuple[
                           u_star=plant.u_star), K @ T
 
 
-def _require_solver(solver: str) -> None:
+@functools.lru_cache(maxsize=1)
+def _installed_solvers() -> tuple[str, ...]:
+    # cvxpy probes every solver it knows by importing it, on each call (about 4 ms warm): once per process
     import cvxpy as cp
 
+    return tuple(cp.installed_solvers())
+
+
+def _require_solver(solver: str) -> None:
     if solver not in SOLVERS:
         raise SynthesisError(f"unknown solver '{solver}'; expected one of {', '.join(SOLVERS)}")
-    if solver not in cp.installed_solvers():
-        raise SynthesisError(f"solver '{solver}' is not installed (installed: {', '.join(cp.installed_solvers())})")
+    installed = _installed_solvers()
+    if solver not in installed:
+        raise SynthesisError(f"solver '{solver}' is not installed (installed: {', '.join(installed)})")
 
 
 def _joint_lmi_problem(Y: Any, AYBS: Any, t: Any, mu: Any, R: Any, C: Any, H: Any, EEt: Any) -> Any:
@@ -539,7 +547,7 @@ def hinf_norm(A: FloatArray, B: FloatArray, C: FloatArray, points: int = 2048) -
     top = np.argsort(gains)[-3:]
     lo = thetas[np.maximum(top - 1, 0)]
     hi = thetas[np.minimum(top + 1, thetas.size - 1)]
-    refined = refine_maxima(gain, lo, hi, xatol=1e-13)
+    refined = refine_maxima(gain, lo, hi, xatol=1e-13, rtol=1e-15)
     return max(best, float(refined.max()))
 
 

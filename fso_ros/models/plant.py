@@ -103,7 +103,7 @@ def lipschitz_bound(params: ChannelParams, region_p: float, grid_points: int = 4
     best = int(np.argmax(values))
     lo = grid[max(best - 1, 0)]
     hi = grid[min(best + 1, grid_points - 1)]
-    refined = refine_maxima(lambda v: _ratio(v, params), np.array([lo]), np.array([hi]), xatol=1e-12)
+    refined = refine_maxima(lambda v: _ratio(v, params), np.array([lo]), np.array([hi]), xatol=1e-12, rtol=1e-15)
     return float(max(values[best], refined[0]))
 
 
