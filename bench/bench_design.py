@@ -34,15 +34,18 @@ def design_time(solver: str, repeats: int) -> dict[str, float]:
     params = REPO / "config" / "paper.yaml"
     times = []
     epsilon = float("nan")
+    cpu = []
     for i in range(repeats + 1):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         scenario = load_scenario(params)
         result = synthesize(augmented_plant(scenario), solver, verify_result=(solver == "CLARABEL"))
         elapsed = time.perf_counter() - t0
         epsilon = result.epsilon
         if i:  # the first call builds the cvxpy problem: cold
             times.append(elapsed)
-    return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times), "epsilon": epsilon}
+            cpu.append(time.process_time() - c0)
+    return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times),
+            "cpu_median_ms": 1e3 * statistics.median(cpu), "epsilon": epsilon}
 
 
 CHILD = """
@@ -61,10 +64,21 @@ print(json.dumps({"cvxpy_import_s": t1 - t0, "rest_s": t2 - t1, "source": law.so
 """
 
 
-def _child(args: list[str], env: dict[str, str]) -> tuple[float, dict[str, Any]]:
+CPU: dict[str, list[float]] = {}
+
+
+def _child(args: list[str], env: dict[str, str], label: str = "") -> tuple[float, dict[str, Any]]:
+    """Wall time of a fresh interpreter running ``args``; its CPU time (user + system, all threads) is kept in
+    ``CPU[label]``: on a shared host the CPU time is the steadier figure."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, *args], env=env, check=True, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if label:
+        CPU.setdefault(label, []).append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
     lines = done.stdout.strip().splitlines()
     return wall, (json.loads(lines[-1]) if lines and lines[-1].startswith("{") else {})
 
@@ -82,19 +96,22 @@ def fresh_process(repeats: int) -> dict[str, Any]:
         heavy: set[str] = set()
         sources: set[str] = set()
         for i in range(repeats):
-            walls["python"].append(_child(["-c", "pass"], env)[0])
-            walls["numpy"].append(_child(["-c", "import numpy"], env)[0])
+            walls["python"].append(_child(["-c", "pass"], env, "python")[0])
+            walls["numpy"].append(_child(["-c", "import numpy"], env, "numpy")[0])
             empty = {**env, "FSO_ROS_DESIGN_CACHE": str(Path(tmp) / f"empty-{i}")}
-            wall, report = _child(["-c", CHILD, params, "cvxpy"], empty)
+            wall, report = _child(["-c", CHILD, params, "cvxpy"], empty, "uncached")
             walls["uncached"].append(wall)
             cvxpy_s.append(report["cvxpy_import_s"])
             sources.add("uncached:" + report["source"])
-            wall, report = _child(["-c", CHILD, params, "-"], env)
+            wall, report = _child(["-c", CHILD, params, "-"], env, "cached")
             walls["cached"].append(wall)
             heavy |= set(report["heavy"])
             sources.add("cached:" + report["source"])
     for name, values in walls.items():
         out[f"{name}_ms"] = 1e3 * statistics.median(values)
+        out[f"{name}_cpu_ms"] = 1e3 * statistics.median(CPU[name])
+    out["cached_cpu_over_import_numpy_cpu"] = out["cached_cpu_ms"] / out["numpy_cpu_ms"]
+    out["uncached_cpu_over_cached_cpu"] = out["uncached_cpu_ms"] / out["cached_cpu_ms"]
     out["uncached_cvxpy_import_ms"] = 1e3 * statistics.median(cvxpy_s)
     out["uncached_cvxpy_import_share"] = statistics.median(c / w for c, w in zip(cvxpy_s, walls["uncached"]))
     out["uncached_over_cached"] = out["uncached_ms"] / out["cached_ms"]
@@ -119,25 +136,29 @@ def warm_design(repeats: int) -> dict[str, Any]:
             for label, value in (("off", "off"), ("cached", tmp)):
                 os.environ["FSO_ROS_DESIGN_CACHE"] = value
                 made = design(scenario)
-                times = []
+                times, cpu = [], []
                 for _ in range(repeats):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     made = design(scenario)
                     times.append(time.perf_counter() - t0)
+                    cpu.append(time.process_time() - c0)
                 assert made.min_epsilon.source == ("solver" if label == "off" else "cache")
                 out[f"design_both_cache_{label}_ms"] = 1e3 * statistics.median(times)
+                out[f"design_both_cache_{label}_cpu_ms"] = 1e3 * statistics.median(cpu)
     finally:
         if saved is None:
             os.environ.pop("FSO_ROS_DESIGN_CACHE", None)
         else:
             os.environ["FSO_ROS_DESIGN_CACHE"] = saved
     r = made.min_epsilon.certificate
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         verify(made.plant_z, r.K, r.epsilon, r.delta, r.Y)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     out["verify_ms"] = 1e3 * statistics.median(times)
+    out["verify_cpu_ms"] = 1e3 * statistics.median(cpu)
     return out
 
 

@@ -28,9 +28,10 @@ DESIGN_KEYS = {"epsilon", "K", "delta", "status", "solver", "A", "B", "E", "R", 
                "verification", "time_s"}
 #: Keys the CLI prints besides the brief's contract (reported; a new key must be added here on purpose).
 DESIGN_EXTRA = {"operating_point", "latency_steps", "state_order", "delay_margin_steps", "predicted_var",
-                "reference_var", "delay_aware", "gain_source"}
+                "reference_var", "delay_aware", "gain_source", "source"}
 DELAY_AWARE_KEYS = {"K", "epsilon", "delta", "status", "solver", "verification", "delay_margin_steps", "predicted_var",
-                    "K_x", "lq_rho", "extra_latency_var", "delay_margin_target", "extra_latency_variance_factor"}
+                    "K_x", "lq_rho", "extra_latency_var", "delay_margin_target", "extra_latency_variance_factor",
+                    "source"}
 VERIFICATION_KEYS = {"lmi_max_eigenvalue", "scaled_hinf_norm", "closed_loop_spectral_radius"}
 VERIFICATION_EXTRA = {"closed_loop_hinf_norm"}
 SIMULATE_KEYS = {"loop", "steps", "runs", "seed", "dt", "pointing_error", "channel_log_state", "theory",
