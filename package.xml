@@ -18,6 +18,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <!-- cvxpy has only a pip key in rosdep -->
   <exec_depend>python3-cvxpy-pip</exec_depend>
   <!-- Clarabel (the SDP solver, called through cvxpy) has no rosdep key at all: this pip-style key

@@ -9,7 +9,13 @@ each on every core at once (one forked process per core, each drawing its share)
 subsystem, 1024 steps a block, written column by column), which the streams' definition imposes as long
 as run ``j`` must draw exactly the numbers of its own stream. The simulator runs the same runs x
 steps with ``simulate`` on all cores (default workers), for the explicit and the implicit scheme,
-with the scenario's default law (delay_aware, designed before the clock starts).
+with the scenario's default law (delay_aware, designed before the clock starts), after an untimed
+one-step simulation that loads the compiled kernel (fso_ros.loop_kernel) from numba's cache.
+
+The machine is shared, so wall-clock rates move with the load of other processes; the floor is
+measured before and after the two simulations and each fraction uses their mean. The CPU-time
+fractions (``cpu_fraction_of_floor``: CPU seconds a sample-step of the floor over those of the
+simulator, every process counted) do not depend on how much of the cores the run got.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
+import resource
 import time
 from typing import Any
 
@@ -43,8 +50,16 @@ def _draw_raw(runs: int, steps: int, offset: int) -> None:
         generator.standard_normal(min(1_000_000, total - start))
 
 
-def floor(runs: int, steps: int, target: Any = _draw) -> float:
-    """Sample-steps/s of drawing the normals alone, one process per core."""
+def _cpu() -> float:
+    """CPU seconds of this process and of its waited-for children."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def floor(runs: int, steps: int, target: Any = _draw, cpu: list[float] | None = None) -> float:
+    """Sample-steps/s of drawing the normals alone, one process per core (``cpu`` receives the
+    CPU seconds per sample-step)."""
+    c0 = _cpu()
     cores = len(os.sched_getaffinity(0))
     share = [runs // cores + (1 if i < runs % cores else 0) for i in range(cores)]
     context = multiprocessing.get_context("fork")
@@ -54,24 +69,39 @@ def floor(runs: int, steps: int, target: Any = _draw) -> float:
         proc.start()
     for proc in procs:
         proc.join()
-    return runs * steps / (time.perf_counter() - t0)
+    elapsed = time.perf_counter() - t0
+    if cpu is not None:
+        cpu.append((_cpu() - c0) / (runs * steps))
+    return runs * steps / elapsed
 
 
 def run(runs: int = 1000, steps: int = 10_000) -> dict[str, Any]:
     out: dict[str, Any] = {"machine": machine(), "runs": runs, "steps": steps, "goal_fraction_of_floor": 1 / 3}
     base = load_scenario(REPO / "config" / "paper.yaml")
-    out["floor_msteps_per_s"] = floor(runs, steps, _draw_raw) / 1e6
+    out["load_average_before"] = os.getloadavg()
+    floor_cpu: list[float] = []
+    out["floor_before_msteps_per_s"] = floor(runs, steps, _draw_raw, floor_cpu) / 1e6
     out["block_floor_msteps_per_s"] = floor(runs, steps) / 1e6
+    sims: dict[str, Any] = {}
     for scheme in ("explicit", "implicit"):
         scenario = base.with_values(**{"channel.scheme": scheme})
         law = resolve_law(scenario)
+        simulate(scenario, steps=1, runs=1, K=law)  # untimed: loads the compiled kernel
+        c0 = _cpu()
         result = simulate(scenario, steps=steps, runs=runs, K=law)
+        sims[scheme] = (result, (_cpu() - c0) / (runs * steps))
+    # the machine is shared: the load may change during the run
+    out["floor_after_msteps_per_s"] = floor(runs, steps, _draw_raw, floor_cpu) / 1e6
+    out["load_average_after"] = os.getloadavg()
+    out["floor_msteps_per_s"] = (out["floor_before_msteps_per_s"] + out["floor_after_msteps_per_s"]) / 2
+    out["floor_cpu_ns_per_sample_step"] = 1e9 * sum(floor_cpu) / len(floor_cpu)
+    for scheme, (result, cpu) in sims.items():
         rate = result.sample_steps_per_s / 1e6
         out[scheme] = {"msteps_per_s": rate, "time_s": result.time_s,
                        "fraction_of_floor": rate / out["floor_msteps_per_s"],
-                       "fraction_of_block_floor": rate / out["block_floor_msteps_per_s"]}
-    # the machine is shared: the load may change during the run
-    out["floor_after_msteps_per_s"] = floor(runs, steps, _draw_raw) / 1e6
+                       "fraction_of_block_floor": rate / out["block_floor_msteps_per_s"],
+                       "cpu_ns_per_sample_step": 1e9 * cpu,
+                       "cpu_fraction_of_floor": out["floor_cpu_ns_per_sample_step"] / (1e9 * cpu)}
     return out
 
 

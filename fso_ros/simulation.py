@@ -30,11 +30,10 @@ from numpy.typing import NDArray
 from fso_ros import noise
 from fso_ros.config import Scenario
 from fso_ros.errors import ParameterError, SimulationError
-from fso_ros.models.aperture import aperture_step
-from fso_ros.models.channel import channel_step, check_positive, stationary_log_moments
-from fso_ros.control_law import ControlLaw, LawSpec
-from fso_ros.models.feedback_link import FeedbackLink, HeldMeasurement
-from fso_ros.models.plant import AugmentedPlant, augmented_plant, deviation_state, inside_region
+from fso_ros import loop_kernel
+from fso_ros.control_law import LawSpec
+from fso_ros.models.channel import check_positive, newton_failure, stationary_log_moments
+from fso_ros.models.plant import AugmentedPlant, augmented_plant
 
 FloatArray = NDArray[np.float64]
 
@@ -47,7 +46,7 @@ MAX_RUNS = 20_000
 #: 109 bytes a step).
 MAX_RECORDED_STEPS = 10**6
 TRACE_COLUMNS = ("k", "beam_position", "aperture_position", "pointing_error", "irradiance", "control")
-_BLOCK = 1024
+_BLOCK = 2048
 #: Runs in one chunk of a simulation (:func:`run_chunks`), the unit of work of ``simulate``'s processes and
 #: of ``fso sweep``'s tasks. Fixed, so that the statistics do not depend on how many cores or workers share
 #: the chunks. The step loop costs a fixed Python overhead per step and chunk, so wider chunks are faster
@@ -228,6 +227,9 @@ def simulate(scenario: Scenario, *, steps: int | None = None, runs: int = 1, see
                 if earliest is None or (exc.step or 0) < (earliest.step or 0):
                     earliest = exc
     else:
+        # load (or compile) the kernel here once: the forked workers inherit it instead of each
+        # loading it from numba's cache
+        simulate_chunk(scenario, gain, 1, seed, 0, 1, 0)
         context = multiprocessing.get_context("fork")
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [pool.submit(simulate_chunk, scenario, gain, steps, seed, run_offset + lo, count,
@@ -309,7 +311,6 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     itself (None: open loop), so a worker that runs a chunk never designs one (nor imports cvxpy).
     """
     ch, ap = scenario.channel, scenario.aperture
-    plant = augmented_plant(scenario, H=np.zeros((1, 2)))
     run_ids = range(run_offset, run_offset + runs)
     channel_rngs = [noise.stream(seed, noise.CHANNEL_STREAM, j) for j in run_ids]
     aperture_rngs = [noise.stream(seed, noise.APERTURE_STREAM, j) for j in run_ids]
@@ -319,68 +320,81 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     x_p = np.full(runs, ch.operating_point)
     x_l = np.zeros(runs)
     theta_star = ch.c_p * ch.operating_point
-    link = FeedbackLink(scenario.feedback, runs)
-    held = HeldMeasurement(theta_star, 0.0, runs)
-    zeros = np.zeros(runs)
+    fb = scenario.feedback
+    ring = fb.latency_steps + 1
+    # the link's samples in flight and counts (FeedbackLink, HeldMeasurement) and the law's state
+    # (ControlLaw with extra_history=0: every measurement arrives exactly L samples late or not at all)
+    queue_theta, queue_alpha = np.zeros((ring, runs)), np.zeros((ring, runs))
+    queue_lost = np.zeros((ring, runs), dtype=np.bool_)
+    lost, held = np.zeros(runs, dtype=np.int64), np.zeros(runs, dtype=np.int64)
+    predict = gain is not None and gain.predict
+    law_latency = gain.latency_steps if gain is not None and gain.predict else 0
+    if gain is None:
+        law_params, K_u = np.zeros(12), np.zeros(0)
+    else:
+        (a11, a12), (a21, a22) = gain.A
+        law_params = np.array([gain.K[0], gain.K[1], a11, a12, a21, a22, gain.B[0], gain.B[1], gain.x_star,
+                               gain.u_star, gain.c_p, gain.c_l], dtype=float)
+        K_u = np.array(gain.K[2:], dtype=float)
+    base_p, base_l = np.zeros(runs), np.zeros(runs)
+    base_sample = np.full(runs, -1, dtype=np.int64)
+    base_at = np.full(runs, -1 - law_latency, dtype=np.int64)
+    history = np.zeros((law_latency + 1, runs))
+    channel = np.array([ch.a_p, ch.b_p, ch.r_p, ch.drift_gain, ch.log_center, ch.c_p], dtype=float)
+    aperture = np.array([ap.a_l, ap.r_l, ap.c_l], dtype=float)
+    w_p, w_l = np.empty((runs, _BLOCK)), np.empty((runs, _BLOCK))
+    drops = np.empty((runs, _BLOCK)) if lossy else np.empty((0, 0))
+    output = np.array([scenario.d, theta_star, ch.operating_point, scenario.region_p, scenario.region_l])
+    outside_count = np.zeros(1, dtype=np.int64)
 
     y_moments, log_moments = _Moments(), _Moments()
-    outside = 0
     counted = 0
     traces = {name: np.empty((steps, runs)) for name in TRACE_COLUMNS[1:]} if record else None
-    y_block = np.empty((_BLOCK, runs))
-    xp_block = np.empty((_BLOCK, runs))
-    xl_block = np.empty((_BLOCK, runs))
-    u_block = np.empty((_BLOCK, runs))
-    d, c_p, c_l = scenario.d, ch.c_p, ap.c_l
-    # the one implementation of the control law (also in the controller node); every measurement
-    # arrives exactly L samples late or not at all here, so no extra history is needed
-    law = None if gain is None else ControlLaw(gain, runs, extra_history=0)
+    # blocks are (runs, steps): each run's row is contiguous for the kernel
+    y_block, log_block, xp_block, xl_block, u_block = (np.empty((runs, _BLOCK)) for _ in range(5))
+    bad_value = np.zeros(1)
+    c_p, c_l = ch.c_p, ap.c_l
 
     for block_start in range(0, steps, _BLOCK):
         n = min(_BLOCK, steps - block_start)
-        w_p = noise.block(channel_rngs, n)
-        w_l = noise.block(aperture_rngs, n)
-        drops = noise.block(link_rngs, n, kind="uniform") if lossy else None
-        ideal = scenario.feedback.ideal
-        for i in range(n):
-            xp_block[i] = x_p
-            xl_block[i] = x_l
-            if ideal:
-                # the controller sees (theta_k, alpha_k) itself: no link bookkeeping
-                u = zeros if law is None else law.step(True, c_p * x_p, c_l * x_l)
-            else:
-                delivered, theta_out, alpha_out = link.transmit(c_p * x_p, c_l * x_l,
-                                                                None if drops is None else drops[i])
-                held.update(delivered, theta_out, alpha_out)
-                u = zeros if law is None else law.step(delivered, theta_out, alpha_out)
-            u_block[i] = u
-            x_p = channel_step(x_p, u, w_p[i], ch)
-            if not x_p.min() > 0.0:
-                check_positive(x_p, block_start + i + 1, ch)
-            x_l = aperture_step(x_l, w_l[i], ap)
-        check_positive(x_p, block_start + n, ch)
-        y_block[:n] = d * (c_p * xp_block[:n] - c_l * xl_block[:n] - theta_star)
+        # each run's draws go to its own contiguous row: the same numbers as noise.block (which
+        # writes them column by column), without its strided writes
+        for j in range(runs):
+            channel_rngs[j].standard_normal(n, out=w_p[j, :n])
+            aperture_rngs[j].standard_normal(n, out=w_l[j, :n])
+            if lossy:
+                link_rngs[j].random(n, out=drops[j, :n])
         first = max(0, warmup_steps - block_start)
+        # the loop of the module docstring, compiled (fso_ros.loop_kernel; the nodes' scalar arithmetic)
+        status = loop_kernel.run_block(
+            n, block_start, x_p, x_l, w_p, w_l, drops, channel, ch.scheme == "implicit", aperture,
+            fb.ideal, fb.latency_steps, fb.drop_probability, queue_theta, queue_alpha, queue_lost, lost, held,
+            gain is not None, predict, law_latency, law_params, K_u, base_p, base_l, base_sample, base_at,
+            history, output, first, outside_count, bad_value, xp_block, xl_block, u_block, y_block)
+        if status == loop_kernel.NOT_CONVERGED:
+            raise newton_failure(ch)
+        if status > 0:
+            check_positive(bad_value, block_start + status, ch)
+        check_positive(x_p, block_start + n, ch)
         if first < n:
-            y_moments.add(y_block[first:n])
-            log_moments.add(np.log(xp_block[first:n] / ch.I0))
-            x_dev, x_ap = deviation_state(c_p * xp_block[first:n], c_l * xl_block[first:n], scenario)
-            outside += int(np.count_nonzero(~inside_region(x_dev, x_ap, plant.region)))
+            y_moments.add(y_block[:, first:n])
+            log_x = np.divide(xp_block[:, first:n], ch.I0, out=log_block[:, first:n])
+            log_moments.add(np.log(log_x, out=log_x))
             counted += (n - first) * runs
         if traces is not None:
             rows = slice(block_start, block_start + n)
-            traces["beam_position"][rows] = c_p * xp_block[:n]
-            traces["aperture_position"][rows] = c_l * xl_block[:n]
-            traces["pointing_error"][rows] = y_block[:n]
-            traces["control"][rows] = u_block[:n]
+            traces["beam_position"][rows] = c_p * xp_block[:, :n].T
+            traces["aperture_position"][rows] = c_l * xl_block[:, :n].T
+            traces["pointing_error"][rows] = y_block[:, :n].T
+            traces["control"][rows] = u_block[:, :n].T
     if traces is not None:
         from fso_ros.models.photodetector import received_irradiance
 
         traces["irradiance"] = received_irradiance(traces["beam_position"] / (c_p * ch.I0),
                                                    np.abs(traces["pointing_error"]), scenario.detector_radius,
                                                    scenario.detector_waist)
-    return _Partial(y_moments=y_moments, log_moments=log_moments, outside=outside, counted=counted,
-                    dropped=int(link.lost.sum()), held=int(held.held.sum()), traces=traces)
+    return _Partial(y_moments=y_moments, log_moments=log_moments, outside=int(outside_count[0]), counted=counted,
+                    dropped=int(lost.sum()), held=int(held.sum()), traces=traces)
 
 
 def write_csv(result: SimulationResult, path: str | Path, run: int = 0) -> None:

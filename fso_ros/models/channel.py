@@ -51,23 +51,29 @@ def stationary_log_moments(params: ChannelParams) -> tuple[float, float]:
     return mean, params.sigma2
 
 
+def _compiled_steps(x: FloatArray, u: FloatArray | float, w: FloatArray | float, params: ChannelParams,
+                    implicit: bool) -> FloatArray:
+    """Every element's step by the simulator's compiled kernel (:mod:`fso_ros.loop_kernel`)."""
+    from fso_ros import loop_kernel  # numba: imported by the array paths only, never by the nodes
+
+    xb, ub, wb = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(u, dtype=float),
+                                     np.asarray(w, dtype=float))
+    flat = [np.ascontiguousarray(v).ravel() for v in (xb, ub, wb)]
+    out = loop_kernel.steps(flat[0], flat[1], flat[2], implicit, params.a_p, params.b_p, params.r_p,
+                            params.drift_gain, params.log_center)
+    return out.reshape(xb.shape)
+
+
 def step_explicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
                   params: ChannelParams) -> FloatArray:
     r"""Explicit Milstein (= Euler--Maruyama) step of eq-1.
 
     .. math:: x_{k+1} = a^p x_k + \varphi(x_k)\Delta t + b^p u_k + r^p w_k
+
+    Computed element by element with :func:`step_scalar`'s arithmetic (compiled; the simulator's
+    own kernel), so an array step, a simulation and a node give the same bits.
     """
-    x = np.asarray(x, dtype=float)
-    # In-place arithmetic: this is the simulator's inner loop.
-    drift = np.log(x)
-    drift -= params.log_center
-    drift *= params.drift_gain
-    drift /= x
-    out = params.a_p * x
-    out -= drift
-    out += params.b_p * np.asarray(u)
-    out += params.r_p * np.asarray(w)
-    return out
+    return _compiled_steps(x, u, w, params, implicit=False)
 
 
 def step_implicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
@@ -77,40 +83,53 @@ def step_implicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
     Solves :math:`z - \varphi(z)\Delta t = a^p x_k + b^p u_k + r^p w_k` for
     :math:`z = x_{k+1} > 0` by Newton's method on
     :math:`F(s) = e^s + c(s - m)e^{-s} - \text{rhs}`, :math:`s = \ln z`, which is
-    strictly increasing under the dt bound checked by the configuration.
+    strictly increasing under the dt bound checked by the configuration. Each element is solved
+    on its own (:func:`step_scalar`'s iteration, compiled), so a run's result never depends on the
+    other runs of a batch.
+
+    Raises
+    ------
+    SimulationError
+        If an element's Newton solve does not converge.
     """
-    x = np.asarray(x, dtype=float)
-    rhs = params.a_p * x + params.b_p * np.asarray(u) + params.r_p * np.asarray(w)
-    c = params.drift_gain
-    m = params.log_center
-    s = np.log(np.maximum(x, 1e-300))
-    # Each element stops at its own convergence, so a run's result never depends on the other runs
-    # of a vectorised batch (a node stepping one run alone gets the same bits).
-    active = np.ones(s.shape, dtype=bool)
-    for _ in range(_NEWTON_MAX_ITERATIONS):
-        es = np.exp(s)
-        ems = 1.0 / es
-        f = es + c * (s - m) * ems - rhs
-        fprime = es + c * ems * (1.0 - (s - m))
-        # Damp large steps: F is increasing but Newton may overshoot far from the root.
-        ds = np.clip(f / fprime, -2.0, 2.0)
-        s = np.where(active, s - ds, s)
-        active &= ~(np.abs(ds) <= _NEWTON_TOLERANCE * np.maximum(1.0, np.abs(s)))
-        if not active.any():
-            return np.exp(s)
-    raise SimulationError(
+    out = _compiled_steps(x, u, w, params, implicit=True)
+    if np.isnan(out).any():
+        raise newton_failure(params)
+    return out
+
+
+def newton_failure(params: ChannelParams) -> SimulationError:
+    """The error of a drift-implicit Newton solve that did not converge."""
+    return SimulationError(
         f"drift-implicit Newton solve did not converge in {_NEWTON_MAX_ITERATIONS} iterations "
         f"(sigma2={params.sigma2:g}, tau_c={params.tau_c:g}, dt={params.dt:g})")
 
 
 def step_scalar(x: float, u: float, w: float, params: ChannelParams) -> float:
-    """:func:`step_explicit` / :func:`step_implicit` for one run, in plain floats.
+    r""":func:`step_explicit` / :func:`step_implicit` for one run, in plain floats (the ROS node's path).
 
-    The ROS node steps one sample at a time; numpy's per-call overhead would
-    dominate there (about 140 us per implicit step against 10 us). Same
-    arithmetic in the same order, so it agrees with the array functions to a few
-    ulp (``math`` and numpy's vectorised ``log``/``exp`` may round differently);
-    test/models/test_channel.py checks that.
+    The node steps one sample at a time; numpy's per-call overhead would dominate there. The array
+    functions and the simulator run the same arithmetic in the same order, compiled
+    (:mod:`fso_ros.loop_kernel`), with the same C-library ``log``/``exp``, so they give the same
+    bits; test/test_loop_kernel.py checks it.
+
+    The drift-implicit solve (Newton in :math:`s = \ln z` on :math:`F(s) = e^s + c(s - m)e^{-s} -
+    \text{rhs}`, steps clipped to :math:`\pm 2`):
+
+    * starts from the explicit-Euler predictor :math:`z_0 = \text{rhs} + \varphi(x)\Delta t = x(1 + d)`,
+      :math:`s_0 = \ln x + \ln(1 + d)` with four terms of the series when :math:`|d| < 0.1`
+      (else :math:`s_0 = \ln x`), and takes :math:`z_0` (or :math:`x`) for :math:`e^{s_0}` in its
+      first iteration, which therefore needs no ``exp`` and never ends the solve;
+    * stops when the step of an exact iteration satisfies :math:`|\Delta s| \le \text{tol}`
+      (``tol`` :math:`= 10^{-14}\max(1, |s|)`, the original rule), or when the quadratic
+      convergence bound of Newton's method, :math:`|F''/F'|\,\Delta s^2` (twice the asymptotic
+      error :math:`\tfrac12|F''/F'|\Delta s^2` of the new iterate), is at most ``tol`` with
+      :math:`|\Delta s| \le 10^{-3}`: the same tolerance on the solution, usually one iteration
+      earlier (2.2 iterations a step instead of 4.2 on the paper scenario, one of them without
+      ``exp``);
+    * returns :math:`z = e^{s_\text{old}}(1 - \Delta s + \Delta s^2/2)` when
+      :math:`|\Delta s| \le 2\cdot 10^{-6}` (the series' remainder is below :math:`2\cdot 10^{-18}`
+      relative), else :math:`e^s`.
     """
     c = params.drift_gain
     m = params.log_center
@@ -118,19 +137,35 @@ def step_scalar(x: float, u: float, w: float, params: ChannelParams) -> float:
         drift = c * (math.log(x) - m) / x
         return params.a_p * x - drift + params.b_p * u + params.r_p * w
     rhs = params.a_p * x + params.b_p * u + params.r_p * w
-    s = math.log(max(x, 1e-300))
+    xs = max(x, 1e-300)
+    s = math.log(xs)
+    es = xs
+    d = (rhs - c * (s - m) / xs - xs) / xs
+    if abs(d) < 0.1:
+        s = s + d * (1.0 - d * (0.5 - d * (1.0 / 3.0 - d * 0.25)))
+        es = xs + xs * d
+    exact = False
     for _ in range(_NEWTON_MAX_ITERATIONS):
-        es = math.exp(s)
+        if exact:
+            es = math.exp(s)
         ems = 1.0 / es
         f = es + c * (s - m) * ems - rhs
         fprime = es + c * ems * (1.0 - (s - m))
         ds = min(max(f / fprime, -2.0), 2.0)
+        s_old = s
         s = s - ds
-        if abs(ds) <= _NEWTON_TOLERANCE * max(1.0, abs(s)):
-            return math.exp(s)
-    raise SimulationError(
-        f"drift-implicit Newton solve did not converge in {_NEWTON_MAX_ITERATIONS} iterations "
-        f"(sigma2={params.sigma2:g}, tau_c={params.tau_c:g}, dt={params.dt:g})")
+        if exact:
+            tol = _NEWTON_TOLERANCE * max(1.0, abs(s))
+            done = abs(ds) <= tol
+            if not done and abs(ds) <= 1e-3:
+                fsecond = es - c * ems * (2.0 - (s_old - m))
+                done = abs(fsecond) * ds * ds <= tol * abs(fprime)
+            if done:
+                # e^s = e^{s_old} e^{-ds}: for |ds| <= 2e-6 three terms of the series are exact to
+                # rounding (the remainder ds^3/6 is below 2e-18), which saves an exp
+                return es * (1.0 - ds * (1.0 - 0.5 * ds)) if abs(ds) <= 2e-6 else math.exp(s)
+        exact = True
+    raise newton_failure(params)
 
 
 def channel_step(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
