@@ -9,8 +9,11 @@ One sample ``k`` of the loop, in the order the ROS nodes run it:
    :math:`u_k = u^* - \mathbb{K}\tilde x` (or :math:`u_k = 0` open loop);
 4. :math:`x^p_{k+1}` (eq-1, the configured scheme) and :math:`x^l_{k+1}` (RAperture-eq2).
 
-The nodes call exactly the same step functions, with the same seeded streams
-(:mod:`fso_ros.noise`), so run ``j`` of a simulation equals a ROS run of run index ``j``.
+Each chunk of runs advances block by block through the compiled loop of :mod:`fso_ros.loop_kernel`,
+which performs, run by run, the nodes' own scalar arithmetic (:func:`~fso_ros.models.channel.step_scalar`,
+:class:`~fso_ros.control_law.ScalarControlLaw`, the feedback link) on the same seeded streams
+(:mod:`fso_ros.noise`), so run ``j`` of a simulation equals a ROS run of run index ``j`` (to the bit
+where the nodes exchange doubles; test/test_loop_kernel.py checks the arithmetic).
 """
 
 from __future__ import annotations
@@ -39,8 +42,8 @@ FloatArray = NDArray[np.float64]
 
 #: Most sample-steps (steps x runs) of one simulation: about 17 minutes at 10 M sample-steps/s.
 MAX_SAMPLE_STEPS = 10**10
-#: Most runs of one simulation: each run holds 4 blocks of 1024 steps while it runs (measured ~41 KB a run:
-#: 383 MB peak RSS for 8,000 runs), so 20,000 runs stay under 1 GB.
+#: Most runs of one simulation. A process holds one chunk at a time: 8 blocks of 2048 steps for each of its
+#: runs (128 KB a run, 64 MB for a chunk of 500 runs; computed) and its runs' generators.
 MAX_RUNS = 20_000
 #: Most steps x runs kept as traces (record=True): 6 doubles a step, 48 MB; a CSV of about 110 MB (measured
 #: 109 bytes a step).
@@ -49,10 +52,10 @@ TRACE_COLUMNS = ("k", "beam_position", "aperture_position", "pointing_error", "i
 _BLOCK = 2048
 #: Runs in one chunk of a simulation (:func:`run_chunks`), the unit of work of ``simulate``'s processes and
 #: of ``fso sweep``'s tasks. Fixed, so that the statistics do not depend on how many cores or workers share
-#: the chunks. The step loop costs a fixed Python overhead per step and chunk, so wider chunks are faster
-#: per sample-step (measured here, one process, loaded 2-core machine: 250 / 500 / 1000 runs gave
-#: 1.6 / 2.2 / 2.7 M sample-steps/s explicit and 0.46 / 0.82 / 1.2 implicit); 500 keeps 1000 runs on two
-#: processes, as before, and a task of 500 runs x 1e4 steps (seconds) far above a Dask task's overhead.
+#: the chunks. The loop is compiled (:mod:`fso_ros.loop_kernel`, no Python work per step), so the width
+#: costs only a fixed per-chunk setup (one generator per run and stream, ~10-100 us each); 500 keeps 1000
+#: runs on two processes, as before, and a task of 500 runs x 1e4 steps (seconds) far above a Dask task's
+#: overhead.
 CHUNK_RUNS = 500
 
 
