@@ -24,7 +24,8 @@ import math
 import numpy as np
 from numba import njit
 
-from fso_ros.models.channel import _NEWTON_MAX_ITERATIONS, _NEWTON_TOLERANCE
+from fso_ros.models.newton import NEWTON_MAX_ITERATIONS as _NEWTON_MAX_ITERATIONS
+from fso_ros.models.newton import NEWTON_TOLERANCE as _NEWTON_TOLERANCE
 
 #: :func:`run_block` status: a run's drift-implicit Newton solve did not converge.
 NOT_CONVERGED = -1

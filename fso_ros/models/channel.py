@@ -31,8 +31,8 @@ from fso_ros.errors import SimulationError
 
 FloatArray = NDArray[np.float64]
 
-_NEWTON_MAX_ITERATIONS = 60
-_NEWTON_TOLERANCE = 1e-14
+from fso_ros.models.newton import NEWTON_MAX_ITERATIONS as _NEWTON_MAX_ITERATIONS
+from fso_ros.models.newton import NEWTON_TOLERANCE as _NEWTON_TOLERANCE
 
 
 def drift_increment(x: FloatArray | float, params: ChannelParams) -> FloatArray:
