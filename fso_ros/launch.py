@@ -44,6 +44,11 @@ from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
 from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
 
+#: Seconds between the launcher's checks of the publishers in the ROS graph (foreign writers).
+GRAPH_CHECK_PERIOD_S = 0.5
+#: Once sequence numbers went back on a topic, how long the launcher waits for the ROS graph to name
+#: the writer's node before it fails on the sequence numbers alone.
+SEQUENCE_NAMING_WAIT_S = 3.0
 _PR_SET_PDEATHSIG = 1
 
 
@@ -57,6 +62,8 @@ class LaunchOptions:
     open_loop: bool = False
     bag: Path | None = None
     domain_id: int | None = None
+    #: Run on an explicit --domain-id even if another fso graph or ROS process already uses it.
+    force_domain: bool = False
     run_dir: Path | None = None
     match_timeout_s: float = 60.0
     stall_timeout_s: float = 30.0
@@ -173,6 +180,10 @@ class Graph:
         self.stop_signal: int | None = None
         #: The nodes this graph starts (the recorder with --bag).
         self.planned_nodes = NODE_EXECUTABLES + ((RECORDER,) if options.bag is not None else ())
+        self.publisher_check: Any = None
+        self._next_graph_check = 0.0
+        self._listed_counts: dict[str, int] | None = None
+        self._sequence_alarm: float | None = None
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         del frame
@@ -191,12 +202,15 @@ class Graph:
     def start_processes(self) -> None:
         from fso_ros.rosutil import choose_free_domain_id, ros_environment
 
+        from fso_ros.graph_watch import claim_domain
+
         opts = self.options
         if opts.domain_id is None:
             self.lease = choose_free_domain_id()
             self.domain_id = self.lease.domain_id
         else:
             self.domain_id = opts.domain_id
+            self.lease = claim_domain(opts.domain_id, opts.force_domain)
         env = ros_environment(self.domain_id)
         run_dir = opts.run_dir
         assert run_dir is not None
@@ -330,12 +344,63 @@ class Graph:
 
         return expected_endpoints(self.scenario.mode, not self.scenario.feedback.ideal, self.planned_nodes)
 
+    def check_publishers(self, freeze: bool = False, force: bool = False) -> None:
+        """Every publisher of every fso topic must be this graph's (:class:`fso_ros.integrity.PublisherCheck`);
+        ``freeze``: the graph is complete, record its GIDs. At most every :data:`GRAPH_CHECK_PERIOD_S`.
+
+        :raises GraphError: naming the foreign endpoints (topic, node, GID).
+        """
+        now = time.monotonic()
+        if not (freeze or force) and now < self._next_graph_check:
+            return
+        self._next_graph_check = now + GRAPH_CHECK_PERIOD_S
+        from fso_ros.graph_watch import publishers_by_topic
+        from fso_ros.integrity import PublisherCheck, expected_publishers, foreign_text
+
+        if self.publisher_check is None:
+            names = [c.name for c in self.children]
+            self.publisher_check = PublisherCheck(expected_publishers(
+                NODE_TOPICS, TOPICS, names, SYNC_TOPIC, names + [MONITOR_NODE]))
+        # Counting costs ~0.1 ms a topic, listing the endpoints ~0.7 ms: list them only when a count changed.
+        counts = {topic: self.node.count_publishers(topic) for topic in self.publisher_check.expected}
+        if not (freeze or force) and counts == self._listed_counts:
+            return
+        seen = publishers_by_topic(self.node, self.publisher_check.expected)
+        found = self.publisher_check.foreign(seen, now)
+        # endpoints whose node is not known yet: list again at the next check
+        self._listed_counts = None if self.publisher_check.pending else counts
+        if found:
+            raise GraphError(f"a foreign writer on the fso topics of domain {self.domain_id} (another graph on this "
+                             f"ROS_DOMAIN_ID, a replay or a foreign process): {foreign_text(found)}; logs in "
+                             f"{self.options.run_dir}")
+        if freeze:
+            self.publisher_check.freeze(seen)
+
+    def check_sequences(self, reports: Mapping[str, dict[str, Any] | None]) -> None:
+        """The nodes' and the recorder's reports must count no publication sequence number going back."""
+        from fso_ros.integrity import sequence_problems
+
+        problems = sequence_problems(reports, TOPICS)
+        if not problems:
+            return
+        now = time.monotonic()
+        if self._sequence_alarm is None:
+            self._sequence_alarm = now
+        # The writer is in the graph: name it (list every topic's publishers now), giving the middleware
+        # up to SEQUENCE_NAMING_WAIT_S to tell its node; then fail on the sequence numbers alone.
+        self.check_publishers(freeze=False, force=True)
+        if now - self._sequence_alarm < SEQUENCE_NAMING_WAIT_S:
+            return
+        raise GraphError(f"a foreign writer on the fso topics of domain {self.domain_id}: "
+                         + "; ".join(problems[:3]) + f"; logs in {self.options.run_dir}")
+
     def wait_for_graph(self) -> None:
         deadline = time.monotonic() + self.options.match_timeout_s
         expected = self.expected_endpoints()
         while True:
             self.check_stop()
             self.check_children()
+            self.check_publishers()
             seen = {topic: (self.node.count_publishers(topic), self.node.count_subscribers(topic))
                     for topic in expected}
             short = {t: (seen[t], want) for t, want in expected.items()
@@ -346,6 +411,7 @@ class Graph:
             unready = [] if short else [c.name for c in self.children if not (c.report() or {}).get("ready")]
             start_matched = self.start_pub.get_subscription_count()
             if not short and not unready and start_matched >= len(self.children):
+                self.check_publishers(freeze=True)
                 return
             if time.monotonic() > deadline:
                 detail = "; ".join(f"{t}: {s[0]} publisher(s)/{s[1]} subscription(s), expected {w[0]}/{w[1]}"
@@ -381,6 +447,8 @@ class Graph:
             self.check_children()
             reports = self._reports()
             self.check_watchdog(reports)
+            self.check_publishers()
+            self.check_sequences(reports)
             count = _exchanged(reports)
             if count != last_progress[0]:
                 last_progress = (count, now)
@@ -500,6 +568,14 @@ def _bag_state(graph: Graph, summary: dict[str, Any]) -> tuple[str, BagError | N
     return note, None
 
 
+def _integrity_problems(reports: Mapping[str, dict[str, Any] | None]) -> list[str]:
+    """From the final reports: a node (or the recorder) that received more messages of a topic than its
+    publisher published, or saw a topic's sequence numbers go back: another writer was on the topic."""
+    from fso_ros.integrity import received_exceeding_published, sequence_problems
+
+    return received_exceeding_published(reports, NODE_TOPICS, TOPICS) + sequence_problems(reports, TOPICS)
+
+
 def _exchanged(reports: Mapping[str, dict[str, Any] | None]) -> int:
     """Samples of the pointing error published so far (the loop's step counter)."""
     return int(((reports.get("photodetector_feedback") or {}).get("published") or {}).get("pointing_error", 0))
@@ -572,6 +648,8 @@ def check_launch_arguments(options: LaunchOptions) -> None:
     argcheck.check_number(options.stall_timeout_s, "stall timeout", 0.1, 86400.0, "s")
     if options.domain_id is not None and (isinstance(options.domain_id, bool) or not 0 <= options.domain_id <= 101):
         raise ParameterError(f"--domain-id {options.domain_id} is invalid: expected an integer in 0..101")
+    if options.force_domain and options.domain_id is None:
+        raise ParameterError("--force-domain needs --domain-id N (without it a free domain id is leased)")
     for argument, path in (("--bag", options.bag), ("--run-dir", options.run_dir)):
         if path is None:
             continue
@@ -660,8 +738,10 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
         graph.t_done = time.monotonic()
     summary = _summary(graph)
     problems = graph.shutdown_problems()
+    integrity = _integrity_problems(summary["nodes"])
     bag_note, bag_error = _bag_state(graph, summary)
     summary["shutdown_problems"] = problems
+    summary["integrity_problems"] = integrity
     summary["bag_state"] = bag_note or None
     (options.run_dir / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
     if failure is not None:
@@ -680,8 +760,8 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
         recorder = next((c for c in graph.children if c.name == RECORDER), None)
         status = "" if recorder is None else f" (the recorder ended with {_exit_text(recorder.process.returncode)})"
         raise BagError(f"{bag_error}{status}")
-    if problems:
-        raise GraphError("; ".join(problems))
+    if problems or integrity:
+        raise GraphError("; ".join(integrity + problems))
     if scenario.mode == "lockstep" and summary["bag_missing"]:
         raise IncompleteBag(summary)
     return summary
@@ -741,7 +821,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--open-loop", action="store_true")
     p.add_argument("--bag", help="record every fso topic to this rosbag2 (MCAP) directory")
-    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a free one is leased)")
+    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a free one is leased); refused if "
+                   "another fso graph or ROS process uses it")
+    p.add_argument("--force-domain", action="store_true",
+                   help="run on --domain-id even if another fso graph or ROS process uses it")
     p.add_argument("--run-dir", help="directory for per-process logs and reports (default runs/<stamp>)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a scenario parameter, e.g. --set feedback.drop_probability=0.2")
@@ -756,6 +839,7 @@ def options_from_args(args: argparse.Namespace) -> LaunchOptions:
         params=Path(args.params) if args.params else default_params_file(), mode=args.mode, steps=args.steps,
         duration=args.duration, seed=args.seed, open_loop=args.open_loop,
         bag=Path(args.bag) if args.bag else None, domain_id=args.domain_id,
+        force_domain=bool(getattr(args, "force_domain", False)),
         run_dir=Path(args.run_dir) if args.run_dir else None, match_timeout_s=args.match_timeout,
         overrides=parse_set(args.set),
     )

@@ -1024,3 +1024,48 @@ def choose_free_domain_id(exclude: Iterable[int] = (), **kwargs: Any) -> DomainL
             ...
     """
     return DomainLease(exclude, **kwargs)
+
+
+def _lock_holder(path: Path) -> str:
+    """The pid a lease wrote into its lock file, as text ('' if unknown)."""
+    try:
+        text = path.read_text(encoding="ascii", errors="replace").strip()
+    except OSError:
+        return ""
+    return text if text.isdigit() else ""
+
+
+def lease_domain_id(domain_id: int, *, lock_dir: str | os.PathLike[str] | None = None,
+                    param: str = "--domain-id") -> DomainLease:
+    """Lease exactly ``domain_id`` (an id the user chose) as :class:`DomainLease` does.
+
+    :raises GraphError: with a one-line reason if the id is leased by another fso graph (naming the
+        pid in its lock file) or a DDS participant of this machine already uses it.
+    :raises ParameterError: if the id is not in 0..101.
+    """
+    _check_domain_id(domain_id, param=param)
+    try:
+        return DomainLease(candidates=[domain_id], lock_dir=lock_dir)
+    except GraphError:
+        pass
+    path = (Path(lock_dir) if lock_dir is not None else _default_lock_dir()) / f"domain-{domain_id}.lock"
+    holder = _lock_holder(path)
+    locked = False
+    try:
+        fd = DomainLease._open(path)
+    except OSError:
+        fd = None
+    if fd is not None:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        except OSError:
+            locked = True
+        finally:
+            os.close(fd)
+    if locked:
+        who = f"another fso graph (pid {holder}, lock {path})" if holder else f"another fso graph (lock {path})"
+    else:
+        who = "another ROS 2 process of this machine (a DDS participant holds its discovery ports)"
+    raise GraphError(f"{param} {domain_id} is already used by {who}: two graphs on one domain mix each other's "
+                     "messages; choose another id, omit --domain-id to lease a free one, or pass --force-domain")

@@ -72,6 +72,7 @@ from std_msgs.msg import Float64, String
 from fso_ros import config
 from fso_ros import cdr
 from fso_ros.errors import FsoError, GraphError, ParameterError
+from fso_ros.integrity import SequenceWatch, publisher_of
 from fso_ros.models.bounds import signal_ranges
 from fso_ros.nodes.node_parameters import RECORDER_PARAMETERS, REPLAY_PARAMETERS, NodeParameter
 from fso_ros.rosutil import InputWaiter, PolledSubscription, fso_data_qos, fso_sync_qos, install_stop_handlers, \
@@ -320,6 +321,9 @@ class FsoNode(Node):
         self._last_valid: dict[str, float] = {}
         self._fso_publishers: dict[str, Any] = {}
         self._polled: list[tuple[PolledSubscription, Callable[..., None], bool]] = []
+        #: Publication sequence numbers of the inputs taken with their message info (foreign writers).
+        self.sequences = SequenceWatch()
+        self._keyed_inputs: list[tuple[str, Any]] = []
         self.done = False
         #: Set by run_node for the report written at shutdown: the launcher checks every node wrote one.
         self.final = False
@@ -355,6 +359,7 @@ class FsoNode(Node):
             # the writer's samples (measured: a start message arriving 0.43 s after it was sent).
             self._ready_timer = self.create_timer(0.005, self._check_ready,
                                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._start_writer_watch()
         if self.stats_file and self.progress_period_s is not None:
             # progress for the launcher (stall detection, soak monitoring): one small file write a second
             self.create_timer(self.progress_period_s, lambda: self.write_report(progress=True),
@@ -489,9 +494,12 @@ class FsoNode(Node):
         self.rejected[key] = 0
         self._last_valid[key] = initial
         unpack = _CDR_FLOAT64.unpack
+        observe = self.sequences.observe
 
         def on_message(raw: bytes, info: dict[str, Any] | None = None) -> None:
             self.received[key] += 1
+            if info is not None:
+                observe(key, info.get("publication_sequence_number"))
             value = self.sanitize(key, unpack(raw)[1])
             if with_info:
                 callback(value, info)
@@ -504,10 +512,36 @@ class FsoNode(Node):
             polled = PolledSubscription(self, Float64, TOPICS[key], self.qos)
             self._polled.append((polled, on_message, with_info))
             self._inputs.append(polled)
+            self._keyed_inputs.append((key, polled))
             return polled
         sub = self.create_subscription(Float64, TOPICS[key], on_message, self.qos, raw=True)
         self._inputs.append(sub)
+        self._keyed_inputs.append((key, sub))
         return sub
+
+    def writer_watch_inputs(self) -> list[tuple[str, Any]]:
+        """(topic key, subscription) of every input whose writers :meth:`_check_writers` watches."""
+        return list(self._keyed_inputs)
+
+    def _start_writer_watch(self) -> None:
+        """Every 0.5 s (an executor timer, never per sample): a second writer matched to an input stops the
+        node with exit 6 naming the publishers (:class:`fso_ros.graph_watch.InputWriterWatch`)."""
+        from fso_ros.graph_watch import WRITER_CHECK_PERIOD_S
+
+        self._writer_watch: Any = None
+        self.create_timer(WRITER_CHECK_PERIOD_S, self._check_writers, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _check_writers(self) -> None:
+        if self.fatal is not None:
+            return
+        if self._writer_watch is None:
+            from fso_ros.graph_watch import InputWriterWatch
+
+            inputs = self.writer_watch_inputs()
+            self._writer_watch = InputWriterWatch(self, inputs, {k: publisher_of(NODE_TOPICS, k) for k, _ in inputs})
+        error = self._writer_watch.check()
+        if error is not None:
+            self._fail(error)
 
     def poll_inputs(self) -> int:
         """Hand every waiting input sample, in order, to its callback; return how many were taken."""
@@ -767,7 +801,7 @@ class FsoNode(Node):
             "done_at_monotonic": self.done_at, "epoch_source": self.epoch_source, "epoch": self.epoch,
             "epochs_followed": self.epochs_followed, "steps_bounded": self.steps_bounded,
             "published": dict(self.published), "received": dict(self.received),
-            "rejected_nonfinite": dict(self.rejected),
+            "rejected_nonfinite": dict(self.rejected), **self.sequences.report(),
             # how often this file is rewritten while the process runs (the launcher's watchdog)
             "report_period_s": self.report_period_s,
         }

@@ -98,10 +98,14 @@ class McapRecorder(FsoNode):
         self.started = True
         self.cpu_at_begin = time.process_time()
 
+    def writer_watch_inputs(self) -> list[tuple[str, Any]]:
+        return [(key, sub) for key, _, sub in self._subs]
+
     def _drain(self) -> None:
         if self.writer.error is not None:
             return  # failed: the node is stopping (the error ended the spin)
         write = self.writer.write
+        observe = self.sequences.observe
         for key, topic, sub in self._subs:
             handle = sub.handle
             with handle:
@@ -117,6 +121,7 @@ class McapRecorder(FsoNode):
                         if last is not None and sequence > last + 1:
                             self.lost[key] += sequence - last - 1
                         self._last_sequence[key] = sequence
+                        observe(key, sequence)  # a number going back: a second writer on the topic
                     value = cdr.DATA.unpack_from(raw, cdr.DATA_OFFSET)[0]
                     if not math.isfinite(value):
                         self.sanitize(key, value)  # counted and logged once per burst; nothing is written

@@ -1,0 +1,245 @@
+"""Graph integrity (issue 12, item 2): foreign writers, received <= published, explicit domain ids.
+
+The unit tests feed :mod:`fso_ros.integrity` endpoint lists, sequence numbers and reports; the
+process tests run the real launcher and a real hostile rclpy process in the run's domain.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fso_testutil import PAPER, REPO, launcher_child, read_report, run_launch, start_endless_launch, \
+    wait_for_report
+
+from fso_ros.integrity import Endpoint, PublisherCheck, SequenceWatch, expected_publishers, gid_text, \
+    received_exceeding_published, sequence_problems
+
+NODE_TOPICS = {
+    "talker": (("a",), (), ()),
+    "relay": (("b",), ("a",), ("a",)),
+    "sink": ((), ("b",), ("b",)),
+}
+TOPICS = {"a": "x/a", "b": "x/b"}
+
+
+def _ep(topic: str, name: str, gid: str, ns: str = "/") -> Endpoint:
+    return Endpoint(topic, name, ns, gid)
+
+
+# ----- pure parts ------------------------------------------------------------------------------
+
+def test_expected_publishers_follow_the_topology() -> None:
+    expected = expected_publishers(NODE_TOPICS, TOPICS, ["talker", "relay"], "x/sync", ["talker", "relay", "mon"])
+    assert expected == {"/x/a": {"talker"}, "/x/b": {"relay"}, "/x/sync": {"talker", "relay", "mon"}}
+    # a topic whose publisher is not part of this graph may have no publisher at all
+    assert expected_publishers(NODE_TOPICS, TOPICS, ["sink"])["/x/a"] == frozenset()
+
+
+def test_publisher_check_names_foreign_endpoints() -> None:
+    check = PublisherCheck(expected_publishers(NODE_TOPICS, TOPICS, ["talker", "relay"]), unknown_grace_s=3.0)
+    ours = {"/x/a": [_ep("/x/a", "talker", "01.01")], "/x/b": [_ep("/x/b", "relay", "01.02")]}
+    assert check.foreign(ours, now=0.0) == []
+    # another node name, another namespace, a same-named second publisher
+    hostile = {"/x/a": ours["/x/a"] + [_ep("/x/a", "intruder", "02.01")],
+               "/x/b": ours["/x/b"] + [_ep("/x/b", "relay", "03.01", ns="/rig2"), _ep("/x/b", "relay", "04.01")]}
+    found = check.foreign(hostile, now=0.0)
+    gids = sorted(e.gid for e, _ in found)
+    # before freeze, two publishers named 'relay' in '/' cannot be told apart: both are named
+    assert gids == ["01.02", "02.01", "03.01", "04.01"], found
+    check.freeze(ours)
+    found = check.foreign(hostile, now=1.0)
+    assert sorted(e.gid for e, _ in found) == ["02.01", "03.01", "04.01"]
+    assert "'/intruder'" in next(e.describe() for e, _ in found if e.gid == "02.01")
+
+
+def test_an_unnamed_endpoint_is_pending_then_foreign() -> None:
+    check = PublisherCheck(expected_publishers(NODE_TOPICS, TOPICS, ["talker"]), unknown_grace_s=3.0)
+    unnamed = {"/x/a": [_ep("/x/a", "talker", "01.01"), _ep("/x/a", "_NODE_NAME_UNKNOWN_", "09.09")]}
+    assert check.foreign(unnamed, now=10.0) == [] and [e.gid for e in check.pending] == ["09.09"]
+    assert check.foreign(unnamed, now=12.9) == []
+    found = check.foreign(unnamed, now=13.0)
+    assert [e.gid for e, _ in found] == ["09.09"] and "3.0 s" in found[0][1]
+    # named meanwhile (the usual case): its name decides, and the clock starts over if it is unnamed again
+    named = {"/x/a": [_ep("/x/a", "talker", "01.01")]}
+    assert check.foreign(named, now=14.0) == []
+    assert check.foreign(unnamed, now=15.0) == []
+
+
+def test_sequence_watch_counts_numbers_that_go_back() -> None:
+    watch = SequenceWatch()
+    for n in (1, 2, 3, 7, 8):  # gaps (lost samples) are no regression
+        watch.observe("a", n)
+    watch.observe("a", None)
+    watch.observe("a", 0)  # the middleware gave no number
+    assert watch.regressions == {}
+    # a second writer: its numbers interleave with the first's
+    for n in (1, 9, 2, 10, 3):
+        watch.observe("a", n)
+    assert watch.regressions == {"a": 3} and watch.first == {"a": (1, 8)}
+    problems = sequence_problems({"sink": {**watch.report()}}, TOPICS)
+    assert len(problems) == 1 and "/x/a" in problems[0] and "3 time(s)" in problems[0] and "1 after 8" in problems[0]
+
+
+def test_received_more_than_published_is_named() -> None:
+    reports: dict[str, Any] = {
+        "talker": {"final": True, "published": {"a": 5000}},
+        "relay": {"final": True, "published": {"b": 5000}, "received": {"a": 6023}},
+        "sink": {"final": True, "received": {"b": 5000}},
+    }
+    problems = received_exceeding_published(reports, NODE_TOPICS, TOPICS)
+    assert problems == ["node 'relay' received 6,023 messages on /x/a but its publisher 'talker' published 5,000: "
+                        "another writer publishes on the topic"]
+    reports["relay"]["received"]["a"] = 5000
+    assert received_exceeding_published(reports, NODE_TOPICS, TOPICS) == []
+    # a progress report (not final) is no evidence: the publisher's count may be older than the subscriber's
+    reports["relay"]["received"]["a"] = 5001
+    reports["talker"]["final"] = False
+    assert received_exceeding_published(reports, NODE_TOPICS, TOPICS) == []
+
+
+def test_gid_text_is_rclpys_format() -> None:
+    assert gid_text([1, 15, 0xAB, 0, 3, 0, 0]) == "01.0f.ab.00.03"
+
+
+# ----- real processes ----------------------------------------------------------------------------
+
+HOSTILE = r"""
+import sys, time, rclpy
+from std_msgs.msg import Float64
+from fso_ros.rosutil import fso_data_qos
+topic, mode = sys.argv[1], sys.argv[2]
+rclpy.init()
+node = rclpy.create_node("intruder")
+pub = node.create_publisher(Float64, topic, fso_data_qos(mode))
+print("publishing", flush=True)
+while True:
+    pub.publish(Float64(data=51.0))
+    time.sleep(0.002)
+"""
+
+
+def _domain_of(launcher: subprocess.Popen[str], marker: str) -> int:
+    child = launcher_child(launcher, marker)
+    assert child is not None, f"no child {marker}"
+    return int(child.environ()["ROS_DOMAIN_ID"])
+
+
+def _start_hostile(domain_id: int, topic: str, mode: str, tmp: Path) -> subprocess.Popen[str]:
+    from fso_ros.rosutil import ros_environment
+
+    env = ros_environment(domain_id)
+    env["ROS_LOG_DIR"] = str(tmp / "hostile_logs")
+    return subprocess.Popen([sys.executable, "-c", HOSTILE, topic, mode], env=env, cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(timeout=30)
+
+
+@pytest.mark.parametrize("mode,topic", [("lockstep", "/fso/control"), ("realtime", "/fso/pointing_error")])
+def test_a_hostile_publisher_ends_the_run_with_exit_6_naming_it(no_leftovers: Path, mode: str, topic: str) -> None:
+    run_dir = no_leftovers / "run"
+    launcher = start_endless_launch(run_dir, no_leftovers / "bag", mode=mode)
+    hostile = None
+    try:
+        report = wait_for_report(launcher, run_dir / "photodetector_feedback.json",
+                                 lambda r: r["published"].get("pointing_error", 0) > 200, timeout_s=90)
+        assert report is not None, "the run never got going"
+        hostile = _start_hostile(_domain_of(launcher, "fso_ros.nodes.hinf_controller"), topic, mode, no_leftovers)
+        started = time.monotonic()
+        out, err = launcher.communicate(timeout=60)
+        elapsed = time.monotonic() - started
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+        if hostile is not None:
+            _stop(hostile)
+    assert launcher.returncode == 6, err
+    assert "Traceback" not in err
+    line = err.strip().splitlines()[-1]
+    # the foreign endpoint is named: topic, node, GID
+    assert topic in line and "intruder" in line and "GID 01.0f." in line, line
+    # discovery (up to ~3 s on this machine) plus a 0.5 s check period
+    assert elapsed < 15.0, elapsed
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_normal_run_raises_no_false_alarm(no_leftovers: Path, mode: str) -> None:
+    steps = ["--steps", "3000"] if mode == "lockstep" else ["--duration", "3"]
+    code, summary, stderr = run_launch(no_leftovers, "--mode", mode, *steps, "--bag", str(no_leftovers / "bag"))
+    assert code == 0, stderr
+    assert summary["integrity_problems"] == []
+    for name, report in summary["nodes"].items():
+        assert report["sequence_regressions"] == {}, name
+    # the recorder saw every topic's numbers from one writer, and the nodes' counts add up
+    assert summary["recorded"]["pointing_error"] <= summary["published"]["pointing_error"]
+    if mode == "lockstep":
+        assert summary["recorded"] == summary["published"]
+
+
+def test_an_explicit_domain_id_leased_by_another_graph_is_refused(no_leftovers: Path) -> None:
+    import os
+
+    from fso_ros.rosutil import choose_free_domain_id
+
+    with choose_free_domain_id() as lease:  # this process plays the other fso graph holding the domain
+        domain = str(lease.domain_id)
+        code, _, stderr = run_launch(no_leftovers, "--steps", "300", "--domain-id", domain, name="refused")
+        assert code == 6, stderr
+        line = stderr.strip().splitlines()[-1]
+        assert f"--domain-id {domain} is already used by another fso graph (pid {os.getpid()}" in line, line
+        assert "--force-domain" in line and len(stderr.strip().splitlines()) == 1
+        assert not (no_leftovers / "refused" / "transmitter_channel.log").exists()  # nothing was started
+        # --force-domain: the run proceeds on that domain (nobody publishes there) and is correct
+        code, summary, stderr = run_launch(no_leftovers, "--steps", "300", "--seed", "3", "--domain-id", domain,
+                                           "--force-domain", name="forced")
+        assert code == 0, stderr
+        assert "warning: --force-domain" in stderr
+        assert summary["domain_id"] == lease.domain_id and summary["steps"] == 300
+        assert summary["integrity_problems"] == []
+    code, _, stderr = run_launch(no_leftovers, "--steps", "10", "--force-domain", name="noid")
+    assert code == 2 and "--force-domain needs --domain-id" in stderr
+
+
+def test_two_graphs_on_one_explicit_domain_never_exit_0(no_leftovers: Path) -> None:
+    """The issue's scenario: a second graph on the domain of a running one. Refused without
+    --force-domain; with it, both graphs see each other's writers and exit 6 (the issue saw exit 0
+    with a pointing-error mean of 51 mm after 6,023 controls for 5,000 steps)."""
+    from fso_ros.rosutil import choose_free_domain_id
+
+    with choose_free_domain_id() as lease:
+        domain = lease.domain_id
+    run_a = no_leftovers / "a"
+    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_a),
+           "--steps", "10000000", "--domain-id", str(domain), "--bag", str(no_leftovers / "bag_a")]
+    first = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_report(first, run_a / "photodetector_feedback.json",
+                        lambda r: r["published"].get("pointing_error", 0) > 200, timeout_s=90)
+        code, _, stderr = run_launch(no_leftovers, "--steps", "5000", "--domain-id", str(domain), name="b1")
+        assert code == 6 and "already used by another fso graph" in stderr, stderr
+        assert first.poll() is None  # the refused launch did not disturb the running graph
+        code, summary, stderr = run_launch(no_leftovers, "--steps", "5000", "--domain-id", str(domain),
+                                           "--force-domain", name="b2")
+        assert code == 6, stderr
+        assert "foreign writer" in stderr or "writers are matched" in stderr, stderr
+        _, err_a = first.communicate(timeout=60)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert first.returncode == 6, err_a
+    assert "foreign writer" in err_a or "writers are matched" in err_a, err_a
+    summary_b = json.loads((no_leftovers / "b2" / "summary.json").read_text())
+    assert summary_b["domain_id"] == domain
+    assert read_report(run_a / "summary.json") is not None
