@@ -91,3 +91,32 @@ def claim_domain(domain_id: int, force: bool) -> Any:
         print(f"fso launch: warning: --force-domain: {str(exc).split(': two graphs')[0]}; the run's graph checks "
               "will stop it if the other graph's writers reach its topics", file=sys.stderr)
         return None
+
+
+class OutputWriterWatch:
+    """The replay's check of the topics it publishes: another publisher on one of them (a live graph's
+    node, a second replay) for :data:`WRITER_CHECK_STRIKES` checks is a :class:`GraphError` naming it."""
+
+    def __init__(self, node: Any, topics: Sequence[str]) -> None:
+        self.node = node
+        self.topics = list(topics)  # absolute names
+        self.strikes: dict[str, int] = {}
+
+    def check(self) -> GraphError | None:
+        me = str(self.node.get_name())
+        for topic in self.topics:
+            if int(self.node.count_publishers(topic)) <= 1:
+                self.strikes.pop(topic, None)
+                continue
+            self.strikes[topic] = self.strikes.get(topic, 0) + 1
+            if self.strikes[topic] < WRITER_CHECK_STRIKES:
+                continue
+            listed = publishers_by_topic(self.node, [topic])[topic]
+            others = [e for e in listed if e.node_name != me]
+            if any(e.node_name == UNKNOWN_NODE_NAME for e in others) and (
+                    self.strikes[topic] < WRITER_CHECK_STRIKES + UNKNOWN_NAME_WAIT_CHECKS):
+                continue
+            names = "; ".join(e.describe() for e in (others or listed)[:4])
+            return GraphError(f"another writer publishes on {topic}, which this replay publishes: {names} (replay "
+                              "into a graph whose sources are stopped, or use --topic-prefix)")
+        return None

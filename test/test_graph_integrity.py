@@ -7,6 +7,7 @@ process tests run the real launcher and a real hostile rclpy process in the run'
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -184,7 +185,7 @@ def test_a_normal_run_raises_no_false_alarm(no_leftovers: Path, mode: str) -> No
     # the recorder saw every topic's numbers from one writer, and the nodes' counts add up
     assert summary["recorded"]["pointing_error"] <= summary["published"]["pointing_error"]
     if mode == "lockstep":
-        assert summary["recorded"] == summary["published"]
+        assert {k: summary["recorded"][k] for k in summary["published"]} == summary["published"]
 
 
 def test_an_explicit_domain_id_leased_by_another_graph_is_refused(no_leftovers: Path) -> None:
@@ -211,35 +212,121 @@ def test_an_explicit_domain_id_leased_by_another_graph_is_refused(no_leftovers: 
     assert code == 2 and "--force-domain needs --domain-id" in stderr
 
 
-def test_two_graphs_on_one_explicit_domain_never_exit_0(no_leftovers: Path) -> None:
-    """The issue's scenario: a second graph on the domain of a running one. Refused without
-    --force-domain; with it, both graphs see each other's writers and exit 6 (the issue saw exit 0
-    with a pointing-error mean of 51 mm after 6,023 controls for 5,000 steps)."""
+def _exit_6_or_the_reference(code: int, summary: Any, stderr: str, bag: Path, steps: int, seed: int) -> None:
+    """Never exit 0 with a wrong result: exit 6 naming a foreign writer, or exit 0 with the reference numbers."""
+    from numpy.testing import assert_allclose
+
+    from fso_ros.bag import read_bag
+    from fso_ros.config import load_scenario
+    from fso_ros.simulation import simulate
+
+    assert code in (0, 6), stderr
+    if code == 6:
+        assert "foreign writer" in stderr or "writers are matched" in stderr or "already used" in stderr, stderr
+        return
+    ref = simulate(load_scenario(PAPER), steps=steps, seed=seed, open_loop=False, record=True).traces
+    y = read_bag(bag).topics["/fso/pointing_error"].values
+    assert y.size == steps and summary["steps"] == steps
+    assert_allclose(y, ref["pointing_error"][:, 0], rtol=0, atol=1e-9)
+
+
+def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_leftovers: Path) -> None:
+    """The issue's scenario (it saw exit 0 with a pointing-error mean of 51 mm after 6,023 controls for
+    5,000 steps). A second launch on the domain of a running graph is refused; with --force-domain it
+    starts, finds the first graph's writers and exits 6 before it publishes, and the first graph ends
+    with its reference result. Two graphs forced onto one domain at once both exit 6."""
+    import threading
+
     from fso_ros.rosutil import choose_free_domain_id
 
     with choose_free_domain_id() as lease:
         domain = lease.domain_id
-    run_a = no_leftovers / "a"
-    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_a),
-           "--steps", "10000000", "--domain-id", str(domain), "--bag", str(no_leftovers / "bag_a")]
+    run_a, steps_a = no_leftovers / "a", 10_000_000
+    cmd = [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_a), "--json",
+           "--steps", str(steps_a), "--seed", "5", "--domain-id", str(domain), "--bag", str(no_leftovers / "bag_a")]
     first = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         wait_for_report(first, run_a / "photodetector_feedback.json",
-                        lambda r: r["published"].get("pointing_error", 0) > 200, timeout_s=90)
+                        lambda r: r["published"].get("pointing_error", 0) > 100, timeout_s=90)
         code, _, stderr = run_launch(no_leftovers, "--steps", "5000", "--domain-id", str(domain), name="b1")
         assert code == 6 and "already used by another fso graph" in stderr, stderr
-        assert first.poll() is None  # the refused launch did not disturb the running graph
-        code, summary, stderr = run_launch(no_leftovers, "--steps", "5000", "--domain-id", str(domain),
-                                           "--force-domain", name="b2")
-        assert code == 6, stderr
-        assert "foreign writer" in stderr or "writers are matched" in stderr, stderr
-        _, err_a = first.communicate(timeout=60)
+        code, _, stderr = run_launch(no_leftovers, "--steps", "5000", "--domain-id", str(domain),
+                                     "--force-domain", name="b2")
+        assert code == 6 and "foreign writer" in stderr and "GID" in stderr, stderr
+        assert "warning: --force-domain" in stderr
+        # the first graph either found the second one's writers (exit 6) or runs on, undisturbed
+        time.sleep(3.0)
+        if first.poll() is None:
+            first.send_signal(signal.SIGINT)
+        out_a, err_a = first.communicate(timeout=60)
     finally:
         if first.poll() is None:
             first.kill()
             first.wait()
-    assert first.returncode == 6, err_a
-    assert "foreign writer" in err_a or "writers are matched" in err_a, err_a
-    summary_b = json.loads((no_leftovers / "b2" / "summary.json").read_text())
-    assert summary_b["domain_id"] == domain
-    assert read_report(run_a / "summary.json") is not None
+    assert first.returncode in (6, 130), err_a
+    if first.returncode == 6:
+        assert "foreign writer" in err_a or "writers are matched" in err_a, err_a
+    else:  # interrupted: every sample it recorded is the reference's
+        from numpy.testing import assert_allclose
+
+        from fso_ros.bag import read_bag
+        from fso_ros.config import load_scenario
+        from fso_ros.simulation import simulate
+
+        y = read_bag(no_leftovers / "bag_a").topics["/fso/pointing_error"].values
+        ref = simulate(load_scenario(PAPER), steps=y.size, seed=5, open_loop=False, record=True).traces
+        assert y.size > 100
+        assert_allclose(y, ref["pointing_error"][:, 0], rtol=0, atol=1e-9)
+
+    # both at once, forced onto one domain
+    results: dict[str, tuple[int, Any, str]] = {}
+
+    def run(name: str) -> None:
+        results[name] = run_launch(no_leftovers, "--steps", "2000", "--seed", "6", "--domain-id", str(domain),
+                                   "--force-domain", "--bag", str(no_leftovers / f"bag_{name}"), name=name)
+
+    threads = [threading.Thread(target=run, args=(name,)) for name in ("c", "d")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for name, (code, summary, stderr) in results.items():
+        _exit_6_or_the_reference(code, summary, stderr, no_leftovers / f"bag_{name}", 2000, 6)
+    assert any(code == 6 for code, _, _ in results.values()), results
+
+
+def test_a_replay_into_a_live_graph_is_noticed_by_both(no_leftovers: Path) -> None:
+    """`fso replay` of the beam motion into a launched graph whose channel publishes it too: the run ends
+    with exit 6 naming the replay, and the replay stops too."""
+    from fso_ros.rosutil import ros_environment
+
+    run_dir = no_leftovers / "run"
+    launcher = start_endless_launch(run_dir)  # lockstep, as the replay (its parameters' run.mode)
+    replay = None
+    try:
+        report = wait_for_report(launcher, run_dir / "photodetector_feedback.json",
+                                 lambda r: r["published"].get("pointing_error", 0) > 200, timeout_s=90)
+        assert report is not None
+        env = ros_environment(_domain_of(launcher, "fso_ros.nodes.hinf_controller"))
+        env["ROS_LOG_DIR"] = str(no_leftovers / "replay_logs")
+        replay = subprocess.Popen([sys.executable, "-m", "fso_ros.cli", "replay", str(REPO / "bags" / "paper_open"),
+                                   "--topics", "/fso/beam_position", "--loop"], env=env, cwd=REPO, text=True,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        _, err = launcher.communicate(timeout=60)
+        _, replay_err = replay.communicate(timeout=60)
+    finally:
+        for proc in (launcher, replay):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert launcher.returncode == 6, err
+    line = err.strip().splitlines()[-1]
+    # Named by whichever check fires first: the launcher's graph check (the replay's fso/sync announcer or
+    # its beam publisher, with the GID), or a node that heard the replay announce another epoch source
+    assert "bag_replay" in line, line
+    if "foreign writer" in line:
+        assert "'/bag_replay'" in line and "GID" in line, line
+    # the replay stops too: on the graph's other writer (exit 6) or on the mismatched announcements (exit 2)
+    assert replay.returncode in (2, 6), replay_err
+    if replay.returncode == 6:
+        assert "another writer publishes on /fso/beam_position" in replay_err, replay_err

@@ -82,6 +82,16 @@ class BagReplay(FsoNode):
         self.get_logger().info(f"replaying {len(order)} messages of {len(wanted)} topics from {self.bag} at rate "
                                f"{self.rate:g}" + (" (loop)" if self.loop else ""))
         self.create_timer(0.0005, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # a live publisher on a replayed topic would interleave its samples with the bag's: exit 6 naming it
+        from fso_ros.graph_watch import WRITER_CHECK_PERIOD_S, OutputWriterWatch
+
+        self._output_watch = OutputWriterWatch(self, [p.topic_name for p in self.pubs])
+        self.create_timer(WRITER_CHECK_PERIOD_S, self._check_outputs, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _check_outputs(self) -> None:
+        error = self._output_watch.check() if self.fatal is None else None
+        if error is not None:
+            self._fail(error)
 
     def _tick(self) -> None:
         if self.done:
