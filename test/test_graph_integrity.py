@@ -330,3 +330,29 @@ def test_a_replay_into_a_live_graph_is_noticed_by_both(no_leftovers: Path) -> No
     assert replay.returncode in (2, 6), replay_err
     if replay.returncode == 6:
         assert "another writer publishes on /fso/beam_position" in replay_err, replay_err
+
+
+def test_nodes_started_one_by_one_stop_on_a_second_writer_of_an_input(no_leftovers: Path) -> None:
+    """No launcher watches a graph started by hand: the channel itself stops (exit 6) when a second
+    writer joins the controller on /fso/control, and names it."""
+    from node_by_node import LOOP_NODES, NodeByNodeGraph
+
+    graph = NodeByNodeGraph(no_leftovers, PAPER)
+    hostile = None
+    try:
+        for node in LOOP_NODES:
+            graph.start(node, "run.mode:=realtime")
+        graph.wait_started(LOOP_NODES, timeout_s=90)
+        time.sleep(2.0)  # a few watch periods of a healthy graph: no alarm
+        graph.check_alive()
+        hostile = _start_hostile(graph.domain_id, "/fso/control", "realtime", no_leftovers)
+        channel = graph.processes["transmitter_channel"]
+        code = channel.wait(timeout=60)
+    finally:
+        if hostile is not None:
+            _stop(hostile)
+        graph.close()
+    log = graph.log("transmitter_channel")
+    assert code == 6, log[-3000:]
+    assert "2 writers are matched to this node's subscription of /fso/control" in log, log[-3000:]
+    assert "'/intruder'" in log and "GID 01.0f." in log, log[-3000:]
