@@ -25,8 +25,10 @@ from typing import Any, Iterable, Mapping, Sequence
 
 #: The node name rmw gives an endpoint whose node it does not know (yet).
 UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
-#: Seconds an endpoint may stay without a node name before it counts as foreign.
-UNKNOWN_NODE_GRACE_S = 3.0
+#: Seconds an endpoint may stay without a node name before it counts as foreign (generous: on a loaded
+#: machine the node names can come well after the endpoints; data injected meanwhile is found from
+#: the sequence numbers).
+UNKNOWN_NODE_GRACE_S = 10.0
 
 
 @dataclass(frozen=True)
