@@ -14,12 +14,15 @@ length can never make it allocate more than the file holds or loop forever). In
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import BinaryIO, Callable, Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
+
+from mcap.records import Message
 
 from fso_ros import cdr
 
@@ -40,17 +43,6 @@ OP_METADATA = 0x0C
 OP_METADATA_INDEX = 0x0D
 OP_SUMMARY_OFFSET = 0x0E
 OP_DATA_END = 0x0F
-
-#: Record kinds allowed in the data section besides chunks and messages.
-_DATA_SECTION_OPS = {
-    OP_SCHEMA,
-    OP_CHANNEL,
-    OP_MESSAGE,
-    OP_CHUNK,
-    OP_MESSAGE_INDEX,
-    OP_ATTACHMENT,
-    OP_METADATA,
-}
 
 #: CDR encapsulation header of little-endian plain CDR (``CDR_LE``, options 0).
 CDR_LE_HEADER = cdr.CDR_LE_HEADER
@@ -103,7 +95,6 @@ _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _I64_MAX = 2**63 - 1
 _FOOTER_LENGTH = 20
-_FOOTER_AND_MAGIC = 9 + _FOOTER_LENGTH + len(MAGIC)  # 37
 
 
 class _Corrupt(Exception):
@@ -112,10 +103,6 @@ class _Corrupt(Exception):
     def __init__(self, message: str, offset: int) -> None:
         super().__init__(message)
         self.offset = offset
-
-
-class _Truncated(_Corrupt):
-    """Internal: the file ends in the middle of a record."""
 
 
 # --------------------------------------------------------------------------- encoders
@@ -316,45 +303,6 @@ class ChannelInfo:
     metadata: dict[str, str]
 
 
-@dataclass(frozen=True)
-class ChunkInfo:
-    """Where a chunk was found and what its record says."""
-
-    offset: int
-    length: int
-    start: int
-    end: int
-    compression: str
-    compressed_size: int
-    uncompressed_size: int
-
-
-@dataclass(frozen=True)
-class ChunkIndexInfo:
-    """A Chunk Index record of the summary."""
-
-    start: int
-    end: int
-    offset: int
-    length: int
-    compression: str
-    compressed_size: int
-    uncompressed_size: int
-
-
-@dataclass(frozen=True)
-class Statistics:
-    """The Statistics record."""
-
-    message_count: int
-    schema_count: int
-    channel_count: int
-    chunk_count: int
-    start: int
-    end: int
-    channel_counts: dict[int, int]
-
-
 def parse_schema(body: bytes, base: int) -> SchemaInfo:
     """Parse a Schema record body."""
     cur = _Body(body, base)
@@ -373,36 +321,6 @@ def parse_channel(body: bytes, base: int) -> ChannelInfo:
     topic = cur.string()
     encoding = cur.string()
     return ChannelInfo(channel_id, schema_id, topic, encoding, cur.string_map())
-
-
-def parse_statistics(body: bytes, base: int) -> Statistics:
-    """Parse a Statistics record body."""
-    cur = _Body(body, base)
-    message_count = cur.u64()
-    schema_count = cur.u16()
-    channel_count = cur.u32()
-    cur.u32()  # attachments
-    cur.u32()  # metadata
-    chunk_count = cur.u32()
-    start = cur.u64()
-    end = cur.u64()
-    inner = _Body(cur.take(cur.u32()), base + cur.pos)
-    counts: dict[int, int] = {}
-    while inner.pos < len(inner.data):
-        key = inner.u16()
-        counts[key] = inner.u64()
-    return Statistics(message_count, schema_count, channel_count, chunk_count, start, end, counts)
-
-
-def parse_chunk_index(body: bytes, base: int) -> ChunkIndexInfo:
-    """Parse a Chunk Index record body."""
-    cur = _Body(body, base)
-    start, end, offset, length = cur.u64(), cur.u64(), cur.u64(), cur.u64()
-    cur.take(cur.u32())  # message index offsets
-    cur.u64()  # message index length
-    compression = cur.string()
-    compressed, uncompressed = cur.u64(), cur.u64()
-    return ChunkIndexInfo(start, end, offset, length, compression, compressed, uncompressed)
 
 
 def _decompress(data: bytes, compression: str, size: int, offset: int) -> bytes:
@@ -529,268 +447,31 @@ def _walk_records(
     return block, schemas, chans
 
 
-@dataclass
-class ScanResult:
-    """Everything read from an MCAP data section."""
-
-    profile: str = ""
-    schemas: dict[int, SchemaInfo] = field(default_factory=dict)
-    channels: dict[int, ChannelInfo] = field(default_factory=dict)
-    chunks: list[ChunkInfo] = field(default_factory=list)
-    blocks: list[MessageBlock] = field(default_factory=list)
-    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
-    #: Offset of the Data End record, None when the scan stopped before it.
-    data_end_offset: int | None = None
-    #: Byte offset just after the last record accepted.
-    good_until: int = 0
-    #: Why a lenient scan stopped early (None when it reached Data End).
-    stop_reason: str | None = None
-    file_size: int = 0
-
-    @property
-    def message_count(self) -> int:
-        """Messages decoded so far."""
-        return sum(len(b.log_time) for b in self.blocks)
-
-
-class _Source:
-    """Sequential reader over a file that feeds a running CRC."""
-
-    def __init__(self, stream: BinaryIO, size: int) -> None:
-        self.stream = stream
-        self.size = size
-        self.pos = 0
-        self.crc = 0
-
-    def read(self, n: int) -> bytes:
-        if n > self.size - self.pos:
-            raise _Truncated("file ends inside a record", self.pos)
-        data = self.stream.read(n)
-        if len(data) != n:
-            raise _Truncated("file ends inside a record", self.pos)
-        self.crc = zlib.crc32(data, self.crc)
-        self.pos += n
-        return data
-
-
-def _register(
-    result: ScanResult, schemas: list[SchemaInfo], channels: list[ChannelInfo], offset: int
-) -> None:
-    for schema in schemas:
-        known = result.schemas.get(schema.id)
-        if schema.id == 0 or (known is not None and known != schema):
-            raise _Corrupt(f"schema id {schema.id} is invalid or redefined differently", offset)
-        result.schemas[schema.id] = schema
-    for channel in channels:
-        known_channel = result.channels.get(channel.id)
-        if known_channel is not None and known_channel != channel:
-            raise _Corrupt(f"channel id {channel.id} is redefined differently", offset)
-        if channel.schema_id != 0 and channel.schema_id not in result.schemas:
-            raise _Corrupt(f"channel {channel.topic!r} refers to unknown schema {channel.schema_id}", offset)
-        result.channels[channel.id] = channel
-
-
-def _check_block(result: ScanResult, block: MessageBlock, offset: int) -> None:
-    if len(block.channel_id):
-        ids = np.unique(block.channel_id)
-        unknown = [int(i) for i in ids if int(i) not in result.channels]
-        if unknown:
-            raise _Corrupt(f"message on unknown channel id {unknown[0]}", offset)
-
-
-def scan_data_section(
-    stream: BinaryIO,
-    size: int,
-    *,
-    strict: bool,
-    progress: Callable[[int], None] | None = None,
-    chunk_crcs: bool = True,
-) -> ScanResult:
-    """Read the data section of an MCAP file from its start.
-
-    Parameters
-    ----------
-    stream : binary file
-        Positioned at byte 0.
-    size : int
-        File size in bytes (bounds every read).
-    strict : bool
-        Raise :class:`_Corrupt` on the first problem (reader) instead of stopping
-        there and recording ``stop_reason`` (recovery).
-    progress : callable, optional
-        Called with the number of messages decoded after each chunk.
-    chunk_crcs : bool
-        Check each chunk's CRC. A reader that knows the file has a data-section
-        CRC (which covers the chunks too) may skip them.
-
-    Returns
-    -------
-    ScanResult
-        Schemas, channels, chunks and decoded messages; ``data_end_offset`` and the
-        data section CRC check are set when the Data End record was reached.
-    """
-    result = ScanResult(file_size=size)
-    src = _Source(stream, size)
-    # A file without a readable magic and Header cannot be read or recovered.
-    if src.read(len(MAGIC)) != MAGIC:
-        raise _Corrupt("not an MCAP file (bad magic)", 0)
-    opcode, length = _RECORD_HEAD.unpack(src.read(9))
-    if opcode != OP_HEADER:
-        raise _Corrupt("MCAP file does not start with a Header record", len(MAGIC))
-    head = _Body(src.read(length), len(MAGIC) + 9)
-    result.profile = head.string()
-    result.good_until = src.pos
-    decoded = 0
-    while True:
-        record_start = src.pos
-        if record_start == size and not strict:
-            result.stop_reason = "the file ends after its last complete record"
-            return result
-        try:
-            crc_before = src.crc
-            opcode, length = _RECORD_HEAD.unpack(src.read(9))
-            if opcode == OP_DATA_END:
-                if length != 4:
-                    raise _Corrupt("Data End record has a bad length", record_start)
-                (data_crc,) = _U32.unpack(src.read(4))
-                if data_crc and data_crc != crc_before:
-                    raise _Corrupt("data section CRC mismatch", record_start)
-                result.data_end_offset = record_start
-                result.good_until = src.pos
-                return result
-            if opcode not in _DATA_SECTION_OPS and opcode < 0x80:
-                raise _Corrupt(f"unexpected record opcode 0x{opcode:02x} in the data section", record_start)
-            if opcode == OP_CHUNK:
-                block = _read_chunk(src, length, record_start, result, chunk_crcs)
-                _check_block(result, block, record_start)
-                result.blocks.append(block)
-                decoded += len(block.log_time)
-                if progress is not None:
-                    progress(decoded)
-            else:
-                body = src.read(length)
-                body_at = record_start + 9
-                if opcode == OP_SCHEMA:
-                    _register(result, [parse_schema(body, body_at)], [], record_start)
-                elif opcode == OP_CHANNEL:
-                    _register(result, [], [parse_channel(body, body_at)], record_start)
-                elif opcode == OP_MESSAGE:
-                    block, _, _ = _walk_records(record(OP_MESSAGE, body), record_start)
-                    _check_block(result, block, record_start)
-                    result.blocks.append(block)
-                    decoded += 1
-                elif opcode == OP_METADATA:
-                    cur = _Body(body, body_at)
-                    name = cur.string()
-                    result.metadata.append((name, cur.string_map()))
-                # message indexes, attachments and user records are skipped
-            result.good_until = src.pos
-        except _Corrupt as exc:
-            if strict:
-                raise
-            result.stop_reason = f"{exc} at byte {exc.offset}"
-            return result
-
-
-def _read_chunk(
-    src: _Source, length: int, record_start: int, result: ScanResult, check_crc: bool
-) -> MessageBlock:
-    if length < _CHUNK_HEAD.size + 4 + 8:
-        raise _Corrupt("chunk record too short", record_start)
-    body = src.read(length)
-    cur = _Body(body, record_start + 9)
-    start, end, uncompressed_size, crc = _CHUNK_HEAD.unpack(cur.take(_CHUNK_HEAD.size))
-    compression = cur.string()
-    data_length = cur.u64()
-    data = cur.take(data_length)
-    if cur.pos != len(body):
-        raise _Corrupt("chunk record has trailing bytes", record_start)
-    raw = _decompress(data, compression, uncompressed_size, record_start)
-    if len(raw) != uncompressed_size:
-        raise _Corrupt("chunk size does not match its record", record_start)
-    if check_crc and crc and zlib.crc32(raw) != crc:
-        raise _Corrupt("chunk CRC mismatch", record_start)
-    block, schemas, channels = decode_chunk_records(raw, record_start)
-    _register(result, schemas, channels, record_start)
-    if len(block.log_time):
-        if int(block.log_time.min()) < start or int(block.log_time.max()) > end:
-            raise _Corrupt("chunk time range does not cover its messages", record_start)
-    result.chunks.append(
-        ChunkInfo(record_start, 9 + length, start, end, compression, data_length, uncompressed_size)
+def messages_block(messages: Sequence[Message]) -> MessageBlock:
+    """The block of messages read by the ``mcap`` library (outside the numpy fast path)."""
+    values = [_float64_from_cdr(m.data) for m in messages]
+    for m in messages:
+        if m.log_time > _I64_MAX or m.publish_time > _I64_MAX:
+            raise _Corrupt("message timestamp does not fit in int64", 0)
+    return MessageBlock(
+        np.array([m.channel_id for m in messages], dtype=np.uint16),
+        np.array([m.log_time for m in messages], dtype=np.int64),
+        np.array([m.publish_time for m in messages], dtype=np.int64),
+        np.array([math.nan if v is None else v for v in values], dtype=np.float64),
+        {m.channel_id for m, v in zip(messages, values) if v is None},
     )
-    return block
 
 
-@dataclass
-class Summary:
-    """The summary section, read through the footer."""
-
-    schemas: dict[int, SchemaInfo] = field(default_factory=dict)
-    channels: dict[int, ChannelInfo] = field(default_factory=dict)
-    statistics: Statistics | None = None
-    chunk_indexes: list[ChunkIndexInfo] = field(default_factory=list)
-    summary_start: int = 0
-    #: CRC of the Data End record just before the summary (0: none; None: no Data End there).
-    data_crc: int | None = None
-
-
-def read_summary(stream: BinaryIO, size: int) -> Summary:
-    """Read and CRC-check the footer and summary section.
-
-    Raises
-    ------
-    _Truncated
-        If the file has no valid footer (it was not closed, or it was cut).
-    _Corrupt
-        If the summary is inconsistent or fails its CRC.
-    """
-    if size < len(MAGIC) + _FOOTER_AND_MAGIC:
-        raise _Truncated("file is too short to hold an MCAP footer", 0)
-    stream.seek(size - _FOOTER_AND_MAGIC)
-    tail = stream.read(_FOOTER_AND_MAGIC)
-    if len(tail) != _FOOTER_AND_MAGIC or tail[-len(MAGIC) :] != MAGIC:
-        raise _Truncated("file does not end with the MCAP magic (no footer)", size)
-    opcode, length = _RECORD_HEAD.unpack_from(tail, 0)
-    if opcode != OP_FOOTER or length != _FOOTER_LENGTH:
-        raise _Truncated("file has no valid MCAP footer", size - _FOOTER_AND_MAGIC)
-    summary_start, summary_offset_start, summary_crc = struct.unpack_from("<QQI", tail, 9)
-    footer_at = size - _FOOTER_AND_MAGIC
-    if summary_start == 0:
-        raise _Corrupt("MCAP file has no summary section", footer_at)
-    if not 8 < summary_start <= footer_at:
-        raise _Corrupt("footer points outside the file", footer_at)
-    if summary_offset_start and not summary_start <= summary_offset_start <= footer_at:
-        raise _Corrupt("footer summary offset points outside the summary", footer_at)
-    stream.seek(summary_start)
-    summary_bytes = stream.read(footer_at - summary_start)
-    if len(summary_bytes) != footer_at - summary_start:
-        raise _Truncated("summary section is cut", summary_start)
-    if summary_crc and zlib.crc32(tail[: 9 + 16], zlib.crc32(summary_bytes)) != summary_crc:
-        raise _Corrupt("summary CRC mismatch", summary_start)
-    summary = Summary(summary_start=summary_start)
-    if summary_start >= len(MAGIC) + 13:
-        stream.seek(summary_start - 13)
-        data_end = stream.read(13)
-        if data_end[:9] == _RECORD_HEAD.pack(OP_DATA_END, 4):
-            summary.data_crc = int(_U32.unpack_from(data_end, 9)[0])
-    pos = 0
-    while pos < len(summary_bytes):
-        if len(summary_bytes) - pos < 9:
-            raise _Corrupt("summary ends inside a record header", summary_start + pos)
-        opcode, length = _RECORD_HEAD.unpack_from(summary_bytes, pos)
-        start, end = pos + 9, pos + 9 + length
-        if end > len(summary_bytes):
-            raise _Corrupt("summary record runs past the footer", summary_start + pos)
-        body, at = summary_bytes[start:end], summary_start + start
-        if opcode == OP_SCHEMA:
-            schema = parse_schema(body, at)
-            summary.schemas[schema.id] = schema
-        elif opcode == OP_CHANNEL:
-            channel = parse_channel(body, at)
-            summary.channels[channel.id] = channel
-        elif opcode == OP_STATISTICS:
-            summary.statistics = parse_statistics(body, at)
-        elif opcode == OP_CHUNK_INDEX:
-            summary.chunk_indexes.append(parse_chunk_index(body, at))
-        pos = end
-    return summary
+def concatenate(blocks: Sequence[MessageBlock]) -> MessageBlock:
+    """The messages of ``blocks`` as one block, in order."""
+    if len(blocks) == 1:
+        return blocks[0]
+    if not blocks:
+        return messages_block([])
+    return MessageBlock(
+        np.concatenate([b.channel_id for b in blocks]),
+        np.concatenate([b.log_time for b in blocks]),
+        np.concatenate([b.publish_time for b in blocks]),
+        np.concatenate([b.value for b in blocks]),
+        set().union(*(b.undecodable for b in blocks)),
+    )

@@ -10,20 +10,40 @@ counts, start time and duration). Any failure raises
 closed (no footer, no ``metadata.yaml``) is reported as such, pointing at
 the command ``fso bag recover``.
 
-Chunks made only of 43-byte Float64 message records (what
-:class:`~fso_ros.bag.BagWriter` writes) are decoded as one numpy structured array
-each; other chunks are walked record by record.
+The records are read with the ``mcap`` library (its ``StreamReader``, which also
+checks the data-section CRC); the footer's summary CRC, which the library does not
+check, is checked here. Uncompressed chunks made only of 43-byte Float64 message
+records (what :class:`~fso_ros.bag.BagWriter` writes) are decoded as one numpy
+structured array each; other chunks are broken up by the library.
 """
 
 from __future__ import annotations
 
+import io
 import os
+import struct
+import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import (
@@ -145,38 +165,199 @@ class _FileContent:
     path: Path
     channels: dict[int, _mcap.ChannelInfo]
     schemas: dict[int, _mcap.SchemaInfo]
-    channel_id: np.ndarray
-    log_time: np.ndarray
-    publish_time: np.ndarray
-    value: np.ndarray
-    undecodable: set[int]
+    messages: _mcap.MessageBlock
     #: message count per channel id (from decoded messages or from the statistics)
     counts: dict[int, int]
     start: int
     end: int
 
 
-def _corrupt(path: Path, exc: _mcap._Corrupt, *, finished: bool = False) -> BagError:
-    if isinstance(exc, _mcap._Truncated) and not finished:
+def _corrupt(path: Path, exc: Exception, *, finished: bool = False) -> BagError:
+    if isinstance(exc, _Truncated) and not finished:
         return BagError(
             f"{path} is truncated ({exc}); the recording was interrupted — "
             f"run `fso bag recover {path.parent}`"
         )
-    return BagError(f"{path} is corrupted: {exc} (byte {exc.offset})")
+    if isinstance(exc, _mcap._Corrupt):
+        return BagError(f"{path} is corrupted: {exc} (byte {exc.offset})")
+    return BagError(f"{path} is corrupted: {type(exc).__name__}: {exc}".splitlines()[0])
 
 
-def _check_summary(scan: _mcap.ScanResult, summary: _mcap.Summary) -> None:
+class _Truncated(_mcap._Corrupt):
+    """The file has no footer: it ends before the writer closed it."""
+
+
+@dataclass
+class Summary:
+    """The summary section of an MCAP file, read through its footer with the ``mcap`` library."""
+
+    schemas: dict[int, _mcap.SchemaInfo] = field(default_factory=dict)
+    channels: dict[int, _mcap.ChannelInfo] = field(default_factory=dict)
+    statistics: Statistics | None = None
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    summary_start: int = 0
+    #: CRC of the Data End record just before the summary (0: none; None: no Data End there).
+    data_crc: int | None = None
+
+
+_FOOTER_AND_MAGIC = 9 + 20 + len(_mcap.MAGIC)
+
+
+def read_summary(stream: BinaryIO, size: int) -> Summary:
+    """Read and CRC-check the footer and the summary section of an MCAP file.
+
+    The footer is checked here (the ``mcap`` library does not check the summary
+    CRC); the summary records are parsed by the library.
+
+    Raises
+    ------
+    _Truncated
+        If the file has no valid footer (it was not closed, or it was cut).
+    fso_ros.bag._mcap._Corrupt
+        If the summary fails its CRC or points outside the file.
+    """
+    if size < len(_mcap.MAGIC) + _FOOTER_AND_MAGIC:
+        raise _Truncated("file is too short to hold an MCAP footer", 0)
+    footer_at = size - _FOOTER_AND_MAGIC
+    stream.seek(footer_at)
+    tail = stream.read(_FOOTER_AND_MAGIC)
+    if tail[-len(_mcap.MAGIC):] != _mcap.MAGIC or tail[:9] != struct.pack("<BQ", Opcode.FOOTER, 20):
+        raise _Truncated("file does not end with an MCAP footer and magic", size)
+    start, offsets_start, crc = struct.unpack_from("<QQI", tail, 9)
+    if not len(_mcap.MAGIC) + 13 <= start <= footer_at or not (
+        offsets_start == 0 or start <= offsets_start <= footer_at
+    ):
+        raise _mcap._Corrupt("footer points outside the file (or the file has no summary)", footer_at)
+    stream.seek(start)
+    body = stream.read(footer_at - start)
+    if crc and zlib.crc32(tail[:25], zlib.crc32(body)) != crc:
+        raise _mcap._Corrupt("summary CRC mismatch", start)
+    summary = Summary(summary_start=start)
+    stream.seek(start - 13)
+    data_end = stream.read(13)
+    if data_end[:9] == struct.pack("<BQ", Opcode.DATA_END, 4):
+        summary.data_crc = int.from_bytes(data_end[9:], "little")
+    try:
+        for rec in StreamReader(io.BytesIO(body + tail), skip_magic=True, record_size_limit=size).records:
+            if isinstance(rec, Schema):
+                summary.schemas[rec.id] = _mcap.SchemaInfo(rec.id, rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel):
+                summary.channels[rec.id] = _mcap.ChannelInfo(
+                    rec.id, rec.schema_id, rec.topic, rec.message_encoding, dict(rec.metadata))
+            elif isinstance(rec, Statistics):
+                summary.statistics = rec
+            elif isinstance(rec, ChunkIndex):
+                summary.chunk_indexes.append(rec)
+    except Exception as exc:  # the library raises struct, Unicode and its own errors
+        raise _mcap._Corrupt(f"summary unreadable ({type(exc).__name__})", start) from None
+    return summary
+
+
+class _Counting:
+    """A read-only stream that counts the bytes the library's StreamReader took (record offsets)."""
+
+    def __init__(self, stream: BinaryIO) -> None:
+        self.stream, self.pos = stream, 0
+
+    def read(self, n: int) -> bytes:
+        data = self.stream.read(n)
+        self.pos += len(data)
+        return data
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, _mcap.SchemaInfo] = field(default_factory=dict)
+    channels: dict[int, _mcap.ChannelInfo] = field(default_factory=dict)
+    #: (offset, record length, start, end, compression, compressed size, uncompressed size) per chunk
+    chunks: list[tuple[int, int, int, int, str, int, int]] = field(default_factory=list)
+    blocks: list[_mcap.MessageBlock] = field(default_factory=list)
+    data_end_offset: int = -1
+
+
+def _register(scan: _Scan, schemas: list[_mcap.SchemaInfo], channels: list[_mcap.ChannelInfo], at: int) -> None:
+    for schema in schemas:
+        if schema.id == 0 or scan.schemas.setdefault(schema.id, schema) != schema:
+            raise _mcap._Corrupt(f"schema id {schema.id} is invalid or redefined differently", at)
+    for channel in channels:
+        if scan.channels.setdefault(channel.id, channel) != channel:
+            raise _mcap._Corrupt(f"channel id {channel.id} is redefined differently", at)
+        if channel.schema_id != 0 and channel.schema_id not in scan.schemas:
+            raise _mcap._Corrupt(f"channel {channel.topic!r} refers to unknown schema {channel.schema_id}", at)
+
+
+def _scan_data(stream: BinaryIO, size: int, check_chunk_crcs: bool, progress: Callable[[int], None] | None) -> _Scan:
+    """Read the data section with the library's StreamReader (its data-section CRC checked)."""
+    scan = _Scan()
+    counting = _Counting(stream)
+    records = StreamReader(counting, emit_chunks=True, validate_crcs=True,  # type: ignore[arg-type]
+                           record_size_limit=size).records
+    at, decoded = 0, 0
+    for rec in records:
+        start, at = (at or len(_mcap.MAGIC)), counting.pos
+        if isinstance(rec, Header) != (start == len(_mcap.MAGIC)):
+            raise _mcap._Corrupt("the file does not start with one Header record", start)
+        if isinstance(rec, Schema):
+            _register(scan, [_mcap.SchemaInfo(rec.id, rec.name, rec.encoding, rec.data)], [], start)
+        elif isinstance(rec, Channel):
+            info = _mcap.ChannelInfo(rec.id, rec.schema_id, rec.topic, rec.message_encoding, dict(rec.metadata))
+            _register(scan, [], [info], start)
+        elif isinstance(rec, (Chunk, Message)):
+            if isinstance(rec, Chunk):
+                block = _chunk_block(scan, rec, start, check_chunk_crcs)
+                scan.chunks.append((start, at - start, rec.message_start_time, rec.message_end_time,
+                                    rec.compression, len(rec.data), rec.uncompressed_size))
+            else:
+                block = _mcap.messages_block([rec])
+            unknown = set(np.unique(block.channel_id).tolist()) - set(scan.channels)
+            if unknown:
+                raise _mcap._Corrupt(f"message on unknown channel id {min(unknown)}", start)
+            scan.blocks.append(block)
+            decoded += len(block.log_time)
+            if progress is not None:
+                progress(decoded)
+        elif isinstance(rec, DataEnd):
+            scan.data_end_offset = start
+            return scan
+        elif not isinstance(rec, (Header, MessageIndex, Metadata, Attachment)):
+            raise _mcap._Corrupt(f"unexpected {type(rec).__name__} record in the data section", start)
+    raise _mcap._Corrupt("no Data End record", at)
+
+
+def _chunk_block(scan: _Scan, chunk: Chunk, at: int, check_crc: bool) -> _mcap.MessageBlock:
+    if chunk.compression not in ("", "zstd", "lz4"):
+        raise _mcap._Corrupt(f"unsupported chunk compression {chunk.compression!r}", at)
+    if chunk.compression == "":  # what BagWriter writes: the numpy fast path
+        if len(chunk.data) != chunk.uncompressed_size:
+            raise _mcap._Corrupt("chunk size does not match its record", at)
+        if check_crc and chunk.uncompressed_crc and zlib.crc32(chunk.data) != chunk.uncompressed_crc:
+            raise _mcap._Corrupt("chunk CRC mismatch", at)
+        block, schemas, channels = _mcap.decode_chunk_records(chunk.data, at)
+    else:
+        records = breakup_chunk(chunk, validate_crc=check_crc)
+        schemas = [_mcap.SchemaInfo(r.id, r.name, r.encoding, r.data) for r in records if isinstance(r, Schema)]
+        channels = [_mcap.ChannelInfo(r.id, r.schema_id, r.topic, r.message_encoding, dict(r.metadata))
+                    for r in records if isinstance(r, Channel)]
+        block = _mcap.messages_block([r for r in records if isinstance(r, Message)])
+    _register(scan, schemas, channels, at)
+    if len(block.log_time) and (
+        int(block.log_time.min()) < chunk.message_start_time or int(block.log_time.max()) > chunk.message_end_time
+    ):
+        raise _mcap._Corrupt("chunk time range does not cover its messages", at)
+    return block
+
+
+def _check_summary(scan: _Scan, summary: Summary) -> None:
     """Check that the summary describes the data section exactly."""
     at = summary.summary_start
-    if scan.data_end_offset is None or scan.data_end_offset + 13 != summary.summary_start:
+    if scan.data_end_offset + 13 != summary.summary_start:
         raise _mcap._Corrupt("the data section does not end where the summary starts", at)
     stats = summary.statistics
     if stats is None:
         raise _mcap._Corrupt("the summary has no Statistics record", at)
     ids = np.concatenate([b.channel_id for b in scan.blocks]) if scan.blocks else np.empty(0, np.uint16)
-    counts = np.bincount(ids, minlength=1) if len(ids) else np.zeros(1, np.int64)
-    decoded = {int(i): int(c) for i, c in enumerate(counts) if c}
-    claimed = {k: v for k, v in stats.channel_counts.items() if v}
+    decoded = {int(i): int(c) for i, c in zip(*np.unique(ids, return_counts=True))}
+    claimed = {k: v for k, v in stats.channel_message_counts.items() if v}
     if stats.message_count != len(ids) or claimed != decoded:
         raise _mcap._Corrupt(
             f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at
@@ -186,7 +367,7 @@ def _check_summary(scan: _mcap.ScanResult, summary: _mcap.Summary) -> None:
     if len(ids):
         logs = [b.log_time for b in scan.blocks if len(b.log_time)]
         lo, hi = min(int(x.min()) for x in logs), max(int(x.max()) for x in logs)
-        if (stats.start, stats.end) != (lo, hi):
+        if (stats.message_start_time, stats.message_end_time) != (lo, hi):
             raise _mcap._Corrupt("statistics time range differs from the messages", at)
     # Writers may put a channel (schema) in the data section only once it has a
     # message, but the summary, when it repeats them, must agree with the data.
@@ -198,14 +379,11 @@ def _check_summary(scan: _mcap.ScanResult, summary: _mcap.Summary) -> None:
             raise _mcap._Corrupt(f"summary {kind}s differ from the data section", at)
     if summary.chunk_indexes:
         indexed = sorted(
-            (c.offset, c.length, c.start, c.end, c.compression, c.compressed_size, c.uncompressed_size)
+            (c.chunk_start_offset, c.chunk_length, c.message_start_time, c.message_end_time,
+             c.compression, c.compressed_size, c.uncompressed_size)
             for c in summary.chunk_indexes
         )
-        found = sorted(
-            (c.offset, c.length, c.start, c.end, c.compression, c.compressed_size, c.uncompressed_size)
-            for c in scan.chunks
-        )
-        if indexed != found:
+        if indexed != sorted(scan.chunks):
             raise _mcap._Corrupt("chunk indexes do not match the chunks of the data section", at)
 
 
@@ -215,60 +393,30 @@ def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | No
         with open(path, "rb") as stream:
             size = os.fstat(stream.fileno()).st_size
             try:
-                summary = _mcap.read_summary(stream, size)
-                if not decode:
-                    stats = summary.statistics
-                    if stats is None:
-                        raise _mcap._Corrupt("the summary has no Statistics record", summary.summary_start)
-                    return _FileContent(
-                        path,
-                        summary.channels,
-                        summary.schemas,
-                        np.empty(0, np.uint16),
-                        np.empty(0, np.int64),
-                        np.empty(0, np.int64),
-                        np.empty(0, np.float64),
-                        set(),
-                        dict(stats.channel_counts),
-                        stats.start,
-                        stats.end,
-                    )
+                summary = read_summary(stream, size)
+                stats = summary.statistics
+                if stats is None:
+                    raise _mcap._Corrupt("the summary has no Statistics record", summary.summary_start)
             except _mcap._Corrupt as exc:
                 raise _corrupt(path, exc) from None
+            if not decode:
+                empty = _mcap.messages_block([])
+                return _FileContent(path, summary.channels, summary.schemas, empty,
+                                    dict(stats.channel_message_counts),
+                                    stats.message_start_time, stats.message_end_time)
             try:
                 stream.seek(0)
-                scan = _mcap.scan_data_section(
-                    stream, size, strict=True, progress=progress, chunk_crcs=not summary.data_crc
-                )
+                scan = _scan_data(stream, size, not summary.data_crc, progress)
                 _check_summary(scan, summary)
-            except _mcap._Corrupt as exc:  # the footer was fine: a cut record is corruption
+            except Exception as exc:  # the footer was fine: a cut record is corruption
                 raise _corrupt(path, exc, finished=True) from None
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
-    blocks = scan.blocks
-    if blocks:
-        ids = np.concatenate([b.channel_id for b in blocks])
-        logs = np.concatenate([b.log_time for b in blocks])
-        pubs = np.concatenate([b.publish_time for b in blocks])
-        vals = np.concatenate([b.value for b in blocks])
-    else:
-        ids, logs = np.empty(0, np.uint16), np.empty(0, np.int64)
-        pubs, vals = np.empty(0, np.int64), np.empty(0, np.float64)
-    undecodable: set[int] = set().union(*(b.undecodable for b in blocks)) if blocks else set()
-    counts = {int(i): int(c) for i, c in zip(*np.unique(ids, return_counts=True))}
-    return _FileContent(
-        path,
-        {**scan.channels, **summary.channels},
-        {**scan.schemas, **summary.schemas},
-        ids,
-        logs,
-        pubs,
-        vals,
-        undecodable,
-        counts,
-        int(logs.min()) if len(logs) else 0,
-        int(logs.max()) if len(logs) else 0,
-    )
+    block = _mcap.concatenate(scan.blocks)
+    counts = {int(i): int(c) for i, c in zip(*np.unique(block.channel_id, return_counts=True))}
+    logs = block.log_time
+    return _FileContent(path, {**scan.channels, **summary.channels}, {**scan.schemas, **summary.schemas},
+                        block, counts, int(logs.min()) if len(logs) else 0, int(logs.max()) if len(logs) else 0)
 
 
 def _channel_qos(channel: _mcap.ChannelInfo, path: Path) -> tuple[QosProfile, ...]:
@@ -427,7 +575,7 @@ def read_bag(
                 progress(min(base + n, total), total)
 
         content = _read_file(path, decode=True, progress=report)
-        done_before += len(content.log_time)
+        done_before += len(content.messages.log_time)
         files.append(content)
     topic_qos = _check_against_metadata(bag_dir, meta, files)
 
@@ -441,15 +589,16 @@ def read_bag(
         logs, pubs, vals = [], [], []
         for content in files:
             ids = [cid for cid, ch in content.channels.items() if ch.topic == name]
-            if any(cid in content.undecodable for cid in ids):
+            m = content.messages
+            if any(cid in m.undecodable for cid in ids):
                 raise BagError(f"{content.path}: topic {name!r} has messages that are not CDR Float64")
             if len(ids) == 1:
-                mask = content.channel_id == ids[0]
+                mask = m.channel_id == ids[0]
             else:
-                mask = np.isin(content.channel_id, np.array(ids, dtype=np.uint16))
-            logs.append(content.log_time[mask])
-            pubs.append(content.publish_time[mask])
-            vals.append(content.value[mask])
+                mask = np.isin(m.channel_id, np.array(ids, dtype=np.uint16))
+            logs.append(m.log_time[mask])
+            pubs.append(m.publish_time[mask])
+            vals.append(m.value[mask])
         log, pub, val = (x[0] if len(x) == 1 else np.concatenate(x) for x in (logs, pubs, vals))
         if len(log) > 1 and not bool((log[1:] >= log[:-1]).all()):
             order = np.argsort(log, kind="stable")

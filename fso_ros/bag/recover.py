@@ -54,7 +54,7 @@ from fso_ros.bag._metadata import (
     write_metadata_file,
 )
 from fso_ros.bag.qos import parse_qos_profiles
-from fso_ros.bag.reader import _read_file, bag_directory, read_bag
+from fso_ros.bag.reader import Summary, _read_file, bag_directory, read_bag, read_summary
 from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, _McapFile
 from fso_ros.errors import BagError
 
@@ -393,7 +393,7 @@ def _distinct(copies: list[tuple[int, Any]]) -> list[tuple[int, Any]]:
 def _resolve(
     path: Path,
     found: _Found,
-    summary: _mcap.Summary | None,
+    summary: Summary | None,
     meta: ParsedMetadata | None,
     counts: dict[int, int],
 ) -> dict[int, _Topic]:
@@ -485,7 +485,7 @@ def _schema_of(
     path: Path,
     channel: _mcap.ChannelInfo,
     found: _Found,
-    summary: _mcap.Summary | None,
+    summary: Summary | None,
     meta: ParsedMetadata | None,
     verified: _mcap.SchemaInfo | None = None,
 ) -> tuple[str, bytes]:
@@ -583,23 +583,11 @@ def _complete_file(path: Path) -> bool:
     return True
 
 
-def _summary(buf: Any, size: int) -> _mcap.Summary | None:
+def _summary(buf: Any, size: int) -> Summary | None:
     """The summary through the footer if its CRC verifies (then it is trustworthy), else None."""
 
-    class _View:  # read_summary wants a stream
-        def __init__(self) -> None:
-            self.pos = 0
-
-        def seek(self, pos: int) -> None:
-            self.pos = pos
-
-        def read(self, n: int) -> bytes:
-            out = bytes(buf[self.pos : self.pos + n])
-            self.pos += len(out)
-            return out
-
     try:
-        summary = _mcap.read_summary(_View(), size)  # type: ignore[arg-type]
+        summary = read_summary(buf, size)  # an mmap is a stream too
     except _mcap._Corrupt:
         return None
     # A summary without a CRC proves nothing: it is used only when it has one.
@@ -805,12 +793,12 @@ def _dropped(
     topics: dict[int, _Topic],
     counts_by_id: dict[int, int],
     counts_by_topic: dict[str, int],
-    summary: _mcap.Summary | None,
+    summary: Summary | None,
     meta: ParsedMetadata | None,
 ) -> dict[str, int] | None:
     """Messages per topic the original says it held but that were not kept (None: unknown)."""
     if summary is not None and summary.statistics is not None:
-        held = summary.statistics.channel_counts
+        held = summary.statistics.channel_message_counts
         out: dict[str, int] = {}
         for cid, topic in topics.items():
             name = topic.channel.topic

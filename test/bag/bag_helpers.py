@@ -67,3 +67,46 @@ def assert_matches(topics: dict, expected: Expected) -> None:
         np.testing.assert_array_equal(data.log_time_ns, expected.log_time_ns[name])
         np.testing.assert_array_equal(data.publish_time_ns, expected.publish_time_ns[name])
         np.testing.assert_array_equal(data.values, expected.values[name])
+
+
+@dataclass(frozen=True)
+class ChunkAt:
+    """A chunk of a finished file: where its record is and how many messages it holds."""
+
+    offset: int
+    length: int
+    #: channel id of each of its messages, in file order
+    channel_id: np.ndarray
+
+    @property
+    def messages(self) -> int:
+        return len(self.channel_id)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Chunks (in file order) and summary offset of a finished MCAP file, read with the mcap library."""
+
+    chunks: list[ChunkAt]
+    summary_start: int
+
+
+def file_layout(path: Path) -> Layout:
+    """The layout of a finished MCAP file, from its footer and chunk indexes (mcap library, CRCs checked)."""
+    from mcap.reader import make_reader
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+        assert summary is not None
+        stream.seek(-37, 2)
+        footer = next(StreamReader(stream, skip_magic=True).records)
+        chunks = []
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            stream.seek(index.chunk_start_offset)
+            chunk = next(StreamReader(stream, skip_magic=True, emit_chunks=True).records)
+            records = breakup_chunk(chunk, validate_crc=True)  # type: ignore[arg-type]
+            ids = np.array([r.channel_id for r in records if isinstance(r, Message)], dtype=np.uint16)
+            chunks.append(ChunkAt(index.chunk_start_offset, index.chunk_length, ids))
+    return Layout(chunks, footer.summary_start)  # type: ignore[union-attr]

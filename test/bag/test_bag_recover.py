@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bag_helpers import TOPICS, assert_matches, expected_prefix
+from bag_helpers import TOPICS, assert_matches, expected_prefix, file_layout
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader
@@ -70,9 +70,7 @@ def _assert_prefix(directory: Path, total: int, *, all_topics: bool = True) -> N
 
 def _messages_in_chunks_before(path: Path, cut: int) -> int:
     """Messages of the chunks of a finished file that lie entirely before byte ``cut``."""
-    with open(path, "rb") as stream:
-        scan = _mcap.scan_data_section(stream, path.stat().st_size, strict=True)
-    return sum(len(b.log_time) for c, b in zip(scan.chunks, scan.blocks) if c.offset + c.length <= cut)
+    return sum(c.messages for c in file_layout(path).chunks if c.offset + c.length <= cut)
 
 
 def _first_channel_end(path: Path) -> int:
@@ -94,8 +92,7 @@ def test_cut_before_the_first_chunk(finished: tuple[Path, int], tmp_path: Path, 
     shutil.copytree(finished[0], bag)
     path = bag / "fin_0.mcap"
     if cut == -1:
-        with open(path, "rb") as stream:
-            cut = _mcap.scan_data_section(stream, path.stat().st_size, strict=True).chunks[0].offset
+        cut = file_layout(path).chunks[0].offset
     path.write_bytes(path.read_bytes()[:cut])
     before = sorted(p.name for p in bag.iterdir())
     if topics is None:

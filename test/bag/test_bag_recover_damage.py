@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from bag_helpers import TOPICS, assert_matches, expected_prefix, write_bag
+from bag_helpers import TOPICS, Layout, assert_matches, expected_prefix, file_layout, write_bag
 
 from fso_ros.bag import _mcap, read_bag, recover_bag
 from fso_ros.bag import writer as writer_module
@@ -35,10 +35,8 @@ def finished(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def layout(finished: Path) -> _mcap.ScanResult:
-    path = finished / "fin_0.mcap"
-    with open(path, "rb") as stream:
-        return _mcap.scan_data_section(stream, path.stat().st_size, strict=True)
+def layout(finished: Path) -> Layout:
+    return file_layout(finished / "fin_0.mcap")
 
 
 def _copy(finished: Path, tmp_path: Path, flips: dict[int, int] | None = None, cut: int | None = None,
@@ -61,7 +59,7 @@ def _listing(directory: Path) -> list[str]:
     return sorted(p.name for p in directory.iterdir())
 
 
-def test_flip_at_byte_84_keeps_every_message(finished: Path, layout: _mcap.ScanResult, tmp_path: Path) -> None:
+def test_flip_at_byte_84_keeps_every_message(finished: Path, layout: Layout, tmp_path: Path) -> None:
     # Byte 84 lies in the schema record (bytes 40..102): the case that kept 0 of 4,000 messages.
     bag, path, damaged = _copy(finished, tmp_path, {84: 0x01})
     with pytest.raises(BagError):
@@ -77,7 +75,7 @@ def test_flip_at_byte_84_keeps_every_message(finished: Path, layout: _mcap.ScanR
 
 @pytest.mark.parametrize("offset", [0, 3, 8, 10, 11, 30, 41, 60, 101, 102, 103, 140, 300, 588, 1076, 1200, 1500,
                                     1600, -1])
-def test_any_flip_before_the_first_chunk_keeps_every_message(finished: Path, layout: _mcap.ScanResult,
+def test_any_flip_before_the_first_chunk_keeps_every_message(finished: Path, layout: Layout,
                                                              offset: int, tmp_path: Path) -> None:
     # Magic, header, schema and channel records: the summary's CRC-checked copies restore the names.
     first_chunk = layout.chunks[0].offset
@@ -108,7 +106,7 @@ def test_flipped_topic_name_is_repaired_from_the_summary(finished: Path, tmp_pat
 
 
 @pytest.mark.parametrize("metadata", [True, False], ids=["with-metadata.yaml", "killed-recorder"])
-def test_flipped_topic_name_without_summary_is_refused_untouched(finished: Path, layout: _mcap.ScanResult,
+def test_flipped_topic_name_without_summary_is_refused_untouched(finished: Path, layout: Layout,
                                                                   tmp_path: Path, metadata: bool) -> None:
     # Cut after chunk 10 (no summary): the channel record's own CRC (fso_ros_crc32) exposes the name.
     raw = (finished / "fin_0.mcap").read_bytes()
@@ -124,7 +122,7 @@ def test_flipped_topic_name_without_summary_is_refused_untouched(finished: Path,
     assert path.read_bytes() == damaged and _listing(bag) == before
 
 
-def _foreign_cut_file(finished: Path, layout: _mcap.ScanResult, topics: tuple[str, ...]) -> bytes:
+def _foreign_cut_file(finished: Path, layout: Layout, topics: tuple[str, ...]) -> bytes:
     """The first 10 chunks of the fixture behind channel records without our CRC key (another writer)."""
     raw = (finished / "fin_0.mcap").read_bytes()
     head = _mcap.MAGIC + _mcap.header_record("ros2", "another writer")
@@ -134,7 +132,7 @@ def _foreign_cut_file(finished: Path, layout: _mcap.ScanResult, topics: tuple[st
     return head + raw[layout.chunks[0].offset : layout.chunks[10].offset]
 
 
-def test_foreign_channel_names_are_checked_against_metadata_yaml(finished: Path, layout: _mcap.ScanResult,
+def test_foreign_channel_names_are_checked_against_metadata_yaml(finished: Path, layout: Layout,
                                                                  tmp_path: Path) -> None:
     bag, path, _ = _copy(finished, tmp_path / "good")
     path.write_bytes(_foreign_cut_file(finished, layout, TOPICS))
@@ -152,11 +150,11 @@ def test_foreign_channel_names_are_checked_against_metadata_yaml(finished: Path,
     assert path.read_bytes() == damaged and _listing(bag) == ["fin_0.mcap", "metadata.yaml"]
 
 
-def test_cut_bag_keeps_the_chunks_before_the_cut(finished: Path, layout: _mcap.ScanResult, tmp_path: Path) -> None:
+def test_cut_bag_keeps_the_chunks_before_the_cut(finished: Path, layout: Layout, tmp_path: Path) -> None:
     cut = layout.chunks[10].offset + 100  # inside chunk 10
     bag, _, _ = _copy(finished, tmp_path, cut=cut, metadata=False)
     report = recover_bag(bag)
-    kept = sum(len(b.log_time) for b in layout.blocks[:10])
+    kept = sum(c.messages for c in layout.chunks[:10])
     assert kept == 480
     assert report.total == kept and report.skipped == ()
     assert report.messages_dropped is None  # nothing in a cut file says how many it held
@@ -164,12 +162,12 @@ def test_cut_bag_keeps_the_chunks_before_the_cut(finished: Path, layout: _mcap.S
     assert_matches(read_bag(bag).topics, expected_prefix(kept))
 
 
-def test_damaged_chunk_is_skipped_and_counted(finished: Path, layout: _mcap.ScanResult, tmp_path: Path) -> None:
+def test_damaged_chunk_is_skipped_and_counted(finished: Path, layout: Layout, tmp_path: Path) -> None:
     chunk = layout.chunks[20]
     bag, _, _ = _copy(finished, tmp_path, {chunk.offset + 500: 0x10})  # inside its records
     report = recover_bag(bag)
-    lost = layout.blocks[20]
-    assert report.total == N - len(lost.log_time) == N - 48
+    lost = layout.chunks[20]
+    assert report.total == N - lost.messages == N - 48
     dropped = {t: int((lost.channel_id == i + 1).sum()) for i, t in enumerate(TOPICS)}
     assert report.messages_dropped == dropped and sum(dropped.values()) == 48
     assert len(report.skipped) == 1
@@ -189,7 +187,7 @@ def test_damaged_chunk_is_skipped_and_counted(finished: Path, layout: _mcap.Scan
 
 @pytest.mark.parametrize("where,mask", [(0, 0x01), (0, 0x80), (3, 0x01), (9 + 1, 0x40), (9 + 8, 0x01)],
                          ids=["opcode", "opcode-high", "length", "start-time", "end-time"])
-def test_chunk_with_damaged_header_is_kept(finished: Path, layout: _mcap.ScanResult, tmp_path: Path,
+def test_chunk_with_damaged_header_is_kept(finished: Path, layout: Layout, tmp_path: Path,
                                            where: int, mask: int) -> None:
     # The CRC covers the records, not the chunk's opcode, length or time range: they are kept.
     chunk = layout.chunks[5]
@@ -199,7 +197,7 @@ def test_chunk_with_damaged_header_is_kept(finished: Path, layout: _mcap.ScanRes
     assert_matches(read_bag(bag).topics, expected_prefix(N))
 
 
-def test_damaged_message_index_loses_nothing(finished: Path, layout: _mcap.ScanResult, tmp_path: Path) -> None:
+def test_damaged_message_index_loses_nothing(finished: Path, layout: Layout, tmp_path: Path) -> None:
     chunk = layout.chunks[7]
     bag, _, _ = _copy(finished, tmp_path, {chunk.offset + chunk.length + 12: 0x01})  # its first index's length
     report = recover_bag(bag)
@@ -207,7 +205,7 @@ def test_damaged_message_index_loses_nothing(finished: Path, layout: _mcap.ScanR
     assert_matches(read_bag(bag).topics, expected_prefix(N))
 
 
-def test_out_dir_leaves_the_original_untouched(finished: Path, layout: _mcap.ScanResult, tmp_path: Path) -> None:
+def test_out_dir_leaves_the_original_untouched(finished: Path, layout: Layout, tmp_path: Path) -> None:
     bag, path, damaged = _copy(finished, tmp_path, cut=layout.chunks[30].offset + 7, metadata=False)
     out = tmp_path / "elsewhere" / "rebuilt"
     report = recover_bag(bag, out=out)
@@ -245,7 +243,7 @@ class _FullAfter:
 
 @pytest.mark.parametrize("budget", [0, 5, 100_000])
 @pytest.mark.parametrize("use_out", [False, True], ids=["in-place", "out"])
-def test_full_disk_during_recovery_changes_nothing(finished: Path, layout: _mcap.ScanResult, tmp_path: Path,
+def test_full_disk_during_recovery_changes_nothing(finished: Path, layout: Layout, tmp_path: Path,
                                                    monkeypatch: pytest.MonkeyPatch, budget: int,
                                                    use_out: bool) -> None:
     bag, path, damaged = _copy(finished, tmp_path, cut=layout.chunks[60].offset, metadata=False)
@@ -264,7 +262,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
                           timeout=120, cwd=Path(__file__).resolve().parents[2])
 
 
-def test_cli_reports_counts_and_refuses_with_one_line(finished: Path, layout: _mcap.ScanResult,
+def test_cli_reports_counts_and_refuses_with_one_line(finished: Path, layout: Layout,
                                                       tmp_path: Path) -> None:
     chunk = layout.chunks[20]
     bag, _, _ = _copy(finished, tmp_path / "a", {chunk.offset + 500: 0x10})
@@ -288,11 +286,11 @@ def test_cli_reports_counts_and_refuses_with_one_line(finished: Path, layout: _m
 @settings(max_examples=80, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(data=st.data())
-def test_random_flips_never_lose_a_verified_chunk_or_invent_a_message(finished: Path, layout: _mcap.ScanResult,
+def test_random_flips_never_lose_a_verified_chunk_or_invent_a_message(finished: Path, layout: Layout,
                                                                        data: st.DataObject) -> None:
     path = finished / "fin_0.mcap"
     size = path.stat().st_size
-    summary_start = _mcap.read_summary(open(path, "rb"), size).summary_start
+    summary_start = layout.summary_start
     first_chunk = layout.chunks[0].offset
     region = data.draw(st.sampled_from(["anywhere", "chunks", "records"]))
     lo, hi = {"anywhere": (0, size - 1), "chunks": (first_chunk, summary_start - 1),
@@ -325,7 +323,7 @@ def test_random_flips_never_lose_a_verified_chunk_or_invent_a_message(finished: 
         for topic, td in result.topics.items():
             kept = list(zip(td.log_time_ns.tolist(), td.publish_time_ns.tolist(), td.values.tolist()))
             assert len(set(kept)) == len(kept) and set(kept) <= originals[topic], topic  # nothing invented
-        untouched = sum(len(b.log_time) for c, b in zip(layout.chunks, layout.blocks)
+        untouched = sum(c.messages for c in layout.chunks
                         if c.offset + c.length <= summary_start
                         and not any(c.offset <= o < c.offset + c.length for o in flips))
         summary_intact = not any(o >= summary_start for o in flips)
