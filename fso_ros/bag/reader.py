@@ -20,6 +20,7 @@ structured array each; other chunks are broken up by the library.
 from __future__ import annotations
 
 import io
+import mmap
 import os
 import struct
 import zlib
@@ -31,18 +32,15 @@ from typing import Any, BinaryIO
 import numpy as np
 from mcap.opcode import Opcode
 from mcap.records import (
-    Attachment,
     Channel,
     Chunk,
     ChunkIndex,
-    DataEnd,
     Header,
     Message,
-    MessageIndex,
-    Metadata,
     Schema,
     Statistics,
 )
+from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from fso_ros.bag import _mcap
@@ -253,18 +251,6 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     return summary
 
 
-class _Counting:
-    """A read-only stream that counts the bytes the library's StreamReader took (record offsets)."""
-
-    def __init__(self, stream: BinaryIO) -> None:
-        self.stream, self.pos = stream, 0
-
-    def read(self, n: int) -> bytes:
-        data = self.stream.read(n)
-        self.pos += len(data)
-        return data
-
-
 @dataclass
 class _Scan:
     schemas: dict[int, _mcap.SchemaInfo] = field(default_factory=dict)
@@ -286,42 +272,64 @@ def _register(scan: _Scan, schemas: list[_mcap.SchemaInfo], channels: list[_mcap
             raise _mcap._Corrupt(f"channel {channel.topic!r} refers to unknown schema {channel.schema_id}", at)
 
 
-def _scan_data(stream: BinaryIO, size: int, check_chunk_crcs: bool, progress: Callable[[int], None] | None) -> _Scan:
-    """Read the data section with the library's StreamReader (its data-section CRC checked)."""
+#: The data-section records parsed with the library; message indexes, metadata and attachments are skipped.
+_PARSED: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk,
+                           Opcode.MESSAGE: Message}
+_SKIPPED = (Opcode.MESSAGE_INDEX, Opcode.METADATA, Opcode.ATTACHMENT)
+
+
+def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _Scan:
+    """Walk the data section ``buf[:summary_start]``; the ``mcap`` library parses each record.
+
+    Every record must fit in the data section and be read to its last byte; the
+    data-section CRC is checked when the file has one, else each chunk's CRC.
+    """
     scan = _Scan()
-    counting = _Counting(stream)
-    records = StreamReader(counting, emit_chunks=True, validate_crcs=True,  # type: ignore[arg-type]
-                           record_size_limit=size).records
-    at, decoded = 0, 0
-    for rec in records:
-        start, at = (at or len(_mcap.MAGIC)), counting.pos
-        if isinstance(rec, Header) != (start == len(_mcap.MAGIC)):
-            raise _mcap._Corrupt("the file does not start with one Header record", start)
-        if isinstance(rec, Schema):
-            _register(scan, [_mcap.SchemaInfo(rec.id, rec.name, rec.encoding, rec.data)], [], start)
-        elif isinstance(rec, Channel):
-            info = _mcap.ChannelInfo(rec.id, rec.schema_id, rec.topic, rec.message_encoding, dict(rec.metadata))
-            _register(scan, [], [info], start)
-        elif isinstance(rec, (Chunk, Message)):
-            if isinstance(rec, Chunk):
-                block = _chunk_block(scan, rec, start, check_chunk_crcs)
-                scan.chunks.append((start, at - start, rec.message_start_time, rec.message_end_time,
-                                    rec.compression, len(rec.data), rec.uncompressed_size))
-            else:
-                block = _mcap.messages_block([rec])
-            unknown = set(np.unique(block.channel_id).tolist()) - set(scan.channels)
-            if unknown:
-                raise _mcap._Corrupt(f"message on unknown channel id {min(unknown)}", start)
-            scan.blocks.append(block)
-            decoded += len(block.log_time)
-            if progress is not None:
-                progress(decoded)
-        elif isinstance(rec, DataEnd):
-            scan.data_end_offset = start
+    limit, pos, decoded = summary.summary_start, len(_mcap.MAGIC), 0
+    if bytes(buf[:pos]) != _mcap.MAGIC:
+        raise _mcap._Corrupt("not an MCAP file (bad magic)", 0)
+    while True:
+        opcode, length = struct.unpack_from("<BQ", buf, pos) if pos + 9 <= limit else (None, 0)
+        end = pos + 9 + length
+        if opcode is None or end > limit:
+            raise _mcap._Corrupt("record runs past the data section", pos)
+        if opcode == Opcode.DATA_END:
+            crc = int.from_bytes(buf[pos + 9 : end], "little") if length == 4 else -1
+            if crc < 0 or (crc and crc != zlib.crc32(memoryview(buf)[:pos])):
+                raise _mcap._Corrupt("Data End record is bad or the data section CRC mismatches", pos)
+            scan.data_end_offset = pos
             return scan
-        elif not isinstance(rec, (Header, MessageIndex, Metadata, Attachment)):
-            raise _mcap._Corrupt(f"unexpected {type(rec).__name__} record in the data section", start)
-    raise _mcap._Corrupt("no Data End record", at)
+        if (opcode == Opcode.HEADER) != (pos == len(_mcap.MAGIC)):
+            raise _mcap._Corrupt("the file does not start with one Header record", pos)
+        if opcode in _PARSED:
+            stream = ReadDataStream(io.BytesIO(buf[pos + 9 : end]))
+            kind = _PARSED[opcode]
+            rec = kind.read(stream, length) if kind is Message else kind.read(stream)
+            if stream.count != length:
+                raise _mcap._Corrupt(f"{kind.__name__} record has a bad length", pos)
+            if isinstance(rec, Schema):
+                _register(scan, [_mcap.SchemaInfo(rec.id, rec.name, rec.encoding, rec.data)], [], pos)
+            elif isinstance(rec, Channel):
+                info = _mcap.ChannelInfo(rec.id, rec.schema_id, rec.topic, rec.message_encoding, dict(rec.metadata))
+                _register(scan, [], [info], pos)
+            elif isinstance(rec, (Chunk, Message)):
+                if isinstance(rec, Chunk):
+                    block = _chunk_block(scan, rec, pos, not summary.data_crc)
+                    scan.chunks.append((pos, end - pos, rec.message_start_time, rec.message_end_time,
+                                        rec.compression, len(rec.data), rec.uncompressed_size))
+                else:
+                    block = _mcap.messages_block([rec])
+                known = np.zeros(65536, dtype=bool)
+                known[list(scan.channels)] = True
+                if not known[block.channel_id].all():
+                    raise _mcap._Corrupt("message on an unknown channel id", pos)
+                scan.blocks.append(block)
+                decoded += len(block.log_time)
+                if progress is not None:
+                    progress(decoded)
+        elif opcode not in _SKIPPED and opcode < 0x80:
+            raise _mcap._Corrupt(f"unexpected record opcode 0x{opcode:02x} in the data section", pos)
+        pos = end
 
 
 def _chunk_block(scan: _Scan, chunk: Chunk, at: int, check_crc: bool) -> _mcap.MessageBlock:
@@ -347,6 +355,11 @@ def _chunk_block(scan: _Scan, chunk: Chunk, at: int, check_crc: bool) -> _mcap.M
     return block
 
 
+def _counts(channel_ids: np.ndarray) -> dict[int, int]:
+    counts = np.bincount(channel_ids)
+    return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
+
+
 def _check_summary(scan: _Scan, summary: Summary) -> None:
     """Check that the summary describes the data section exactly."""
     at = summary.summary_start
@@ -356,7 +369,7 @@ def _check_summary(scan: _Scan, summary: Summary) -> None:
     if stats is None:
         raise _mcap._Corrupt("the summary has no Statistics record", at)
     ids = np.concatenate([b.channel_id for b in scan.blocks]) if scan.blocks else np.empty(0, np.uint16)
-    decoded = {int(i): int(c) for i, c in zip(*np.unique(ids, return_counts=True))}
+    decoded = _counts(ids)
     claimed = {k: v for k, v in stats.channel_message_counts.items() if v}
     if stats.message_count != len(ids) or claimed != decoded:
         raise _mcap._Corrupt(
@@ -405,15 +418,15 @@ def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | No
                                     dict(stats.channel_message_counts),
                                     stats.message_start_time, stats.message_end_time)
             try:
-                stream.seek(0)
-                scan = _scan_data(stream, size, not summary.data_crc, progress)
+                with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+                    scan = _scan_data(buf, summary, progress)
                 _check_summary(scan, summary)
-            except Exception as exc:  # the footer was fine: a cut record is corruption
+            except Exception as exc:  # the library raises struct, Unicode and its own errors
                 raise _corrupt(path, exc, finished=True) from None
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
     block = _mcap.concatenate(scan.blocks)
-    counts = {int(i): int(c) for i, c in zip(*np.unique(block.channel_id, return_counts=True))}
+    counts = _counts(block.channel_id)
     logs = block.log_time
     return _FileContent(path, {**scan.channels, **summary.channels}, {**scan.schemas, **summary.schemas},
                         block, counts, int(logs.min()) if len(logs) else 0, int(logs.max()) if len(logs) else 0)
