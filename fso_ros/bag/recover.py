@@ -55,7 +55,7 @@ from fso_ros.bag._metadata import (
 )
 from fso_ros.bag.qos import parse_qos_profiles
 from fso_ros.bag.reader import Summary, _read_file, bag_directory, read_bag, read_summary
-from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, _McapFile
+from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, McapFile
 from fso_ros.errors import BagError
 
 
@@ -599,21 +599,21 @@ def _write_rebuilt(
     target: Path, topics: dict[int, _Topic], blocks: list[_mcap.MessageBlock], info: dict[str, object]
 ) -> None:
     """Write the rebuilt MCAP to ``target`` (which must not exist); remove it on any failure."""
-    writer: _McapFile | None = None
+    writer: McapFile | None = None
     try:
-        writer = _McapFile(target, chunk_size=DEFAULT_CHUNK_SIZE)
+        writer = McapFile(target, chunk_size=DEFAULT_CHUNK_SIZE)
         lut = np.zeros(65536, dtype=np.uint16)
         for old, topic in topics.items():
             channel = topic.channel
-            lut[old] = writer._add_channel(
+            lut[old] = writer.add_channel(
                 channel.topic, topic.type_name, topic.schema,
                 channel.metadata.get("offered_qos_profiles", ""), channel.metadata.get("topic_type_hash", ""))
         for block in blocks:
-            writer._write_block(lut[block.channel_id], block.log_time, block.publish_time, block.value)
-        writer._finish_file(dump_yaml(info))
+            writer.write_block(lut[block.channel_id], block.log_time, block.publish_time, block.value)
+        writer.finish(dump_yaml(info))
     except BaseException as exc:
-        if writer is not None and not writer._file.closed:
-            writer._file.close()
+        if writer is not None:
+            writer.abandon()
         target.unlink(missing_ok=True)
         if isinstance(exc, BagError):
             reason = str(exc).split(";")[0]

@@ -4,10 +4,11 @@ A bag is a directory holding ``<name>_0.mcap`` and, once the writer is closed,
 ``metadata.yaml`` — the layout ``ros2 bag record -s mcap`` produces on Jazzy, so
 ``ros2 bag info``/``play``, the ``mcap`` tools and ``rosbags`` read it.
 
+Every record but the messages is framed by the ``mcap`` library's record classes.
 Messages are packed straight into MCAP Message records with :mod:`struct`
 (CDR of Float64 is the 4-byte encapsulation header ``00 01 00 00`` followed by the
-little-endian double: 12 bytes, exactly what ``rclpy.serialization`` produces).
-Records accumulate in an in-memory chunk; when the chunk reaches ``chunk_size``
+little-endian double: 12 bytes, exactly what ``rclpy.serialization`` produces;
+:mod:`fso_ros.cdr`). Records accumulate in an in-memory chunk; when the chunk reaches ``chunk_size``
 bytes it is written, with its message indexes, in one unbuffered ``write`` to the
 file. Each message record is 43 bytes, so the default 64 KiB chunk holds 1,525
 messages.
@@ -38,6 +39,22 @@ from typing import Any, BinaryIO, Mapping, NoReturn, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Header,
+    McapRecord,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import (
@@ -95,11 +112,22 @@ def _open_output(path: Path) -> BinaryIO:
     return open(path, "xb", buffering=0)
 
 
-class _McapFile:
+def _record(rec: McapRecord) -> bytes:
+    """The bytes of one record, framed by the ``mcap`` library."""
+    builder = RecordBuilder()
+    rec.write(builder)
+    return bytes(builder.end())
+
+
+class McapFile:
     """An MCAP file being written: chunks, indexes, summary and footer.
 
-    Subclassed by :class:`BagWriter`; used directly by recovery, which needs to
-    copy channel metadata verbatim.
+    Records are framed by the ``mcap`` library's record classes; Float64 messages
+    are batched here as 43-byte records (:data:`~fso_ros.bag._mcap.FLOAT64_RECORD`),
+    and each chunk with its message indexes goes to the file in one ``write``.
+    Schema and channel records are written outside the chunks, so that a damaged
+    chunk never takes a channel with it. Subclassed by :class:`BagWriter`; used
+    directly by recovery, which copies channel metadata verbatim.
     """
 
     #: The one-line error of the first failed write; the writer is unusable once set.
@@ -119,14 +147,13 @@ class _McapFile:
         self._channel_ids: dict[str, int] = {}
         self._topics: dict[int, str] = {}
         self._types: dict[int, str] = {}
-        self._schema_ids: dict[str, int] = {}
-        self._summary_schemas: list[bytes] = []
-        self._summary_channels: list[bytes] = []
-        self._chunk_indexes: list[bytes] = []
+        self._schemas: dict[str, Schema] = {}
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
         self._counts: dict[int, int] = {}
         self._start: int | None = None
         self._end: int | None = None
-        self._emit(_mcap.MAGIC + _mcap.header_record("ros2", LIBRARY))
+        self._emit(_mcap.MAGIC + _record(Header("ros2", LIBRARY)))
 
     # ----------------------------------------------------------------- plumbing
 
@@ -162,13 +189,7 @@ class _McapFile:
                 os.ftruncate(self._file.fileno(), self._offset)
             except OSError:
                 pass
-        try:
-            self._file.close()
-        except OSError:
-            pass
-        self._channel_ids = {}  # write() now fails at its topic lookup, at no cost to the fast path
-        self._buf.clear()
-        self._closed = True
+        self.abandon()
         done = "could not be put on disk" if synced else f"keeps the {self._offset} bytes written before"
         self.error = (
             f"cannot write to {self._path}: {exc.strerror or exc}; the file {done} "
@@ -177,29 +198,40 @@ class _McapFile:
         )
         raise BagError(self.error)
 
-    def _add_channel(
-        self, topic: str, type_name: str, schema: bytes, qos_yaml: str, type_hash: str
-    ) -> int:
+    def abandon(self) -> None:
+        """Close the file without finishing it (after an error); later writes fail."""
+        try:
+            self._file.close()
+        except OSError:
+            pass
+        self._channel_ids = {}  # write() now fails at its topic lookup, at no cost to the fast path
+        self._buf.clear()
+        self._closed = True
+
+    def add_channel(self, topic: str, type_name: str, schema: bytes, qos_yaml: str, type_hash: str) -> int:
+        """Write a schema (once per type) and a channel record; return the channel id.
+
+        The channel metadata holds ``offered_qos_profiles`` (the YAML string rosbag2
+        writes), ``topic_type_hash`` if given, and :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`.
+        """
         if self._closed:
             raise BagError(f"{self._path}: the writer is closed")
         if topic in self._channel_ids:
             raise BagError(f"topic {topic!r} was already added")
-        schema_id = self._schema_ids.get(type_name)
-        if schema_id is None:
-            schema_id = len(self._schema_ids) + 1
-            rec = _mcap.schema_record(schema_id, type_name, "ros2msg", schema)
-            self._schema_ids[type_name] = schema_id
-            self._summary_schemas.append(rec)
-            self._emit(rec)
-        channel_id = len(self._channel_ids) + 1
+        if type_name not in self._schemas:
+            self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg",
+                                              name=type_name)
+            self._emit(_record(self._schemas[type_name]))
+        info = self._schemas[type_name]
         metadata = {"offered_qos_profiles": qos_yaml}
         if type_hash:
             metadata["topic_type_hash"] = type_hash
-        info = _mcap.SchemaInfo(schema_id, type_name, "ros2msg", schema)
-        metadata[_mcap.CHANNEL_CRC_KEY] = _mcap.channel_crc(topic, "cdr", info, metadata)
-        rec = _mcap.channel_record(channel_id, schema_id, topic, "cdr", metadata)
-        self._summary_channels.append(rec)
-        self._emit(rec)
+        schema_info = _mcap.SchemaInfo(info.id, info.name, info.encoding, info.data)
+        metadata[_mcap.CHANNEL_CRC_KEY] = _mcap.channel_crc(topic, "cdr", schema_info, metadata)
+        channel_id = len(self._channel_ids) + 1
+        channel = Channel(id=channel_id, topic=topic, message_encoding="cdr", metadata=metadata, schema_id=info.id)
+        self._channels.append(channel)
+        self._emit(_record(channel))
         self._channel_ids[topic] = channel_id
         self._topics[channel_id] = topic
         self._types[channel_id] = type_name
@@ -292,11 +324,12 @@ class _McapFile:
                 f"got {len(vals)}, {len(logs)}, {len(pubs)}"
             )
         ids = np.full(len(vals), self._channel_ids[topic], dtype=np.uint16)
-        self._write_block(ids, logs, pubs, vals)
+        self.write_block(ids, logs, pubs, vals)
 
-    def _write_block(
+    def write_block(
         self, channel_ids: np.ndarray, logs: np.ndarray, pubs: np.ndarray, values: np.ndarray
     ) -> None:
+        """Append messages of any channels (ids from :meth:`add_channel`), in order."""
         n = len(values)
         if n == 0:
             return
@@ -327,43 +360,36 @@ class _McapFile:
         ids = arr["channel_id"]
         logs = arr["log_time"]
         start, end = int(logs.min()), int(logs.max())
-        chunk = _mcap.chunk_record(start, end, data, zlib.crc32(data))
-        chunk_offset = self._offset
-        index_offset = chunk_offset + len(chunk)
+        chunk = _record(Chunk(compression="", data=data, message_end_time=end, message_start_time=start,
+                              uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
+        # Message indexes (log time, offset in the chunk) per channel, sorted by time: numpy, not
+        # the library's per-entry loop.
         offsets = np.arange(len(arr), dtype=np.uint64) * np.uint64(_RECORD)
         order = np.lexsort((logs, ids))
-        sorted_ids = ids[order]
-        cuts = np.flatnonzero(np.diff(sorted_ids)) + 1
-        parts: list[bytes] = []
-        counted: list[tuple[int, int]] = []
+        cuts = np.flatnonzero(np.diff(ids[order])) + 1
         index_offsets: dict[int, int] = {}
-        position = index_offset
+        counted: dict[int, int] = {}
+        parts: list[bytes] = []
+        position = self._offset + len(chunk)
         for group in np.split(order, cuts):
             channel_id = int(ids[group[0]])
-            pairs = np.empty((len(group), 2), dtype=np.uint64)
-            pairs[:, 0] = logs[group]
-            pairs[:, 1] = offsets[group]
-            rec = _mcap.message_index_record(channel_id, pairs)
+            pairs = np.empty((len(group), 2), dtype="<u8")
+            pairs[:, 0], pairs[:, 1] = logs[group], offsets[group]
+            raw = pairs.tobytes()
+            rec = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(raw), channel_id, len(raw)) + raw
             index_offsets[channel_id] = position
             position += len(rec)
             parts.append(rec)
-            counted.append((channel_id, len(group)))
+            counted[channel_id] = len(group)
         indexes = b"".join(parts)
+        chunk_offset = self._offset
         self._emit(chunk + indexes)
-        for channel_id, n in counted:  # counted once they are in the file (a failed write keeps none)
+        for channel_id, n in counted.items():  # counted once they are in the file (a failed write keeps none)
             self._counts[channel_id] += n
-        self._chunk_indexes.append(
-            _mcap.chunk_index_record(
-                start,
-                end,
-                chunk_offset,
-                len(chunk),
-                index_offsets,
-                len(indexes),
-                len(data),
-                len(data),
-            )
-        )
+        self._chunk_indexes.append(ChunkIndex(
+            chunk_length=len(chunk), chunk_start_offset=chunk_offset, compression="", compressed_size=len(data),
+            message_end_time=end, message_index_length=len(indexes), message_index_offsets=index_offsets,
+            message_start_time=start, uncompressed_size=len(data)))
         self._start = start if self._start is None else min(self._start, start)
         self._end = end if self._end is None else max(self._end, end)
 
@@ -384,49 +410,45 @@ class _McapFile:
             except OSError as exc:
                 self._fail(exc, synced=True)
 
-    def _finish_file(self, serialized_metadata: str | None) -> None:
-        """Write the last chunk, Data End, summary and footer, then close the file."""
+    def finish(self, serialized_metadata: str | None) -> None:
+        """Write the last chunk, the rosbag2 Metadata record, Data End, summary and footer; close the file."""
         self._finish_chunk()
-        metadata_indexes: list[bytes] = []
+        metadata_indexes: list[MetadataIndex] = []
         if serialized_metadata is not None:
-            rec = _mcap.metadata_record("rosbag2", {"serialized_metadata": serialized_metadata})
-            metadata_indexes.append(_mcap.metadata_index_record(self._offset, len(rec), "rosbag2"))
+            rec = _record(Metadata(name="rosbag2", metadata={"serialized_metadata": serialized_metadata}))
+            metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(rec), name="rosbag2"))
             self._emit(rec)
-        self._emit(_mcap.data_end_record(self._crc))
+        self._emit(_record(DataEnd(self._crc)))
         summary_start = self._offset
-        groups = [
-            (_mcap.OP_SCHEMA, b"".join(self._summary_schemas)),
-            (_mcap.OP_CHANNEL, b"".join(self._summary_channels)),
-            (_mcap.OP_STATISTICS, self._statistics(len(metadata_indexes))),
-            (_mcap.OP_CHUNK_INDEX, b"".join(self._chunk_indexes)),
-            (_mcap.OP_METADATA_INDEX, b"".join(metadata_indexes)),
+        stats = Statistics(
+            attachment_count=0, channel_count=len(self._channels),
+            channel_message_counts=dict(sorted(self._counts.items())), chunk_count=len(self._chunk_indexes),
+            message_count=sum(self._counts.values()), message_end_time=self._end or 0,
+            message_start_time=self._start or 0, metadata_count=len(metadata_indexes),
+            schema_count=len(self._schemas))
+        groups: list[tuple[int, list[Any]]] = [
+            (Opcode.SCHEMA, list(self._schemas.values())),
+            (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [stats]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, metadata_indexes),
         ]
-        body = bytearray()
-        offsets = bytearray()
-        for opcode, data in groups:
-            if data:
-                offsets += _mcap.summary_offset_record(opcode, summary_start + len(body), len(data))
+        body, offsets = bytearray(), bytearray()
+        for opcode, records in groups:
+            if records:
+                data = b"".join(_record(r) for r in records)
+                offsets += _record(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(body),
+                                                 group_length=len(data)))
                 body += data
-        summary_offset_start = summary_start + len(body)
+        head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_start + len(body))
         summary = bytes(body + offsets)
-        self._emit(summary + _mcap.footer_bytes(summary, summary_start, summary_offset_start))
+        crc = zlib.crc32(head, zlib.crc32(summary))
+        self._emit(summary + head + struct.pack("<I", crc) + _mcap.MAGIC)
         try:
             os.fsync(self._file.fileno())
         except OSError as exc:
             self._fail(exc, synced=True)
         self._file.close()
-
-    def _statistics(self, metadata_count: int) -> bytes:
-        return _mcap.statistics_record(
-            message_count=sum(self._counts.values()),
-            schema_count=len(self._summary_schemas),
-            channel_count=len(self._summary_channels),
-            metadata_count=metadata_count,
-            chunk_count=len(self._chunk_indexes),
-            start=self._start or 0,
-            end=self._end or 0,
-            channel_counts=self._counts,
-        )
 
 
 def _stamps(value: ArrayLike, name: str) -> np.ndarray:
@@ -438,7 +460,7 @@ def _stamps(value: ArrayLike, name: str) -> np.ndarray:
     return arr.astype(np.int64)
 
 
-class BagWriter(_McapFile):
+class BagWriter(McapFile):
     """Write a rosbag2 MCAP bag of ``std_msgs/msg/Float64`` topics.
 
     Parameters
@@ -542,7 +564,7 @@ class BagWriter(_McapFile):
         profiles = (qos,) if isinstance(qos, QosProfile) else tuple(qos)
         if not all(isinstance(p, QosProfile) for p in profiles):
             raise ParameterError("qos must be a QosProfile or a sequence of QosProfile")
-        self._add_channel(
+        self.add_channel(
             name, FLOAT64_TYPE, FLOAT64_SCHEMA, qos_profiles_to_yaml(profiles), FLOAT64_TYPE_HASH
         )
         self._qos[name] = profiles
@@ -585,7 +607,7 @@ class BagWriter(_McapFile):
             return
         self._finish_chunk()
         info = self._metadata()
-        self._finish_file(dump_yaml(info))
+        self.finish(dump_yaml(info))
         self._closed = True
         self._channel_ids = {}
         try:
