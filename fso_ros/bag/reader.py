@@ -40,7 +40,6 @@ from mcap.records import (
     Schema,
     Statistics,
 )
-from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from fso_ros.bag import _mcap
@@ -161,8 +160,8 @@ def _mcap_paths(bag_dir: Path, meta: ParsedMetadata) -> list[Path]:
 @dataclass
 class _FileContent:
     path: Path
-    channels: dict[int, _mcap.ChannelInfo]
-    schemas: dict[int, _mcap.SchemaInfo]
+    channels: dict[int, Channel]
+    schemas: dict[int, Schema]
     messages: _mcap.MessageBlock
     #: message count per channel id (from decoded messages or from the statistics)
     counts: dict[int, int]
@@ -176,12 +175,12 @@ def _corrupt(path: Path, exc: Exception, *, finished: bool = False) -> BagError:
             f"{path} is truncated ({exc}); the recording was interrupted — "
             f"run `fso bag recover {path.parent}`"
         )
-    if isinstance(exc, _mcap._Corrupt):
+    if isinstance(exc, _mcap.Corrupt):
         return BagError(f"{path} is corrupted: {exc} (byte {exc.offset})")
     return BagError(f"{path} is corrupted: {type(exc).__name__}: {exc}".splitlines()[0])
 
 
-class _Truncated(_mcap._Corrupt):
+class _Truncated(_mcap.Corrupt):
     """The file has no footer: it ends before the writer closed it."""
 
 
@@ -189,8 +188,8 @@ class _Truncated(_mcap._Corrupt):
 class Summary:
     """The summary section of an MCAP file, read through its footer with the ``mcap`` library."""
 
-    schemas: dict[int, _mcap.SchemaInfo] = field(default_factory=dict)
-    channels: dict[int, _mcap.ChannelInfo] = field(default_factory=dict)
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
     statistics: Statistics | None = None
     chunk_indexes: list[ChunkIndex] = field(default_factory=list)
     summary_start: int = 0
@@ -211,7 +210,7 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     ------
     _Truncated
         If the file has no valid footer (it was not closed, or it was cut).
-    fso_ros.bag._mcap._Corrupt
+    fso_ros.bag._mcap.Corrupt
         If the summary fails its CRC or points outside the file.
     """
     if size < len(_mcap.MAGIC) + _FOOTER_AND_MAGIC:
@@ -225,11 +224,11 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     if not len(_mcap.MAGIC) + 13 <= start <= footer_at or not (
         offsets_start == 0 or start <= offsets_start <= footer_at
     ):
-        raise _mcap._Corrupt("footer points outside the file (or the file has no summary)", footer_at)
+        raise _mcap.Corrupt("footer points outside the file (or the file has no summary)", footer_at)
     stream.seek(start)
     body = stream.read(footer_at - start)
     if crc and zlib.crc32(tail[:25], zlib.crc32(body)) != crc:
-        raise _mcap._Corrupt("summary CRC mismatch", start)
+        raise _mcap.Corrupt("summary CRC mismatch", start)
     summary = Summary(summary_start=start)
     stream.seek(start - 13)
     data_end = stream.read(13)
@@ -238,38 +237,37 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     try:
         for rec in StreamReader(io.BytesIO(body + tail), skip_magic=True, record_size_limit=size).records:
             if isinstance(rec, Schema):
-                summary.schemas[rec.id] = _mcap.SchemaInfo(rec.id, rec.name, rec.encoding, rec.data)
+                summary.schemas[rec.id] = rec
             elif isinstance(rec, Channel):
-                summary.channels[rec.id] = _mcap.ChannelInfo(
-                    rec.id, rec.schema_id, rec.topic, rec.message_encoding, dict(rec.metadata))
+                summary.channels[rec.id] = rec
             elif isinstance(rec, Statistics):
                 summary.statistics = rec
             elif isinstance(rec, ChunkIndex):
                 summary.chunk_indexes.append(rec)
     except Exception as exc:  # the library raises struct, Unicode and its own errors
-        raise _mcap._Corrupt(f"summary unreadable ({type(exc).__name__})", start) from None
+        raise _mcap.Corrupt(f"summary unreadable ({type(exc).__name__})", start) from None
     return summary
 
 
 @dataclass
 class _Scan:
-    schemas: dict[int, _mcap.SchemaInfo] = field(default_factory=dict)
-    channels: dict[int, _mcap.ChannelInfo] = field(default_factory=dict)
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
     #: (offset, record length, start, end, compression, compressed size, uncompressed size) per chunk
     chunks: list[tuple[int, int, int, int, str, int, int]] = field(default_factory=list)
     blocks: list[_mcap.MessageBlock] = field(default_factory=list)
     data_end_offset: int = -1
 
 
-def _register(scan: _Scan, schemas: list[_mcap.SchemaInfo], channels: list[_mcap.ChannelInfo], at: int) -> None:
+def _register(scan: _Scan, schemas: list[Schema], channels: list[Channel], at: int) -> None:
     for schema in schemas:
         if schema.id == 0 or scan.schemas.setdefault(schema.id, schema) != schema:
-            raise _mcap._Corrupt(f"schema id {schema.id} is invalid or redefined differently", at)
+            raise _mcap.Corrupt(f"schema id {schema.id} is invalid or redefined differently", at)
     for channel in channels:
         if scan.channels.setdefault(channel.id, channel) != channel:
-            raise _mcap._Corrupt(f"channel id {channel.id} is redefined differently", at)
+            raise _mcap.Corrupt(f"channel id {channel.id} is redefined differently", at)
         if channel.schema_id != 0 and channel.schema_id not in scan.schemas:
-            raise _mcap._Corrupt(f"channel {channel.topic!r} refers to unknown schema {channel.schema_id}", at)
+            raise _mcap.Corrupt(f"channel {channel.topic!r} refers to unknown schema {channel.schema_id}", at)
 
 
 #: The data-section records parsed with the library; message indexes, metadata and attachments are skipped.
@@ -287,31 +285,26 @@ def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | Non
     scan = _Scan()
     limit, pos, decoded = summary.summary_start, len(_mcap.MAGIC), 0
     if bytes(buf[:pos]) != _mcap.MAGIC:
-        raise _mcap._Corrupt("not an MCAP file (bad magic)", 0)
+        raise _mcap.Corrupt("not an MCAP file (bad magic)", 0)
     while True:
         opcode, length = struct.unpack_from("<BQ", buf, pos) if pos + 9 <= limit else (None, 0)
         end = pos + 9 + length
         if opcode is None or end > limit:
-            raise _mcap._Corrupt("record runs past the data section", pos)
+            raise _mcap.Corrupt("record runs past the data section", pos)
         if opcode == Opcode.DATA_END:
             crc = int.from_bytes(buf[pos + 9 : end], "little") if length == 4 else -1
             if crc < 0 or (crc and crc != zlib.crc32(memoryview(buf)[:pos])):
-                raise _mcap._Corrupt("Data End record is bad or the data section CRC mismatches", pos)
+                raise _mcap.Corrupt("Data End record is bad or the data section CRC mismatches", pos)
             scan.data_end_offset = pos
             return scan
         if (opcode == Opcode.HEADER) != (pos == len(_mcap.MAGIC)):
-            raise _mcap._Corrupt("the file does not start with one Header record", pos)
+            raise _mcap.Corrupt("the file does not start with one Header record", pos)
         if opcode in _PARSED:
-            stream = ReadDataStream(io.BytesIO(buf[pos + 9 : end]))
-            kind = _PARSED[opcode]
-            rec = kind.read(stream, length) if kind is Message else kind.read(stream)
-            if stream.count != length:
-                raise _mcap._Corrupt(f"{kind.__name__} record has a bad length", pos)
+            rec = _mcap.parse(_PARSED[opcode], buf[pos + 9 : end], pos)
             if isinstance(rec, Schema):
-                _register(scan, [_mcap.SchemaInfo(rec.id, rec.name, rec.encoding, rec.data)], [], pos)
+                _register(scan, [rec], [], pos)
             elif isinstance(rec, Channel):
-                info = _mcap.ChannelInfo(rec.id, rec.schema_id, rec.topic, rec.message_encoding, dict(rec.metadata))
-                _register(scan, [], [info], pos)
+                _register(scan, [], [rec], pos)
             elif isinstance(rec, (Chunk, Message)):
                 if isinstance(rec, Chunk):
                     block = _chunk_block(scan, rec, pos, not summary.data_crc)
@@ -322,36 +315,35 @@ def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | Non
                 known = np.zeros(65536, dtype=bool)
                 known[list(scan.channels)] = True
                 if not known[block.channel_id].all():
-                    raise _mcap._Corrupt("message on an unknown channel id", pos)
+                    raise _mcap.Corrupt("message on an unknown channel id", pos)
                 scan.blocks.append(block)
                 decoded += len(block.log_time)
                 if progress is not None:
                     progress(decoded)
         elif opcode not in _SKIPPED and opcode < 0x80:
-            raise _mcap._Corrupt(f"unexpected record opcode 0x{opcode:02x} in the data section", pos)
+            raise _mcap.Corrupt(f"unexpected record opcode 0x{opcode:02x} in the data section", pos)
         pos = end
 
 
 def _chunk_block(scan: _Scan, chunk: Chunk, at: int, check_crc: bool) -> _mcap.MessageBlock:
     if chunk.compression not in ("", "zstd", "lz4"):
-        raise _mcap._Corrupt(f"unsupported chunk compression {chunk.compression!r}", at)
+        raise _mcap.Corrupt(f"unsupported chunk compression {chunk.compression!r}", at)
     if chunk.compression == "":  # what BagWriter writes: the numpy fast path
         if len(chunk.data) != chunk.uncompressed_size:
-            raise _mcap._Corrupt("chunk size does not match its record", at)
+            raise _mcap.Corrupt("chunk size does not match its record", at)
         if check_crc and chunk.uncompressed_crc and zlib.crc32(chunk.data) != chunk.uncompressed_crc:
-            raise _mcap._Corrupt("chunk CRC mismatch", at)
+            raise _mcap.Corrupt("chunk CRC mismatch", at)
         block, schemas, channels = _mcap.decode_chunk_records(chunk.data, at)
     else:
         records = breakup_chunk(chunk, validate_crc=check_crc)
-        schemas = [_mcap.SchemaInfo(r.id, r.name, r.encoding, r.data) for r in records if isinstance(r, Schema)]
-        channels = [_mcap.ChannelInfo(r.id, r.schema_id, r.topic, r.message_encoding, dict(r.metadata))
-                    for r in records if isinstance(r, Channel)]
+        schemas = [r for r in records if isinstance(r, Schema)]
+        channels = [r for r in records if isinstance(r, Channel)]
         block = _mcap.messages_block([r for r in records if isinstance(r, Message)])
     _register(scan, schemas, channels, at)
     if len(block.log_time) and (
         int(block.log_time.min()) < chunk.message_start_time or int(block.log_time.max()) > chunk.message_end_time
     ):
-        raise _mcap._Corrupt("chunk time range does not cover its messages", at)
+        raise _mcap.Corrupt("chunk time range does not cover its messages", at)
     return block
 
 
@@ -364,24 +356,24 @@ def _check_summary(scan: _Scan, summary: Summary) -> None:
     """Check that the summary describes the data section exactly."""
     at = summary.summary_start
     if scan.data_end_offset + 13 != summary.summary_start:
-        raise _mcap._Corrupt("the data section does not end where the summary starts", at)
+        raise _mcap.Corrupt("the data section does not end where the summary starts", at)
     stats = summary.statistics
     if stats is None:
-        raise _mcap._Corrupt("the summary has no Statistics record", at)
+        raise _mcap.Corrupt("the summary has no Statistics record", at)
     ids = np.concatenate([b.channel_id for b in scan.blocks]) if scan.blocks else np.empty(0, np.uint16)
     decoded = _counts(ids)
     claimed = {k: v for k, v in stats.channel_message_counts.items() if v}
     if stats.message_count != len(ids) or claimed != decoded:
-        raise _mcap._Corrupt(
+        raise _mcap.Corrupt(
             f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at
         )
     if stats.chunk_count != len(scan.chunks):
-        raise _mcap._Corrupt("statistics chunk count differs from the data section", at)
+        raise _mcap.Corrupt("statistics chunk count differs from the data section", at)
     if len(ids):
         logs = [b.log_time for b in scan.blocks if len(b.log_time)]
         lo, hi = min(int(x.min()) for x in logs), max(int(x.max()) for x in logs)
         if (stats.message_start_time, stats.message_end_time) != (lo, hi):
-            raise _mcap._Corrupt("statistics time range differs from the messages", at)
+            raise _mcap.Corrupt("statistics time range differs from the messages", at)
     # Writers may put a channel (schema) in the data section only once it has a
     # message, but the summary, when it repeats them, must agree with the data.
     for kind, in_summary, in_data in (
@@ -389,7 +381,7 @@ def _check_summary(scan: _Scan, summary: Summary) -> None:
         ("schema", summary.schemas, scan.schemas),
     ):
         if in_summary and any(in_summary.get(k) != v for k, v in in_data.items()):
-            raise _mcap._Corrupt(f"summary {kind}s differ from the data section", at)
+            raise _mcap.Corrupt(f"summary {kind}s differ from the data section", at)
     if summary.chunk_indexes:
         indexed = sorted(
             (c.chunk_start_offset, c.chunk_length, c.message_start_time, c.message_end_time,
@@ -397,7 +389,7 @@ def _check_summary(scan: _Scan, summary: Summary) -> None:
             for c in summary.chunk_indexes
         )
         if indexed != sorted(scan.chunks):
-            raise _mcap._Corrupt("chunk indexes do not match the chunks of the data section", at)
+            raise _mcap.Corrupt("chunk indexes do not match the chunks of the data section", at)
 
 
 def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> _FileContent:
@@ -409,8 +401,8 @@ def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | No
                 summary = read_summary(stream, size)
                 stats = summary.statistics
                 if stats is None:
-                    raise _mcap._Corrupt("the summary has no Statistics record", summary.summary_start)
-            except _mcap._Corrupt as exc:
+                    raise _mcap.Corrupt("the summary has no Statistics record", summary.summary_start)
+            except _mcap.Corrupt as exc:
                 raise _corrupt(path, exc) from None
             if not decode:
                 empty = _mcap.messages_block([])
@@ -432,7 +424,7 @@ def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | No
                         block, counts, int(logs.min()) if len(logs) else 0, int(logs.max()) if len(logs) else 0)
 
 
-def _channel_qos(channel: _mcap.ChannelInfo, path: Path) -> tuple[QosProfile, ...]:
+def _channel_qos(channel: Channel, path: Path) -> tuple[QosProfile, ...]:
     try:
         return parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
     except BagError as exc:

@@ -38,6 +38,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import Channel, Header, Schema
 
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import (
@@ -142,15 +144,15 @@ _TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)+")
 #: Schema and channel records are small; a longer one is a damaged length.
 _MAX_SMALL_RECORD = 1 << 20
 #: Opcodes a resynchronisation tries: chunk, schema, channel, data end.
-_RESYNC_OPCODES = (_mcap.OP_CHUNK, _mcap.OP_SCHEMA, _mcap.OP_CHANNEL, _mcap.OP_DATA_END)
+_RESYNC_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.DATA_END)
 
 
 @dataclass
 class _Chunk:
     end: int
     block: _mcap.MessageBlock
-    schemas: list[_mcap.SchemaInfo]
-    channels: list[_mcap.ChannelInfo]
+    schemas: list[Schema]
+    channels: list[Channel]
     uncompressed_size: int
     header_damaged: bool
 
@@ -159,8 +161,8 @@ class _Chunk:
 class _Found:
     """What the scan of the data section found."""
 
-    schemas: dict[int, list[tuple[int, _mcap.SchemaInfo]]] = field(default_factory=dict)
-    channels: dict[int, list[tuple[int, _mcap.ChannelInfo]]] = field(default_factory=dict)
+    schemas: dict[int, list[tuple[int, Schema]]] = field(default_factory=dict)
+    channels: dict[int, list[tuple[int, Channel]]] = field(default_factory=dict)
     blocks: list[_mcap.MessageBlock] = field(default_factory=list)
     chunks: int = 0
     largest_chunk: int = 0
@@ -195,17 +197,17 @@ def _chunk_at(buf: Any, pos: int, limit: int) -> _Chunk | str:
     if end > limit:
         return "the file ends inside a chunk"
     opcode, length = _HEAD.unpack_from(buf, pos)
-    header_damaged = opcode != _mcap.OP_CHUNK or length != end - pos - 9
+    header_damaged = opcode != Opcode.CHUNK or length != end - pos - 9
     if crc == 0 and header_damaged:
         return "not a chunk (no CRC to verify it)"
     try:
-        raw = _mcap._decompress(bytes(buf[data_at:end]), compression, size, pos)
+        raw = _mcap.decompress(bytes(buf[data_at:end]), compression, size, pos)
         if len(raw) != size and not header_damaged:
             return "chunk size does not match its record"
         if crc and zlib.crc32(raw) != crc:
             return "chunk CRC mismatch"
         block, schemas, channels = _mcap.decode_chunk_records(raw, pos)
-    except _mcap._Corrupt as exc:
+    except _mcap.Corrupt as exc:
         return f"chunk records unreadable ({exc})"
     return _Chunk(end, block, schemas, channels, len(raw), header_damaged)
 
@@ -218,21 +220,15 @@ def _small_record(buf: Any, pos: int, limit: int, opcode: int) -> tuple[int, Any
         return "record length runs past the file" if end > limit else "record length implausible"
     raw = bytes(buf[pos:end])
     try:
-        if opcode == _mcap.OP_SCHEMA:
-            schema = _mcap.parse_schema(raw[9:], pos + 9)
-            again = _mcap.schema_record(schema.id, schema.name, schema.encoding, schema.data)
-            plausible = schema.id != 0 and bool(_TYPE.fullmatch(schema.name)) and (
-                schema.encoding in _SCHEMA_ENCODINGS)
-            info: Any = schema
-        else:
-            channel = _mcap.parse_channel(raw[9:], pos + 9)
-            again = _mcap.channel_record(channel.id, channel.schema_id, channel.topic,
-                                         channel.message_encoding, channel.metadata)
-            plausible = bool(_TOPIC.fullmatch(channel.topic)) and channel.message_encoding.isprintable() and (
-                bool(channel.message_encoding))
-            info = channel
-    except _mcap._Corrupt as exc:
+        info: Any = _mcap.parse(Schema if opcode == Opcode.SCHEMA else Channel, raw[9:], pos + 9)
+        again = _mcap.record_bytes(info)
+    except (_mcap.Corrupt, UnicodeEncodeError, struct.error) as exc:
         return f"damaged record ({exc})"
+    if isinstance(info, Schema):
+        plausible = info.id != 0 and bool(_TYPE.fullmatch(info.name)) and info.encoding in _SCHEMA_ENCODINGS
+    else:
+        plausible = bool(_TOPIC.fullmatch(info.topic)) and info.message_encoding.isprintable() and (
+            bool(info.message_encoding))
     if again != raw:
         return "damaged record (its fields do not add up to its length)"
     if not plausible:
@@ -249,10 +245,10 @@ def _resync(buf: Any, start: int, limit: int) -> int | None:
             return None
         at, op = min(live)
         if at + 9 <= limit:
-            if op == _mcap.OP_CHUNK:
+            if op == Opcode.CHUNK:
                 if isinstance(_chunk_at(buf, at, limit), _Chunk):
                     return at
-            elif op == _mcap.OP_DATA_END:
+            elif op == Opcode.DATA_END:
                 if _HEAD.unpack_from(buf, at)[1] == 4 and at + 13 <= limit:
                     return at
             elif not isinstance(_small_record(buf, at, limit, op), str):
@@ -273,14 +269,13 @@ def _header_end(buf: Any, pos: int, limit: int) -> int | None:
         return None
     opcode, length = _HEAD.unpack_from(buf, pos)
     end = pos + 9 + length
-    if opcode != _mcap.OP_HEADER or length > _MAX_SMALL_RECORD or end > limit:
+    if opcode != Opcode.HEADER or length > _MAX_SMALL_RECORD or end > limit:
         return None
-    cur = _mcap._Body(bytes(buf[pos + 9 : end]), pos + 9)
     try:
-        profile, library = cur.string(), cur.string()
-    except _mcap._Corrupt:
+        header = _mcap.parse(Header, bytes(buf[pos + 9 : end]), pos + 9)
+    except _mcap.Corrupt:
         return None
-    return end if _mcap.header_record(profile, library) == bytes(buf[pos:end]) else None
+    return end if _mcap.record_bytes(header) == bytes(buf[pos:end]) else None
 
 
 def _loose_message_ok(buf: Any, pos: int, end: int, limit: int, found: _Found) -> bool:
@@ -288,7 +283,7 @@ def _loose_message_ok(buf: Any, pos: int, end: int, limit: int, found: _Found) -
         return False
     channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
     payload = bytes(buf[pos + 31 : end])
-    return channel_id in found.channels and _mcap._float64_from_cdr(payload) is not None
+    return channel_id in found.channels and _mcap.float64_from_cdr(payload) is not None
 
 
 def _scan(buf: Any, size: int, limit: int) -> _Found:
@@ -314,30 +309,30 @@ def _scan(buf: Any, size: int, limit: int) -> _Found:
         opcode, length = _HEAD.unpack_from(buf, pos)
         end = pos + 9 + length
         reason: str
-        if opcode == _mcap.OP_DATA_END and length == 4 and end <= limit:
+        if opcode == Opcode.DATA_END and length == 4 and end <= limit:
             found.good_until = end
             return found
-        if opcode in (_mcap.OP_SCHEMA, _mcap.OP_CHANNEL):
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
             small = _small_record(buf, pos, limit, opcode)
             if not isinstance(small, str):
-                table = found.schemas if opcode == _mcap.OP_SCHEMA else found.channels
+                table = found.schemas if opcode == Opcode.SCHEMA else found.channels
                 table.setdefault(small[1].id, []).append((pos, small[1]))
                 pos = found.good_until = small[0]
                 continue
             reason = small
-        elif opcode == _mcap.OP_HEADER and pos == len(_mcap.MAGIC):
+        elif opcode == Opcode.HEADER and pos == len(_mcap.MAGIC):
             # (a cut one, if nothing verifiable follows; a damaged length, if something does)
             reason = "the Header record runs past the file" if end > limit else "damaged Header record"
-        elif opcode == _mcap.OP_MESSAGE_INDEX and end <= limit and _message_index_ok(buf, pos, end):
+        elif opcode == Opcode.MESSAGE_INDEX and end <= limit and _message_index_ok(buf, pos, end):
             pos = found.good_until = end
             continue
-        elif opcode in (_mcap.OP_METADATA, _mcap.OP_ATTACHMENT) and end <= limit:
+        elif opcode in (Opcode.METADATA, Opcode.ATTACHMENT) and end <= limit:
             pos = found.good_until = end  # nothing to keep from them: metadata.yaml is rebuilt
             continue
-        elif opcode == _mcap.OP_MESSAGE and _loose_message_ok(buf, pos, end, limit, found):
+        elif opcode == Opcode.MESSAGE and _loose_message_ok(buf, pos, end, limit, found):
             # No CRC covers a message outside a chunk: it is kept only if it is exactly a Float64
             # record on a known channel (a channel record whose opcode flipped to 0x05 is not).
-            block, _, _ = _mcap._walk_records(bytes(buf[pos:end]), pos)
+            block, _, _ = _mcap.decode_chunk_records(bytes(buf[pos:end]), pos)
             found.blocks.append(block)
             pos = found.good_until = end
             continue
@@ -357,7 +352,7 @@ def _scan(buf: Any, size: int, limit: int) -> _Found:
                     found.channels.setdefault(channel.id, []).append((pos, channel))
                 pos = found.good_until = chunk.end
                 continue
-            reason = chunk if opcode == _mcap.OP_CHUNK else f"damaged record (opcode 0x{opcode:02x})"
+            reason = chunk if opcode == Opcode.CHUNK else f"damaged record (opcode 0x{opcode:02x})"
         resumed = skip(pos, reason)
         if resumed is None:
             cut = "ends inside" in reason or "runs past the file" in reason
@@ -377,7 +372,7 @@ def _scan(buf: Any, size: int, limit: int) -> _Found:
 
 @dataclass(frozen=True)
 class _Topic:
-    channel: _mcap.ChannelInfo
+    channel: Channel
     type_name: str
     schema: bytes
 
@@ -462,7 +457,7 @@ def _resolve(
     return out
 
 
-def _verify(channel: _mcap.ChannelInfo, found: _Found) -> tuple[bool | None, _mcap.SchemaInfo | None]:
+def _verify(channel: Channel, found: _Found) -> tuple[bool | None, Schema | None]:
     """Check a channel record against its :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`.
 
     Returns ``(True, schema)`` with the schema it verifies with (a schema record found,
@@ -474,7 +469,7 @@ def _verify(channel: _mcap.ChannelInfo, found: _Found) -> tuple[bool | None, _mc
     if expected is None:
         return None, None
     candidates = [schema for _, schema in _distinct(found.schemas.get(channel.schema_id, []))]
-    candidates.append(_mcap.SchemaInfo(channel.schema_id, FLOAT64_TYPE, "ros2msg", FLOAT64_SCHEMA))
+    candidates.append(Schema(id=channel.schema_id, data=FLOAT64_SCHEMA, encoding="ros2msg", name=FLOAT64_TYPE))
     for schema in candidates:
         if _mcap.channel_crc(channel.topic, channel.message_encoding, schema, channel.metadata) == expected:
             return True, schema
@@ -483,11 +478,11 @@ def _verify(channel: _mcap.ChannelInfo, found: _Found) -> tuple[bool | None, _mc
 
 def _schema_of(
     path: Path,
-    channel: _mcap.ChannelInfo,
+    channel: Channel,
     found: _Found,
     summary: Summary | None,
     meta: ParsedMetadata | None,
-    verified: _mcap.SchemaInfo | None = None,
+    verified: Schema | None = None,
 ) -> tuple[str, bytes]:
     sid = channel.schema_id
     if verified is not None:  # the channel's CRC confirmed this schema
@@ -588,7 +583,7 @@ def _summary(buf: Any, size: int) -> Summary | None:
 
     try:
         summary = read_summary(buf, size)  # an mmap is a stream too
-    except _mcap._Corrupt:
+    except _mcap.Corrupt:
         return None
     # A summary without a CRC proves nothing: it is used only when it has one.
     tail = bytes(buf[size - 12 : size - 8])

@@ -40,7 +40,6 @@ from typing import Any, BinaryIO, Mapping, NoReturn, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
@@ -48,7 +47,6 @@ from mcap.records import (
     ChunkIndex,
     DataEnd,
     Header,
-    McapRecord,
     Metadata,
     MetadataIndex,
     Schema,
@@ -56,6 +54,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from fso_ros import cdr
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import (
     FLOAT64_SCHEMA,
@@ -77,9 +76,9 @@ MAX_CHUNK_SIZE = 64 * 1024 * 1024
 LIBRARY = "fso_ros.bag"
 
 _PACK = _mcap.FLOAT64_RECORD.pack
-_OP = _mcap.OP_MESSAGE
+_OP = Opcode.MESSAGE
 _LEN = _mcap.FLOAT64_BODY_LENGTH
-_CDR = _mcap.CDR_LE_HEADER
+_CDR = cdr.CDR_LE_HEADER
 _RECORD = _mcap.FLOAT64_RECORD_SIZE
 
 
@@ -110,13 +109,6 @@ def _open_output(path: Path) -> BinaryIO:
     errors (``ENOSPC`` after N bytes) into a real writer.
     """
     return open(path, "xb", buffering=0)
-
-
-def _record(rec: McapRecord) -> bytes:
-    """The bytes of one record, framed by the ``mcap`` library."""
-    builder = RecordBuilder()
-    rec.write(builder)
-    return bytes(builder.end())
 
 
 class McapFile:
@@ -153,7 +145,7 @@ class McapFile:
         self._counts: dict[int, int] = {}
         self._start: int | None = None
         self._end: int | None = None
-        self._emit(_mcap.MAGIC + _record(Header("ros2", LIBRARY)))
+        self._emit(_mcap.MAGIC + _mcap.record_bytes(Header("ros2", LIBRARY)))
 
     # ----------------------------------------------------------------- plumbing
 
@@ -221,17 +213,16 @@ class McapFile:
         if type_name not in self._schemas:
             self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg",
                                               name=type_name)
-            self._emit(_record(self._schemas[type_name]))
+            self._emit(_mcap.record_bytes(self._schemas[type_name]))
         info = self._schemas[type_name]
         metadata = {"offered_qos_profiles": qos_yaml}
         if type_hash:
             metadata["topic_type_hash"] = type_hash
-        schema_info = _mcap.SchemaInfo(info.id, info.name, info.encoding, info.data)
-        metadata[_mcap.CHANNEL_CRC_KEY] = _mcap.channel_crc(topic, "cdr", schema_info, metadata)
+        metadata[_mcap.CHANNEL_CRC_KEY] = _mcap.channel_crc(topic, "cdr", info, metadata)
         channel_id = len(self._channel_ids) + 1
         channel = Channel(id=channel_id, topic=topic, message_encoding="cdr", metadata=metadata, schema_id=info.id)
         self._channels.append(channel)
-        self._emit(_record(channel))
+        self._emit(_mcap.record_bytes(channel))
         self._channel_ids[topic] = channel_id
         self._topics[channel_id] = topic
         self._types[channel_id] = type_name
@@ -360,7 +351,7 @@ class McapFile:
         ids = arr["channel_id"]
         logs = arr["log_time"]
         start, end = int(logs.min()), int(logs.max())
-        chunk = _record(Chunk(compression="", data=data, message_end_time=end, message_start_time=start,
+        chunk = _mcap.record_bytes(Chunk(compression="", data=data, message_end_time=end, message_start_time=start,
                               uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
         # Message indexes (log time, offset in the chunk) per channel, sorted by time: numpy, not
         # the library's per-entry loop.
@@ -415,10 +406,10 @@ class McapFile:
         self._finish_chunk()
         metadata_indexes: list[MetadataIndex] = []
         if serialized_metadata is not None:
-            rec = _record(Metadata(name="rosbag2", metadata={"serialized_metadata": serialized_metadata}))
+            rec = _mcap.record_bytes(Metadata(name="rosbag2", metadata={"serialized_metadata": serialized_metadata}))
             metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(rec), name="rosbag2"))
             self._emit(rec)
-        self._emit(_record(DataEnd(self._crc)))
+        self._emit(_mcap.record_bytes(DataEnd(self._crc)))
         summary_start = self._offset
         stats = Statistics(
             attachment_count=0, channel_count=len(self._channels),
@@ -436,8 +427,8 @@ class McapFile:
         body, offsets = bytearray(), bytearray()
         for opcode, records in groups:
             if records:
-                data = b"".join(_record(r) for r in records)
-                offsets += _record(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(body),
+                data = b"".join(_mcap.record_bytes(r) for r in records)
+                offsets += _mcap.record_bytes(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(body),
                                                  group_length=len(data)))
                 body += data
         head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_start + len(body))

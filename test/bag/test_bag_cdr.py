@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from fso_ros import cdr
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import FLOAT64_TYPE_HASH
 
@@ -47,7 +48,7 @@ def test_cdr_payload_equals_rclpy() -> None:
     assert len(expected) == len(VALUES)
     for value, ref in zip(VALUES, expected):
         rec = _mcap.FLOAT64_RECORD.pack(
-            _mcap.OP_MESSAGE, _mcap.FLOAT64_BODY_LENGTH, 1, 0, 5, 6, _mcap.CDR_LE_HEADER, value
+            0x05, _mcap.FLOAT64_BODY_LENGTH, 1, 0, 5, 6, cdr.CDR_LE_HEADER, value
         )
         payload = rec[9 + 22 :]
         assert len(ref) == 12  # 4-byte encapsulation + the double, no padding

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from fso_ros.bag import _mcap, loss_window, read_bag, recover_bag
+from fso_ros.bag import loss_window, read_bag, recover_bag
 from fso_ros.errors import BagError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -76,7 +76,7 @@ def _messages_in_chunks_before(path: Path, cut: int) -> int:
 def _first_channel_end(path: Path) -> int:
     raw = path.read_bytes()
     at = 8  # after the magic: the header, the schema, then the first channel record
-    for opcode in (_mcap.OP_HEADER, _mcap.OP_SCHEMA, _mcap.OP_CHANNEL):
+    for opcode in (0x01, 0x03, 0x04):  # Header, Schema, Channel
         assert raw[at] == opcode
         at += 9 + int.from_bytes(raw[at + 1 : at + 9], "little")
     return at

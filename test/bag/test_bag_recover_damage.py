@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.records import Channel, Header, Schema
 from bag_helpers import TOPICS, Layout, assert_matches, expected_prefix, file_layout, write_bag
 
 from fso_ros.bag import _mcap, read_bag, recover_bag
@@ -125,10 +126,11 @@ def test_flipped_topic_name_without_summary_is_refused_untouched(finished: Path,
 def _foreign_cut_file(finished: Path, layout: Layout, topics: tuple[str, ...]) -> bytes:
     """The first 10 chunks of the fixture behind channel records without our CRC key (another writer)."""
     raw = (finished / "fin_0.mcap").read_bytes()
-    head = _mcap.MAGIC + _mcap.header_record("ros2", "another writer")
-    head += _mcap.schema_record(1, "std_msgs/msg/Float64", "ros2msg", b"float64 data")
+    head = _mcap.MAGIC + _mcap.record_bytes(Header("ros2", "another writer"))
+    head += _mcap.record_bytes(Schema(id=1, data=b"float64 data", encoding="ros2msg", name="std_msgs/msg/Float64"))
     for i, topic in enumerate(topics):
-        head += _mcap.channel_record(i + 1, 1, topic, "cdr", {"offered_qos_profiles": ""})
+        head += _mcap.record_bytes(Channel(id=i + 1, topic=topic, message_encoding="cdr",
+                                           metadata={"offered_qos_profiles": ""}, schema_id=1))
     return head + raw[layout.chunks[0].offset : layout.chunks[10].offset]
 
 
