@@ -1,10 +1,16 @@
 """Benchmark of fso_ros.bag: write and read speed, and read speed of rosbags on the same bag.
 
 Writes a bag of ``--messages`` Float64 messages over ``--topics`` topics with
-:class:`fso_ros.bag.BagWriter` (per-message ``write`` at the default 64 KiB chunk,
-the same at ``--compare-chunk`` to show the cost of the small chunk, and the
-vectorised ``write_array``), then reads it with :func:`fso_ros.bag.read_bag` and with
-``rosbags`` (``rosbag2.Reader`` + ``deserialize_cdr`` of every message, and raw).
+:class:`fso_ros.bag.BagWriter` (per-message ``write`` at the default 64 KiB chunk
+with the recorder's flush every 0.25 s of recorded time, the same at
+``--compare-chunk`` to show the cost of the small chunk, and the vectorised
+``write_array``), writes the same messages with the ``mcap`` library's own
+``Writer.add_message`` (pre-registered channels, uncompressed 64 KiB chunks, data
+CRCs on, CDR bytes packed per message, the same flushes: what a recorder built on
+``mcap.Writer`` would cost), then reads the bag with :func:`fso_ros.bag.read_bag` and
+with ``rosbags`` (``rosbag2.Reader`` + ``deserialize_cdr`` of every message, and raw).
+Writer rates are also given as a ratio to what the recorder must sustain,
+``--topics`` x 1 kHz.
 
 Usage::
 
@@ -42,17 +48,48 @@ def _timed(func: Callable[[], Any]) -> tuple[float, float, Any]:
     return time.perf_counter() - wall, time.process_time() - cpu, result
 
 
-def write_loop(directory: Path, n: int, topics: list[str], chunk_size: int) -> None:
-    """Per-message write(), the recorder's path."""
+#: Messages between two flushes: the recorder flushes every 0.25 s, i.e. every 250 messages per topic at 1 kHz.
+FLUSH_PER_TOPIC = 250
+
+
+def write_loop(directory: Path, n: int, topics: list[str], chunk_size: int, flush: bool = True) -> None:
+    """Per-message write() and (``flush``) the periodic flush(), the recorder's path."""
     values = np.sin(np.arange(n) * 1e-3).tolist()
+    k = len(topics)
+    every = FLUSH_PER_TOPIC * k
     with BagWriter(directory, chunk_size=chunk_size) as writer:
         for topic in topics:
             writer.add_topic(topic)
         write = writer.write
-        k = len(topics)
         for i in range(n):
             t = T0_NS + i * 125_000
             write(topics[i % k], values[i], t, t)
+            if flush and i % every == every - 1:
+                writer.flush()
+
+
+def write_loop_library(path: Path, n: int, topics: list[str]) -> None:
+    """The same messages through ``mcap.writer.Writer.add_message``, used as well as it can be."""
+    from mcap.writer import CompressionType, Writer
+
+    from fso_ros import cdr
+
+    values = np.sin(np.arange(n) * 1e-3).tolist()
+    k = len(topics)
+    every = FLUSH_PER_TOPIC * k
+    with open(path, "wb") as stream:
+        writer = Writer(stream, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.NONE,
+                        enable_data_crcs=True)
+        writer.start("ros2", "bench")
+        schema = writer.register_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data")
+        ids = [writer.register_channel(t, "cdr", schema, {"offered_qos_profiles": ""}) for t in topics]
+        add, pack, head = writer.add_message, cdr.FLOAT64.pack, cdr.CDR_LE_HEADER
+        for i in range(n):
+            t = T0_NS + i * 125_000
+            add(ids[i % k], t, pack(head, values[i]), t)
+            if i % every == every - 1:
+                writer.flush()
+        writer.finish()
 
 
 def write_vectorised(directory: Path, n: int, topics: list[str]) -> None:
@@ -101,10 +138,16 @@ def run(n: int, n_topics: int, compare_chunk: int, workdir: Path) -> dict[str, A
     r["loss_window_messages"] = loss_window(DEFAULT_CHUNK_SIZE)
 
     r["compare_chunk_size"] = compare_chunk
-    rate("write_msgs_per_s_compare_chunk", lambda: write_loop(workdir / "big", n, topics, compare_chunk))
+    rate("write_msgs_per_s_compare_chunk", lambda: write_loop(workdir / "big", n, topics, compare_chunk, flush=False))
     r["loss_window_messages_compare_chunk"] = loss_window(compare_chunk)
 
     rate("write_array_msgs_per_s", lambda: write_vectorised(workdir / "vectorised", n, topics))
+    rate("mcap_writer_msgs_per_s", lambda: write_loop_library(workdir / "library.mcap", n, topics))
+    required = 1000.0 * n_topics
+    r["required_msgs_per_s"] = required
+    for key in ("write_msgs_per_s", "mcap_writer_msgs_per_s"):
+        for suffix in ("", "_cpu"):
+            r[f"{key}{suffix}_over_required"] = r[f"{key}{suffix}"] / required
 
     data = rate("read_bag_msgs_per_s", lambda: read_bag(bag))
     assert data.message_count == n
@@ -124,14 +167,21 @@ def _table(r: dict[str, Any]) -> str:
         (
             f"write() loop, {kib} KiB chunks",
             "write_msgs_per_s",
-            f"loss window {r['loss_window_messages']} msgs",
+            f"loss window {r['loss_window_messages']} msgs; {r['write_msgs_per_s_over_required']:.1f}x "
+            f"({r['write_msgs_per_s_cpu_over_required']:.1f}x CPU) the {r['required_msgs_per_s']:,.0f} msg/s needed",
         ),
         (
-            f"write() loop, {big} KiB chunks",
+            f"write() loop, {big} KiB chunks, no flush",
             "write_msgs_per_s_compare_chunk",
             f"loss window {r['loss_window_messages_compare_chunk']} msgs",
         ),
         ("write_array()", "write_array_msgs_per_s", ""),
+        (
+            f"mcap.Writer.add_message, {kib} KiB",
+            "mcap_writer_msgs_per_s",
+            f"{r['mcap_writer_msgs_per_s_over_required']:.1f}x ({r['mcap_writer_msgs_per_s_cpu_over_required']:.1f}x "
+            f"CPU) the {r['required_msgs_per_s']:,.0f} msg/s needed",
+        ),
         ("read_bag (ours)", "read_bag_msgs_per_s", f"{r['read_bag_msgs_per_s_seconds']:.2f} s"),
         ("rosbags + deserialize_cdr", "rosbags_msgs_per_s", f"{r['rosbags_msgs_per_s_seconds']:.2f} s"),
         ("rosbags, raw bytes only", "rosbags_raw_msgs_per_s", f"{r['rosbags_raw_msgs_per_s_seconds']:.2f} s"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,3 +111,30 @@ def file_layout(path: Path) -> Layout:
             ids = np.array([r.channel_id for r in records if isinstance(r, Message)], dtype=np.uint16)
             chunks.append(ChunkAt(index.chunk_start_offset, index.chunk_length, ids))
     return Layout(chunks, footer.summary_start)  # type: ignore[union-attr]
+
+
+class FullAfter:
+    """A real, unbuffered file whose writes fail with ENOSPC once ``budget`` bytes are written.
+
+    The last write that fits is short, as on a real full disk. Tests give it to a writer by
+    replacing :func:`fso_ros.bag.writer._open_output`.
+    """
+
+    def __init__(self, path: Path, budget: int) -> None:
+        self._file = open(path, "xb", buffering=0)
+        self.budget = budget
+        self.closed = False
+
+    def write(self, data: bytes | memoryview) -> int:
+        if self.budget <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        part = bytes(data[: self.budget])
+        self.budget -= len(part)
+        return self._file.write(part) or 0
+
+    def fileno(self) -> int:
+        return self._file.fileno()
+
+    def close(self) -> None:
+        self.closed = True
+        self._file.close()

@@ -1,8 +1,8 @@
 """A full disk while a bag is written: one-line BagError, a failed writer, a file that recovery rebuilds.
 
 The writer's file comes from :func:`fso_ros.bag.writer._open_output`; the tests give it a real file
-that raises ``ENOSPC`` after a byte budget (with a short write first, as a real full disk does), at
-every phase: the header, a chunk, the summary at close, and ``metadata.yaml``.
+(``bag_helpers.FullAfter``) that raises ``ENOSPC`` after a byte budget (with a short write first, as a
+real full disk does), at every phase: the header, a chunk, the summary at close, and ``metadata.yaml``.
 """
 
 from __future__ import annotations
@@ -11,34 +11,11 @@ import errno
 from pathlib import Path
 
 import pytest
-from bag_helpers import TOPICS, assert_matches, expected_prefix, message
+from bag_helpers import TOPICS, FullAfter, assert_matches, expected_prefix, message
 
 from fso_ros.bag import BagWriter, _metadata, read_bag, recover_bag
 from fso_ros.bag import writer as writer_module
 from fso_ros.errors import BagError
-
-
-class _FullAfter:
-    """A real, unbuffered file whose writes fail with ENOSPC once ``budget`` bytes are written."""
-
-    def __init__(self, path: Path, budget: int) -> None:
-        self._file = open(path, "xb", buffering=0)
-        self.budget = budget
-        self.closed = False
-
-    def write(self, data: bytes | memoryview) -> int:
-        if self.budget <= 0:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        part = bytes(data[: self.budget])
-        self.budget -= len(part)
-        return self._file.write(part) or 0
-
-    def fileno(self) -> int:
-        return self._file.fileno()
-
-    def close(self) -> None:
-        self.closed = True
-        self._file.close()
 
 
 def _write_until_full(directory: Path, n: int) -> tuple[BagWriter, int, str]:
@@ -60,7 +37,7 @@ def _write_until_full(directory: Path, n: int) -> tuple[BagWriter, int, str]:
 
 @pytest.mark.parametrize("budget", [20_000, 20_001, 123_457])
 def test_full_disk_while_writing_chunks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, budget: int) -> None:
-    monkeypatch.setattr(writer_module, "_open_output", lambda p: _FullAfter(p, budget))
+    monkeypatch.setattr(writer_module, "_open_output", lambda p: FullAfter(p, budget))
     bag = tmp_path / "bag"
     writer, returned, error = _write_until_full(bag, 10_000)
     assert "\n" not in error and "No space left on device" in error and f"fso bag recover {bag}" in error
@@ -95,7 +72,7 @@ def test_full_disk_while_finalising(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     writer.flush()
     data_bytes = writer._offset
     writer.close()
-    monkeypatch.setattr(writer_module, "_open_output", lambda p: _FullAfter(p, data_bytes + 100))
+    monkeypatch.setattr(writer_module, "_open_output", lambda p: FullAfter(p, data_bytes + 100))
     bag = tmp_path / "bag"
     writer, returned, error = _write_until_full(bag, 3_000)
     assert returned == 3_000  # every write() succeeded; close() failed
@@ -140,7 +117,7 @@ def test_full_disk_while_writing_metadata_yaml(tmp_path: Path, monkeypatch: pyte
 
 
 def test_full_disk_at_creation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(writer_module, "_open_output", lambda p: _FullAfter(p, 10))
+    monkeypatch.setattr(writer_module, "_open_output", lambda p: FullAfter(p, 10))
     with pytest.raises(BagError) as exc:
         BagWriter(tmp_path / "bag")
     assert "No space left on device" in str(exc.value)

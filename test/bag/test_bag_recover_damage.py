@@ -7,7 +7,6 @@ counts, byte ranges and values against the deterministic sequence of ``bag_helpe
 
 from __future__ import annotations
 
-import errno
 import shutil
 import subprocess
 import sys
@@ -19,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.records import Channel, Header, Schema
-from bag_helpers import TOPICS, Layout, assert_matches, expected_prefix, file_layout, write_bag
+from bag_helpers import TOPICS, FullAfter, Layout, assert_matches, expected_prefix, file_layout, write_bag
 
 from fso_ros.bag import _mcap, read_bag, recover_bag
 from fso_ros.bag import writer as writer_module
@@ -220,36 +219,13 @@ def test_out_dir_leaves_the_original_untouched(finished: Path, layout: Layout, t
         recover_bag(bag, out=out)
 
 
-class _FullAfter:
-    """A real file whose writes fail with ENOSPC once ``budget`` bytes are written (a short write first)."""
-
-    def __init__(self, path: Path, budget: int) -> None:
-        self._file = open(path, "xb", buffering=0)
-        self.budget = budget
-        self.closed = False
-
-    def write(self, data: bytes | memoryview) -> int:
-        if self.budget <= 0:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        part = bytes(data[: self.budget])
-        self.budget -= len(part)
-        return self._file.write(part) or 0
-
-    def fileno(self) -> int:
-        return self._file.fileno()
-
-    def close(self) -> None:
-        self.closed = True
-        self._file.close()
-
-
 @pytest.mark.parametrize("budget", [0, 5, 100_000])
 @pytest.mark.parametrize("use_out", [False, True], ids=["in-place", "out"])
 def test_full_disk_during_recovery_changes_nothing(finished: Path, layout: Layout, tmp_path: Path,
                                                    monkeypatch: pytest.MonkeyPatch, budget: int,
                                                    use_out: bool) -> None:
     bag, path, damaged = _copy(finished, tmp_path, cut=layout.chunks[60].offset, metadata=False)
-    monkeypatch.setattr(writer_module, "_open_output", lambda p: _FullAfter(p, budget))
+    monkeypatch.setattr(writer_module, "_open_output", lambda p: FullAfter(p, budget))
     out = tmp_path / "out"
     with pytest.raises(BagError) as exc:
         recover_bag(bag, out=out if use_out else None)
