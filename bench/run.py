@@ -104,6 +104,12 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
                      f"{pct(rt.get('detector_stale_fraction'))} / {pct(rt.get('controller_held_fraction'))}", ""))
         rows.append(("  hypervisor steal during the run", f"{rt.get('steal_jiffies')} jiffies", ""))
     rows.append(("bag write (1e6 Float64, 64 KiB chunks)", f"{fmt(get('bag', 'write_msgs_per_s'), '.3g')} msgs/s", ""))
+    rows.append(("  bag write / the recorder's 8 topics x 1 kHz",
+                 f"{fmt(get('bag', 'write_msgs_per_s_over_required'))} x "
+                 f"({fmt(get('bag', 'write_msgs_per_s_cpu_over_required'))} x on CPU time)", ">= 5"))
+    rows.append(("  mcap.Writer.add_message / the same (not used: bench_bag.py)",
+                 f"{fmt(get('bag', 'mcap_writer_msgs_per_s_over_required'))} x "
+                 f"({fmt(get('bag', 'mcap_writer_msgs_per_s_cpu_over_required'))} x on CPU time)", ""))
     rows.append(("bag read_bag", f"{fmt(get('bag', 'read_bag_msgs_per_s'), '.3g')} msgs/s", ""))
     ratio = (get("bag", "read_bag_msgs_per_s") / get("bag", "rosbags_msgs_per_s")
              if get("bag", "read_bag_msgs_per_s") and get("bag", "rosbags_msgs_per_s") else None)

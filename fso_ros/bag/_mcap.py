@@ -48,6 +48,8 @@ FLOAT64_RECORD_DTYPE = np.dtype(
     ]
 )
 assert FLOAT64_RECORD_DTYPE.itemsize == FLOAT64_RECORD_SIZE
+#: The ``encapsulation`` field of that record: the representation id of :data:`fso_ros.cdr.CDR_LE_HEADER`.
+CDR_LE_ENCAPSULATION = int.from_bytes(cdr.CDR_LE_HEADER[:2], "big")
 
 #: Channel metadata key of fso_ros bags: CRC-32 of the channel's topic, encodings, schema and other
 #: metadata. MCAP gives records outside chunks no CRC; this lets recovery verify the channel records
@@ -156,7 +158,7 @@ def decode_chunk_records(data: bytes, base: int) -> tuple[MessageBlock, list[Sch
         if (
             bool((arr["opcode"] == Opcode.MESSAGE).all())
             and bool((arr["length"] == FLOAT64_BODY_LENGTH).all())
-            and bool((arr["encapsulation"] == 1).all())
+            and bool((arr["encapsulation"] == CDR_LE_ENCAPSULATION).all())
         ):
             log, pub = arr["log_time"], arr["publish_time"]
             if int(log.max()) > _I64_MAX or int(pub.max()) > _I64_MAX:

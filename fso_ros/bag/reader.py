@@ -158,7 +158,9 @@ def _mcap_paths(bag_dir: Path, meta: ParsedMetadata) -> list[Path]:
 
 
 @dataclass
-class _FileContent:
+class McapContent:
+    """What :func:`read_mcap_file` read from one MCAP file."""
+
     path: Path
     channels: dict[int, Channel]
     schemas: dict[int, Schema]
@@ -392,8 +394,14 @@ def _check_summary(scan: _Scan, summary: Summary) -> None:
             raise _mcap.Corrupt("chunk indexes do not match the chunks of the data section", at)
 
 
-def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> _FileContent:
-    """Read one MCAP file: summary only (``decode=False``) or every message."""
+def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> McapContent:
+    """Read and check one MCAP file: its summary only (``decode=False``) or every message too.
+
+    Raises
+    ------
+    BagError
+        If the file is truncated (no footer), corrupted or unreadable.
+    """
     try:
         with open(path, "rb") as stream:
             size = os.fstat(stream.fileno()).st_size
@@ -406,7 +414,7 @@ def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | No
                 raise _corrupt(path, exc) from None
             if not decode:
                 empty = _mcap.messages_block([])
-                return _FileContent(path, summary.channels, summary.schemas, empty,
+                return McapContent(path, summary.channels, summary.schemas, empty,
                                     dict(stats.channel_message_counts),
                                     stats.message_start_time, stats.message_end_time)
             try:
@@ -420,7 +428,7 @@ def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | No
     block = _mcap.concatenate(scan.blocks)
     counts = _counts(block.channel_id)
     logs = block.log_time
-    return _FileContent(path, {**scan.channels, **summary.channels}, {**scan.schemas, **summary.schemas},
+    return McapContent(path, {**scan.channels, **summary.channels}, {**scan.schemas, **summary.schemas},
                         block, counts, int(logs.min()) if len(logs) else 0, int(logs.max()) if len(logs) else 0)
 
 
@@ -432,7 +440,7 @@ def _channel_qos(channel: Channel, path: Path) -> tuple[QosProfile, ...]:
 
 
 def _check_against_metadata(
-    bag_dir: Path, meta: ParsedMetadata, files: list[_FileContent]
+    bag_dir: Path, meta: ParsedMetadata, files: list[McapContent]
 ) -> dict[str, tuple[QosProfile, ...]]:
     """Check metadata.yaml against the MCAP files; return the QoS of each topic."""
     where = f"{bag_dir}: metadata.yaml disagrees with the MCAP"
@@ -568,7 +576,7 @@ def read_bag(
     meta = _load_metadata(bag_dir)
     wanted = _selected(topics, meta, bag_dir)
     total = meta.message_count
-    files: list[_FileContent] = []
+    files: list[McapContent] = []
     done_before = 0
 
     for path in _mcap_paths(bag_dir, meta):
@@ -579,7 +587,7 @@ def read_bag(
             def report(n: int, base: int = base) -> None:
                 progress(min(base + n, total), total)
 
-        content = _read_file(path, decode=True, progress=report)
+        content = read_mcap_file(path, decode=True, progress=report)
         done_before += len(content.messages.log_time)
         files.append(content)
     topic_qos = _check_against_metadata(bag_dir, meta, files)
@@ -642,7 +650,7 @@ def bag_info(directory: str | os.PathLike[str]) -> dict[str, Any]:
     bag_dir = bag_directory(directory)
     meta = _load_metadata(bag_dir)
     paths = _mcap_paths(bag_dir, meta)
-    files = [_read_file(path, decode=False, progress=None) for path in paths]
+    files = [read_mcap_file(path, decode=False, progress=None) for path in paths]
     topic_qos = _check_against_metadata(bag_dir, meta, files)
     return {
         "directory": str(bag_dir),

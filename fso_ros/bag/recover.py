@@ -56,7 +56,7 @@ from fso_ros.bag._metadata import (
     write_metadata_file,
 )
 from fso_ros.bag.qos import parse_qos_profiles
-from fso_ros.bag.reader import Summary, _read_file, bag_directory, read_bag, read_summary
+from fso_ros.bag.reader import Summary, bag_directory, read_bag, read_mcap_file, read_summary
 from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, McapFile
 from fso_ros.errors import BagError
 
@@ -572,7 +572,7 @@ def _backup_name(path: Path) -> Path:
 def _complete_file(path: Path) -> bool:
     """True if the MCAP has a valid footer and summary matching its data."""
     try:
-        _read_file(path, decode=True, progress=None)
+        read_mcap_file(path, decode=True, progress=None)
     except BagError:
         return False
     return True

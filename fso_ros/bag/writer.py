@@ -13,6 +13,15 @@ bytes it is written, with its message indexes, in one unbuffered ``write`` to th
 file. Each message record is 43 bytes, so the default 64 KiB chunk holds 1,525
 messages.
 
+**Why not** ``mcap.writer.Writer``: it writes the schema and channel records into
+the first chunk (it has no other place for them), so a damaged first chunk of a
+killed recording, which has no summary, would take every topic name with it and
+recovery could keep none of the later chunks; here they stand outside the chunks,
+each with its own CRC (:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`). And its
+per-message ``add_message`` costs 5-6 times this batched :meth:`BagWriter.write`
+(``bench/bench_bag.py``, 1e6 messages, 2026-12-16: 67 k vs 338 k messages per CPU
+second, 8.4x vs 42x the 8 topics x 1 kHz the recorder must sustain).
+
 **Loss window.** If the process dies (SIGKILL, crash), every chunk already
 written is in the file (the OS holds it) and ``fso bag recover`` gets it back; what is lost is the chunk being filled: at most
 ``loss_window(chunk_size) = ceil(chunk_size / 43) - 1`` messages (1,524 at 64 KiB,
@@ -330,7 +339,7 @@ class McapFile:
         arr["channel_id"] = channel_ids
         arr["log_time"] = logs
         arr["publish_time"] = pubs
-        arr["encapsulation"] = 1
+        arr["encapsulation"] = _mcap.CDR_LE_ENCAPSULATION
         arr["value"] = values
         data = memoryview(arr.tobytes())
         done = 0
