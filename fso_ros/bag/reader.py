@@ -10,20 +10,37 @@ counts, start time and duration). Any failure raises
 closed (no footer, no ``metadata.yaml``) is reported as such, pointing at
 the command ``fso bag recover``.
 
-Chunks made only of 43-byte Float64 message records (what
-:class:`~fso_ros.bag.BagWriter` writes) are decoded as one numpy structured array
-each; other chunks are walked record by record.
+The records are read with the ``mcap`` library (its ``StreamReader``, which also
+checks the data-section CRC); the footer's summary CRC, which the library does not
+check, is checked here. Uncompressed chunks made only of 43-byte Float64 message
+records (what :class:`~fso_ros.bag.BagWriter` writes) are decoded as one numpy
+structured array each; other chunks are broken up by the library.
 """
 
 from __future__ import annotations
 
+import io
+import mmap
 import os
+import struct
+import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Header,
+    Message,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import (
@@ -141,53 +158,224 @@ def _mcap_paths(bag_dir: Path, meta: ParsedMetadata) -> list[Path]:
 
 
 @dataclass
-class _FileContent:
+class McapContent:
+    """What :func:`read_mcap_file` read from one MCAP file."""
+
     path: Path
-    channels: dict[int, _mcap.ChannelInfo]
-    schemas: dict[int, _mcap.SchemaInfo]
-    channel_id: np.ndarray
-    log_time: np.ndarray
-    publish_time: np.ndarray
-    value: np.ndarray
-    undecodable: set[int]
+    channels: dict[int, Channel]
+    schemas: dict[int, Schema]
+    messages: _mcap.MessageBlock
     #: message count per channel id (from decoded messages or from the statistics)
     counts: dict[int, int]
     start: int
     end: int
 
 
-def _corrupt(path: Path, exc: _mcap._Corrupt, *, finished: bool = False) -> BagError:
-    if isinstance(exc, _mcap._Truncated) and not finished:
+def _corrupt(path: Path, exc: Exception, *, finished: bool = False) -> BagError:
+    if isinstance(exc, _Truncated) and not finished:
         return BagError(
             f"{path} is truncated ({exc}); the recording was interrupted — "
             f"run `fso bag recover {path.parent}`"
         )
-    return BagError(f"{path} is corrupted: {exc} (byte {exc.offset})")
+    if isinstance(exc, _mcap.Corrupt):
+        return BagError(f"{path} is corrupted: {exc} (byte {exc.offset})")
+    return BagError(f"{path} is corrupted: {type(exc).__name__}: {exc}".splitlines()[0])
 
 
-def _check_summary(scan: _mcap.ScanResult, summary: _mcap.Summary) -> None:
+class _Truncated(_mcap.Corrupt):
+    """The file has no footer: it ends before the writer closed it."""
+
+
+@dataclass
+class Summary:
+    """The summary section of an MCAP file, read through its footer with the ``mcap`` library."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    statistics: Statistics | None = None
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+    summary_start: int = 0
+    #: CRC of the Data End record just before the summary (0: none; None: no Data End there).
+    data_crc: int | None = None
+
+
+_FOOTER_AND_MAGIC = 9 + 20 + len(_mcap.MAGIC)
+
+
+def read_summary(stream: BinaryIO, size: int) -> Summary:
+    """Read and CRC-check the footer and the summary section of an MCAP file.
+
+    The footer is checked here (the ``mcap`` library does not check the summary
+    CRC); the summary records are parsed by the library.
+
+    Raises
+    ------
+    _Truncated
+        If the file has no valid footer (it was not closed, or it was cut).
+    fso_ros.bag._mcap.Corrupt
+        If the summary fails its CRC or points outside the file.
+    """
+    if size < len(_mcap.MAGIC) + _FOOTER_AND_MAGIC:
+        raise _Truncated("file is too short to hold an MCAP footer", 0)
+    footer_at = size - _FOOTER_AND_MAGIC
+    stream.seek(footer_at)
+    tail = stream.read(_FOOTER_AND_MAGIC)
+    if tail[-len(_mcap.MAGIC):] != _mcap.MAGIC or tail[:9] != struct.pack("<BQ", Opcode.FOOTER, 20):
+        raise _Truncated("file does not end with an MCAP footer and magic", size)
+    start, offsets_start, crc = struct.unpack_from("<QQI", tail, 9)
+    if not len(_mcap.MAGIC) + 13 <= start <= footer_at or not (
+        offsets_start == 0 or start <= offsets_start <= footer_at
+    ):
+        raise _mcap.Corrupt("footer points outside the file (or the file has no summary)", footer_at)
+    stream.seek(start)
+    body = stream.read(footer_at - start)
+    if crc and zlib.crc32(tail[:25], zlib.crc32(body)) != crc:
+        raise _mcap.Corrupt("summary CRC mismatch", start)
+    summary = Summary(summary_start=start)
+    stream.seek(start - 13)
+    data_end = stream.read(13)
+    if data_end[:9] == struct.pack("<BQ", Opcode.DATA_END, 4):
+        summary.data_crc = int.from_bytes(data_end[9:], "little")
+    try:
+        for rec in StreamReader(io.BytesIO(body + tail), skip_magic=True, record_size_limit=size).records:
+            if isinstance(rec, Schema):
+                summary.schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                summary.channels[rec.id] = rec
+            elif isinstance(rec, Statistics):
+                summary.statistics = rec
+            elif isinstance(rec, ChunkIndex):
+                summary.chunk_indexes.append(rec)
+    except Exception as exc:  # the library raises struct, Unicode and its own errors
+        raise _mcap.Corrupt(f"summary unreadable ({type(exc).__name__})", start) from None
+    return summary
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    #: (offset, record length, start, end, compression, compressed size, uncompressed size) per chunk
+    chunks: list[tuple[int, int, int, int, str, int, int]] = field(default_factory=list)
+    blocks: list[_mcap.MessageBlock] = field(default_factory=list)
+    data_end_offset: int = -1
+
+
+def _register(scan: _Scan, schemas: list[Schema], channels: list[Channel], at: int) -> None:
+    for schema in schemas:
+        if schema.id == 0 or scan.schemas.setdefault(schema.id, schema) != schema:
+            raise _mcap.Corrupt(f"schema id {schema.id} is invalid or redefined differently", at)
+    for channel in channels:
+        if scan.channels.setdefault(channel.id, channel) != channel:
+            raise _mcap.Corrupt(f"channel id {channel.id} is redefined differently", at)
+        if channel.schema_id != 0 and channel.schema_id not in scan.schemas:
+            raise _mcap.Corrupt(f"channel {channel.topic!r} refers to unknown schema {channel.schema_id}", at)
+
+
+#: The data-section records parsed with the library; message indexes, metadata and attachments are skipped.
+_PARSED: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk,
+                           Opcode.MESSAGE: Message}
+_SKIPPED = (Opcode.MESSAGE_INDEX, Opcode.METADATA, Opcode.ATTACHMENT)
+
+
+def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _Scan:
+    """Walk the data section ``buf[:summary_start]``; the ``mcap`` library parses each record.
+
+    Every record must fit in the data section and be read to its last byte; the
+    data-section CRC is checked when the file has one, else each chunk's CRC.
+    """
+    scan = _Scan()
+    limit, pos, decoded = summary.summary_start, len(_mcap.MAGIC), 0
+    if bytes(buf[:pos]) != _mcap.MAGIC:
+        raise _mcap.Corrupt("not an MCAP file (bad magic)", 0)
+    while True:
+        opcode, length = struct.unpack_from("<BQ", buf, pos) if pos + 9 <= limit else (None, 0)
+        end = pos + 9 + length
+        if opcode is None or end > limit:
+            raise _mcap.Corrupt("record runs past the data section", pos)
+        if opcode == Opcode.DATA_END:
+            crc = int.from_bytes(buf[pos + 9 : end], "little") if length == 4 else -1
+            if crc < 0 or (crc and crc != zlib.crc32(memoryview(buf)[:pos])):
+                raise _mcap.Corrupt("Data End record is bad or the data section CRC mismatches", pos)
+            scan.data_end_offset = pos
+            return scan
+        if (opcode == Opcode.HEADER) != (pos == len(_mcap.MAGIC)):
+            raise _mcap.Corrupt("the file does not start with one Header record", pos)
+        if opcode in _PARSED:
+            rec = _mcap.parse(_PARSED[opcode], buf[pos + 9 : end], pos)
+            if isinstance(rec, Schema):
+                _register(scan, [rec], [], pos)
+            elif isinstance(rec, Channel):
+                _register(scan, [], [rec], pos)
+            elif isinstance(rec, (Chunk, Message)):
+                if isinstance(rec, Chunk):
+                    block = _chunk_block(scan, rec, pos, not summary.data_crc)
+                    scan.chunks.append((pos, end - pos, rec.message_start_time, rec.message_end_time,
+                                        rec.compression, len(rec.data), rec.uncompressed_size))
+                else:
+                    block = _mcap.messages_block([rec])
+                known = np.zeros(65536, dtype=bool)
+                known[list(scan.channels)] = True
+                if not known[block.channel_id].all():
+                    raise _mcap.Corrupt("message on an unknown channel id", pos)
+                scan.blocks.append(block)
+                decoded += len(block.log_time)
+                if progress is not None:
+                    progress(decoded)
+        elif opcode not in _SKIPPED and opcode < 0x80:
+            raise _mcap.Corrupt(f"unexpected record opcode 0x{opcode:02x} in the data section", pos)
+        pos = end
+
+
+def _chunk_block(scan: _Scan, chunk: Chunk, at: int, check_crc: bool) -> _mcap.MessageBlock:
+    if chunk.compression not in ("", "zstd", "lz4"):
+        raise _mcap.Corrupt(f"unsupported chunk compression {chunk.compression!r}", at)
+    if chunk.compression == "":  # what BagWriter writes: the numpy fast path
+        if len(chunk.data) != chunk.uncompressed_size:
+            raise _mcap.Corrupt("chunk size does not match its record", at)
+        if check_crc and chunk.uncompressed_crc and zlib.crc32(chunk.data) != chunk.uncompressed_crc:
+            raise _mcap.Corrupt("chunk CRC mismatch", at)
+        block, schemas, channels = _mcap.decode_chunk_records(chunk.data, at)
+    else:
+        records = breakup_chunk(chunk, validate_crc=check_crc)
+        schemas = [r for r in records if isinstance(r, Schema)]
+        channels = [r for r in records if isinstance(r, Channel)]
+        block = _mcap.messages_block([r for r in records if isinstance(r, Message)])
+    _register(scan, schemas, channels, at)
+    if len(block.log_time) and (
+        int(block.log_time.min()) < chunk.message_start_time or int(block.log_time.max()) > chunk.message_end_time
+    ):
+        raise _mcap.Corrupt("chunk time range does not cover its messages", at)
+    return block
+
+
+def _counts(channel_ids: np.ndarray) -> dict[int, int]:
+    counts = np.bincount(channel_ids)
+    return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
+
+
+def _check_summary(scan: _Scan, summary: Summary) -> None:
     """Check that the summary describes the data section exactly."""
     at = summary.summary_start
-    if scan.data_end_offset is None or scan.data_end_offset + 13 != summary.summary_start:
-        raise _mcap._Corrupt("the data section does not end where the summary starts", at)
+    if scan.data_end_offset + 13 != summary.summary_start:
+        raise _mcap.Corrupt("the data section does not end where the summary starts", at)
     stats = summary.statistics
     if stats is None:
-        raise _mcap._Corrupt("the summary has no Statistics record", at)
+        raise _mcap.Corrupt("the summary has no Statistics record", at)
     ids = np.concatenate([b.channel_id for b in scan.blocks]) if scan.blocks else np.empty(0, np.uint16)
-    counts = np.bincount(ids, minlength=1) if len(ids) else np.zeros(1, np.int64)
-    decoded = {int(i): int(c) for i, c in enumerate(counts) if c}
-    claimed = {k: v for k, v in stats.channel_counts.items() if v}
+    decoded = _counts(ids)
+    claimed = {k: v for k, v in stats.channel_message_counts.items() if v}
     if stats.message_count != len(ids) or claimed != decoded:
-        raise _mcap._Corrupt(
+        raise _mcap.Corrupt(
             f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at
         )
     if stats.chunk_count != len(scan.chunks):
-        raise _mcap._Corrupt("statistics chunk count differs from the data section", at)
+        raise _mcap.Corrupt("statistics chunk count differs from the data section", at)
     if len(ids):
         logs = [b.log_time for b in scan.blocks if len(b.log_time)]
         lo, hi = min(int(x.min()) for x in logs), max(int(x.max()) for x in logs)
-        if (stats.start, stats.end) != (lo, hi):
-            raise _mcap._Corrupt("statistics time range differs from the messages", at)
+        if (stats.message_start_time, stats.message_end_time) != (lo, hi):
+            raise _mcap.Corrupt("statistics time range differs from the messages", at)
     # Writers may put a channel (schema) in the data section only once it has a
     # message, but the summary, when it repeats them, must agree with the data.
     for kind, in_summary, in_data in (
@@ -195,83 +383,56 @@ def _check_summary(scan: _mcap.ScanResult, summary: _mcap.Summary) -> None:
         ("schema", summary.schemas, scan.schemas),
     ):
         if in_summary and any(in_summary.get(k) != v for k, v in in_data.items()):
-            raise _mcap._Corrupt(f"summary {kind}s differ from the data section", at)
+            raise _mcap.Corrupt(f"summary {kind}s differ from the data section", at)
     if summary.chunk_indexes:
         indexed = sorted(
-            (c.offset, c.length, c.start, c.end, c.compression, c.compressed_size, c.uncompressed_size)
+            (c.chunk_start_offset, c.chunk_length, c.message_start_time, c.message_end_time,
+             c.compression, c.compressed_size, c.uncompressed_size)
             for c in summary.chunk_indexes
         )
-        found = sorted(
-            (c.offset, c.length, c.start, c.end, c.compression, c.compressed_size, c.uncompressed_size)
-            for c in scan.chunks
-        )
-        if indexed != found:
-            raise _mcap._Corrupt("chunk indexes do not match the chunks of the data section", at)
+        if indexed != sorted(scan.chunks):
+            raise _mcap.Corrupt("chunk indexes do not match the chunks of the data section", at)
 
 
-def _read_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> _FileContent:
-    """Read one MCAP file: summary only (``decode=False``) or every message."""
+def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> McapContent:
+    """Read and check one MCAP file: its summary only (``decode=False``) or every message too.
+
+    Raises
+    ------
+    BagError
+        If the file is truncated (no footer), corrupted or unreadable.
+    """
     try:
         with open(path, "rb") as stream:
             size = os.fstat(stream.fileno()).st_size
             try:
-                summary = _mcap.read_summary(stream, size)
-                if not decode:
-                    stats = summary.statistics
-                    if stats is None:
-                        raise _mcap._Corrupt("the summary has no Statistics record", summary.summary_start)
-                    return _FileContent(
-                        path,
-                        summary.channels,
-                        summary.schemas,
-                        np.empty(0, np.uint16),
-                        np.empty(0, np.int64),
-                        np.empty(0, np.int64),
-                        np.empty(0, np.float64),
-                        set(),
-                        dict(stats.channel_counts),
-                        stats.start,
-                        stats.end,
-                    )
-            except _mcap._Corrupt as exc:
+                summary = read_summary(stream, size)
+                stats = summary.statistics
+                if stats is None:
+                    raise _mcap.Corrupt("the summary has no Statistics record", summary.summary_start)
+            except _mcap.Corrupt as exc:
                 raise _corrupt(path, exc) from None
+            if not decode:
+                empty = _mcap.messages_block([])
+                return McapContent(path, summary.channels, summary.schemas, empty,
+                                    dict(stats.channel_message_counts),
+                                    stats.message_start_time, stats.message_end_time)
             try:
-                stream.seek(0)
-                scan = _mcap.scan_data_section(
-                    stream, size, strict=True, progress=progress, chunk_crcs=not summary.data_crc
-                )
+                with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+                    scan = _scan_data(buf, summary, progress)
                 _check_summary(scan, summary)
-            except _mcap._Corrupt as exc:  # the footer was fine: a cut record is corruption
+            except Exception as exc:  # the library raises struct, Unicode and its own errors
                 raise _corrupt(path, exc, finished=True) from None
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
-    blocks = scan.blocks
-    if blocks:
-        ids = np.concatenate([b.channel_id for b in blocks])
-        logs = np.concatenate([b.log_time for b in blocks])
-        pubs = np.concatenate([b.publish_time for b in blocks])
-        vals = np.concatenate([b.value for b in blocks])
-    else:
-        ids, logs = np.empty(0, np.uint16), np.empty(0, np.int64)
-        pubs, vals = np.empty(0, np.int64), np.empty(0, np.float64)
-    undecodable: set[int] = set().union(*(b.undecodable for b in blocks)) if blocks else set()
-    counts = {int(i): int(c) for i, c in zip(*np.unique(ids, return_counts=True))}
-    return _FileContent(
-        path,
-        {**scan.channels, **summary.channels},
-        {**scan.schemas, **summary.schemas},
-        ids,
-        logs,
-        pubs,
-        vals,
-        undecodable,
-        counts,
-        int(logs.min()) if len(logs) else 0,
-        int(logs.max()) if len(logs) else 0,
-    )
+    block = _mcap.concatenate(scan.blocks)
+    counts = _counts(block.channel_id)
+    logs = block.log_time
+    return McapContent(path, {**scan.channels, **summary.channels}, {**scan.schemas, **summary.schemas},
+                        block, counts, int(logs.min()) if len(logs) else 0, int(logs.max()) if len(logs) else 0)
 
 
-def _channel_qos(channel: _mcap.ChannelInfo, path: Path) -> tuple[QosProfile, ...]:
+def _channel_qos(channel: Channel, path: Path) -> tuple[QosProfile, ...]:
     try:
         return parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
     except BagError as exc:
@@ -279,7 +440,7 @@ def _channel_qos(channel: _mcap.ChannelInfo, path: Path) -> tuple[QosProfile, ..
 
 
 def _check_against_metadata(
-    bag_dir: Path, meta: ParsedMetadata, files: list[_FileContent]
+    bag_dir: Path, meta: ParsedMetadata, files: list[McapContent]
 ) -> dict[str, tuple[QosProfile, ...]]:
     """Check metadata.yaml against the MCAP files; return the QoS of each topic."""
     where = f"{bag_dir}: metadata.yaml disagrees with the MCAP"
@@ -415,7 +576,7 @@ def read_bag(
     meta = _load_metadata(bag_dir)
     wanted = _selected(topics, meta, bag_dir)
     total = meta.message_count
-    files: list[_FileContent] = []
+    files: list[McapContent] = []
     done_before = 0
 
     for path in _mcap_paths(bag_dir, meta):
@@ -426,8 +587,8 @@ def read_bag(
             def report(n: int, base: int = base) -> None:
                 progress(min(base + n, total), total)
 
-        content = _read_file(path, decode=True, progress=report)
-        done_before += len(content.log_time)
+        content = read_mcap_file(path, decode=True, progress=report)
+        done_before += len(content.messages.log_time)
         files.append(content)
     topic_qos = _check_against_metadata(bag_dir, meta, files)
 
@@ -441,15 +602,16 @@ def read_bag(
         logs, pubs, vals = [], [], []
         for content in files:
             ids = [cid for cid, ch in content.channels.items() if ch.topic == name]
-            if any(cid in content.undecodable for cid in ids):
+            m = content.messages
+            if any(cid in m.undecodable for cid in ids):
                 raise BagError(f"{content.path}: topic {name!r} has messages that are not CDR Float64")
             if len(ids) == 1:
-                mask = content.channel_id == ids[0]
+                mask = m.channel_id == ids[0]
             else:
-                mask = np.isin(content.channel_id, np.array(ids, dtype=np.uint16))
-            logs.append(content.log_time[mask])
-            pubs.append(content.publish_time[mask])
-            vals.append(content.value[mask])
+                mask = np.isin(m.channel_id, np.array(ids, dtype=np.uint16))
+            logs.append(m.log_time[mask])
+            pubs.append(m.publish_time[mask])
+            vals.append(m.value[mask])
         log, pub, val = (x[0] if len(x) == 1 else np.concatenate(x) for x in (logs, pubs, vals))
         if len(log) > 1 and not bool((log[1:] >= log[:-1]).all()):
             order = np.argsort(log, kind="stable")
@@ -488,7 +650,7 @@ def bag_info(directory: str | os.PathLike[str]) -> dict[str, Any]:
     bag_dir = bag_directory(directory)
     meta = _load_metadata(bag_dir)
     paths = _mcap_paths(bag_dir, meta)
-    files = [_read_file(path, decode=False, progress=None) for path in paths]
+    files = [read_mcap_file(path, decode=False, progress=None) for path in paths]
     topic_qos = _check_against_metadata(bag_dir, meta, files)
     return {
         "directory": str(bag_dir),

@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bag_helpers import TOPICS, assert_matches, expected_prefix
+from bag_helpers import TOPICS, assert_matches, expected_prefix, file_layout
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from fso_ros.bag import _mcap, loss_window, read_bag, recover_bag
+from fso_ros.bag import loss_window, read_bag, recover_bag
 from fso_ros.errors import BagError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -70,15 +70,13 @@ def _assert_prefix(directory: Path, total: int, *, all_topics: bool = True) -> N
 
 def _messages_in_chunks_before(path: Path, cut: int) -> int:
     """Messages of the chunks of a finished file that lie entirely before byte ``cut``."""
-    with open(path, "rb") as stream:
-        scan = _mcap.scan_data_section(stream, path.stat().st_size, strict=True)
-    return sum(len(b.log_time) for c, b in zip(scan.chunks, scan.blocks) if c.offset + c.length <= cut)
+    return sum(c.messages for c in file_layout(path).chunks if c.offset + c.length <= cut)
 
 
 def _first_channel_end(path: Path) -> int:
     raw = path.read_bytes()
     at = 8  # after the magic: the header, the schema, then the first channel record
-    for opcode in (_mcap.OP_HEADER, _mcap.OP_SCHEMA, _mcap.OP_CHANNEL):
+    for opcode in (0x01, 0x03, 0x04):  # Header, Schema, Channel
         assert raw[at] == opcode
         at += 9 + int.from_bytes(raw[at + 1 : at + 9], "little")
     return at
@@ -94,8 +92,7 @@ def test_cut_before_the_first_chunk(finished: tuple[Path, int], tmp_path: Path, 
     shutil.copytree(finished[0], bag)
     path = bag / "fin_0.mcap"
     if cut == -1:
-        with open(path, "rb") as stream:
-            cut = _mcap.scan_data_section(stream, path.stat().st_size, strict=True).chunks[0].offset
+        cut = file_layout(path).chunks[0].offset
     path.write_bytes(path.read_bytes()[:cut])
     before = sorted(p.name for p in bag.iterdir())
     if topics is None:
