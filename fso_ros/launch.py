@@ -522,7 +522,10 @@ def _last_log_line(child: Child) -> str:
         lines = child.log_file.read_text(encoding="utf-8", errors="replace").strip().splitlines()
     except OSError:
         return ""
-    return next((ln for ln in reversed(lines) if "error" in ln.lower()), lines[-1] if lines else "")
+    # an error line of rcl's logging ([ERROR]/[FATAL]) or of the node's exit (': error:'); not any line that
+    # merely says 'error' (a report line names the topic pointing_error)
+    return next((ln for ln in reversed(lines) if ln.startswith(("[ERROR]", "[FATAL]")) or ": error:" in ln),
+                lines[-1] if lines else "")
 
 
 def _bag_state(graph: Graph, summary: dict[str, Any]) -> tuple[str, BagError | None]:

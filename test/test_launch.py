@@ -314,3 +314,20 @@ def test_launch_restores_signal_handlers_environment_and_options(no_leftovers: P
     assert out["sigint_is_callers"] and out["sigterm_is_callers"]
     assert out["domain_env"] == "97" and out["range_env"] is None
     assert out["interrupt"] == "KeyboardInterrupt"
+
+
+def test_a_dead_childs_error_line_is_quoted_not_its_report_line(tmp_path: Path) -> None:
+    """The launcher quotes the child's error line; a later report line that merely names the topic
+    pointing_error is not an error (seen in CI: a recorder's integrity error was hidden behind it)."""
+    from types import SimpleNamespace
+
+    from fso_ros.launch import _last_log_line
+
+    log = tmp_path / "mcap_recorder.log"
+    log.write_text("[INFO] [1.0] [mcap_recorder]: recording 9 topics\n"
+                   "[ERROR] [2.0] [mcap_recorder]: 2 writers are matched to /fso/control\n"
+                   "mcap_recorder.py: error: 2 writers are matched to /fso/control\n"
+                   "[INFO] [3.0] [mcap_recorder]: shutting down: received {'pointing_error': 5}\n", encoding="utf-8")
+    assert _last_log_line(SimpleNamespace(log_file=log)) == "mcap_recorder.py: error: 2 writers are matched to /fso/control"
+    log.write_text("[INFO] [1.0] [x]: shutting down: received {'pointing_error': 5}\n", encoding="utf-8")
+    assert "shutting down" in _last_log_line(SimpleNamespace(log_file=log))  # no error line: the last line
