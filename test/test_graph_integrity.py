@@ -312,13 +312,30 @@ def test_a_replay_into_a_live_graph_is_noticed_by_both(no_leftovers: Path) -> No
         replay = subprocess.Popen([sys.executable, "-m", "fso_ros.cli", "replay", str(REPO / "bags" / "paper_open"),
                                    "--topics", "/fso/beam_position", "--loop"], env=env, cwd=REPO, text=True,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        _, err = launcher.communicate(timeout=60)
         _, replay_err = replay.communicate(timeout=60)
+        refused_early = False
+        try:
+            _, err = launcher.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            # Seen in CI: the replay heard the monitor's announcement, refused the graph (exit 2) and stopped
+            # within 0.15 s, before any check of the graph saw it. Then it must not have published, and the
+            # graph runs on untouched: stop it and check that no foreign sample reached the photodetector.
+            refused_early = True
+            launcher.send_signal(signal.SIGINT)
+            _, err = launcher.communicate(timeout=60)
     finally:
         for proc in (launcher, replay):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait()
+    if refused_early:
+        assert replay.returncode == 2 and "takes its epoch from" in replay_err, replay_err
+        assert launcher.returncode == 130, err
+        channel = read_report(run_dir / "transmitter_channel.json") or {}
+        detector = read_report(run_dir / "photodetector_feedback.json") or {}
+        # a foreign sample taken would make the count exceed what the channel published (one may be in flight)
+        assert 0 < detector["received"]["beam_position"] <= channel["published"]["beam_position"], (detector, channel)
+        return
     assert launcher.returncode == 6, err
     line = err.strip().splitlines()[-1]
     # Named by whichever check fires first: the launcher's graph check (the replay's fso/sync announcer or
