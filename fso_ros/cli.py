@@ -69,7 +69,7 @@ def cmd_design(args: argparse.Namespace) -> int:
           f"{L} sample(s), state z = ({', '.join(made.state_order)})")
     print(f"  min_epsilon:  epsilon = {result.epsilon:.6g}   K = {np.array2string(result.K.ravel(), precision=6)}   "
           f"delta = {result.delta:.6g}")
-    print(f"    verification: max eig(eq-proof16) = {v.lmi_max_eigenvalue:.3g}, scaled Hinf norm = "
+    print(f"    verification: max eig(LMI (20)) = {v.lmi_max_eigenvalue:.3g}, scaled Hinf norm = "
           f"{v.scaled_hinf_norm:.8f} (<= 1), rho(A-BK) = {v.closed_loop_spectral_radius:.6g}, "
           f"||C(zI-A+BK)^-1 R||inf = {v.closed_loop_hinf_norm:.6g}")
     print(f"    delay margin {made.min_epsilon.delay_margin_steps} sample(s), predicted var(y) "
@@ -78,7 +78,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     print(f"  delay_aware:  epsilon = {da.epsilon:.6g} (certified)   K = "
           f"{np.array2string(made.delay_aware.K.ravel(), precision=6)}")
     print(f"    predictor on K_x = {np.array2string(aware.K_x.ravel(), precision=6)} (LQ, rho = {aware.rho:.4g}); "
-          f"scaled Hinf norm = {da.verification.scaled_hinf_norm:.8f} (<= 1), max eig(eq-proof16) = "
+          f"scaled Hinf norm = {da.verification.scaled_hinf_norm:.8f} (<= 1), max eig(LMI (20)) = "
           f"{da.verification.lmi_max_eigenvalue:.3g}")
     print(f"    delay margin {made.delay_aware.delay_margin_steps} sample(s), predicted var(y) "
           f"{made.delay_aware.predicted_var:.5g} mm^2 ({made.delay_aware.predicted_var / made.reference_var:.3f} x "

@@ -86,24 +86,24 @@ PARAMETERS: dict[str, ParameterSpec] = {
         _p("channel.I0", "float", 4.0, "no-turbulence irradiance I0, also the nominal beam position",
            "assumption: the paper gives none; 4.0 puts the open-loop beam position at +2..+7 mm "
            "as in Sec. 5.1 (fitted to that range, stated in the report)", unit="mm", low=0.0, low_open=True),
-        _p("channel.a_p", "float", 1.0, "channel state coefficient a^p (eq-1)", "paper, Sec. 2.2",
+        _p("channel.a_p", "float", 1.0, "channel state coefficient a^p (eq. (2))", "paper, Sec. 2.2",
            low=-10.0, high=10.0),
-        _p("channel.b_p", "float", 1.0, "control input coefficient b^p (eq-1), non-zero", "paper, Sec. 2.2",
+        _p("channel.b_p", "float", 1.0, "control input coefficient b^p (eq. (2)), non-zero", "paper, Sec. 2.2",
            low=-10.0, high=10.0),
-        _p("channel.c_p", "float", 1.0, "beam position output coefficient c^p (eq-1), non-zero", "paper, Sec. 2.2",
+        _p("channel.c_p", "float", 1.0, "beam position output coefficient c^p (eq. (2)), non-zero", "paper, Sec. 2.2",
            low=-10.0, high=10.0),
-        _p("channel.drift", "str", "paper", "channel drift: 'paper' as printed in eq-1/2, or 'lognormal' "
-           "(stationary law exactly eq-aa)", "paper (eq-1, autocorrelation-eq-2); docs/model.md Sec. 1",
+        _p("channel.drift", "str", "paper", "channel drift: 'paper' as printed in eq. (2)/2, or 'lognormal' "
+           "(stationary law exactly eq. (1))", "paper (eq. (2), eq. (3)); docs/model.md Sec. 1",
            choices=("paper", "lognormal")),
         _p("channel.scheme", "str", "implicit", "discretisation: 'explicit' Milstein (= Euler-Maruyama, additive "
            "noise) or drift-'implicit' Milstein (Newton solve per step)", "paper, Sec. 2.2 (implicit Milstein)",
            choices=("explicit", "implicit")),
-        _p("aperture.a_l", "float", 0.995, "aperture coefficient a^l = 1 - k1 dT / gamma1 (RAperture-eq2)",
+        _p("aperture.a_l", "float", 0.995, "aperture coefficient a^l = 1 - k1 dT / gamma1 (eq. (6))",
            "assumption: normalised value, k1/gamma1 = 5 1/s at dT = 1 ms (the paper's SI constants give "
            "meaningless magnitudes)", low=-1.0, high=1.0, low_open=True, high_open=True),
-        _p("aperture.r_l", "float", 0.01, "aperture noise gain r^l per step (RAperture-eq2)",
+        _p("aperture.r_l", "float", 0.01, "aperture noise gain r^l per step (eq. (6))",
            "assumption: normalised; gives a stationary aperture std of 0.1 mm", unit="mm", low=0.0, high=1e3),
-        _p("aperture.c_l", "float", 1.0, "aperture output coefficient c^l (RAperture-eq2), non-zero",
+        _p("aperture.c_l", "float", 1.0, "aperture output coefficient c^l (eq. (6)), non-zero",
            "paper, Sec. 2.3 (c^l = 1)", low=-10.0, high=10.0),
         _p("link.d", "float", 1.0, "transmitter-receiver distance factor d in y = d (theta - alpha)",
            "assumption: positions are expressed in the receiver plane, so d = 1", low=0.0, high=1e6,
@@ -361,7 +361,7 @@ def load_parameters(path: str | Path | None = None, node_name: str | None = None
 
 @dataclass(frozen=True)
 class ChannelParams:
-    """Lognormal channel of eq-1 with the autocorrelation constants of eq-2/3."""
+    """Lognormal channel of eq. (2) with the autocorrelation constants of eqs. (3)-(4)."""
 
     sigma2: float
     tau_c: float
@@ -375,7 +375,7 @@ class ChannelParams:
 
     @property
     def K(self) -> float:
-        r"""Diffusion constant, autocorrelation-eq-3.
+        r"""Diffusion constant, eq. (4).
 
         .. math:: K = \frac{2 I_0^2 e^{\sigma^2}(e^{\sigma^2}-1)}{\tau_c}
         """
@@ -383,15 +383,15 @@ class ChannelParams:
 
     @property
     def r_p(self) -> float:
-        r"""Noise gain :math:`r^p = \sqrt{K \Delta t}` (autocorrelation-eq-2)."""
+        r"""Noise gain :math:`r^p = \sqrt{K \Delta t}` (eq. (3))."""
         return math.sqrt(self.K * self.dt)
 
     @property
     def log_center(self) -> float:
         r"""The :math:`m` of the drift :math:`-\frac{K}{2\sigma^2 x}(\ln x - m)`.
 
-        ``paper``: :math:`m = \ln I_0` (eq-2 as printed); ``lognormal``:
-        :math:`m = \ln I_0 - 3\sigma^2/2`, whose stationary law is eq-aa.
+        ``paper``: :math:`m = \ln I_0` (eq. (3) as printed); ``lognormal``:
+        :math:`m = \ln I_0 - 3\sigma^2/2`, whose stationary law is eq. (1).
         """
         shift = 0.0 if self.drift == "paper" else 1.5 * self.sigma2
         return math.log(self.I0) - shift
@@ -409,7 +409,7 @@ class ChannelParams:
 
 @dataclass(frozen=True)
 class ApertureParams:
-    """Receiving-aperture motion of RAperture-eq2."""
+    """Receiving-aperture motion of eq. (6)."""
 
     a_l: float
     r_l: float

@@ -5,7 +5,7 @@ Theorem 1 certificate) costs ``import cvxpy`` (about a second) plus the solves; 
 a sweep point or ``fso design`` whose plant was designed before loads the entry instead and
 re-verifies it with :func:`fso_ros.synthesis.verify` and
 :func:`fso_ros.synthesis.check_certificate` -- the same independent checks a fresh design passes
-(eq-proof16 assembled from the cached :math:`K, P = Y^{-1}, \varepsilon, \delta` negative
+(eq. (20) assembled from the cached :math:`K, P = Y^{-1}, \varepsilon, \delta` negative
 definite, :math:`A_z - B_z K` Schur, the scaled H-infinity norm at most 1), numpy only -- so a
 cached start imports neither cvxpy nor scipy.
 

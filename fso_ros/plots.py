@@ -10,9 +10,9 @@ PNG files a reader of the paper recognises:
 * ``pointing_error_histogram_<label>.png`` — per loop, the histogram of :math:`y_k` with the
   fitted normal density (Figs. OO and CC);
 * ``outage_probability.png`` — outage probability vs power margin (dB, log-y), exact
-  eq-outage1 (solid) and the Chernoff approximation behind eq-outage2 (dashed), both loops,
+  eq. (22) (solid) and the Chernoff approximation behind eq. (23) (dashed), both loops,
   for the paper route and the irradiance route (Fig. Outage);
-* ``ber_snr.png`` — OOK BER vs SNR (dB, log-y): the lognormal eq-ber1 curve (Gauss–Hermite)
+* ``ber_snr.png`` — OOK BER vs SNR (dB, log-y): the lognormal eq. (24) curve (Gauss–Hermite)
   for each :math:`\sigma^2`, the AWGN reference and, on the irradiance-route panel, the
   empirical BER of the recorded irradiance (Fig. BER).
 
@@ -206,7 +206,7 @@ def _title(what: str, results: Sequence[tuple[str, Mapping[str, Any], Any]]) -> 
 
 
 def _chernoff_outage(m_db: np.ndarray, sigma2: float) -> np.ndarray:
-    """The Chernoff form behind eq-outage2: P_o ~ exp(-x^2/2)/2, x = (ln m - sigma^2/2)/sigma >= 0."""
+    """The Chernoff form behind eq. (23): P_o ~ exp(-x^2/2)/2, x = (ln m - sigma^2/2)/sigma >= 0."""
     x = (np.log(10.0 ** (m_db / 10.0)) - sigma2 / 2.0) / math.sqrt(sigma2)
     out = 0.5 * np.exp(-0.5 * x**2)
     out[x < 0.0] = np.nan
@@ -235,9 +235,9 @@ def _outage(results: Sequence[tuple[str, Mapping[str, Any], Any]], path: Path) -
                     continue
                 c = _colour(i)
                 exact = metrics.outage_probability(10.0 ** (grid / 10.0), s2)
-                ax.semilogy(grid, exact, "-", color=c, lw=1.6, label=f"{label}: exact eq-outage1, $\\sigma^2$ = {s2:.4g}")
+                ax.semilogy(grid, exact, "-", color=c, lw=1.6, label=f"{label}: exact eq. (22), $\\sigma^2$ = {s2:.4g}")
                 ax.semilogy(grid, _chernoff_outage(grid, s2), "--", color=c, lw=1.2,
-                            label=f"{label}: Chernoff (eq-outage2)")
+                            label=f"{label}: Chernoff (eq. (23))")
                 mo = result["outage"][route]["margin_exact"]["db"]
                 mc = result["outage"][route]["margin_chernoff"]["db"]
                 if mo is not None:
@@ -289,7 +289,7 @@ def _ber(results: Sequence[tuple[str, Mapping[str, Any], Any]], path: Path) -> P
             if s2 is not None and s2 > 0.0 and any(v is not None for v in result["ber"][route]["snr_db_at_ber"].values()):
                 style = "-" if route == "paper_route" else "--"
                 ax.semilogy(grid, metrics.ber_ook_lognormal(grid, s2), style, color=c, lw=1.5,
-                            label=f"{label}: lognormal eq-ber1 (GH), $\\sigma^2$ = {s2:.4g}")
+                            label=f"{label}: lognormal eq. (24) (GH), $\\sigma^2$ = {s2:.4g}")
             if route == "irradiance_route":
                 samples = _irradiance_samples(result, data)
                 if samples is not None:

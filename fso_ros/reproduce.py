@@ -246,7 +246,7 @@ def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparis
         rows.append(_row(
             f"{label} outage margin at P_o = 1e-6, {PAPER[paper_key]} 'dBm' (formula check at the paper's sigma^2)",
             PAPER[paper_key], {"exact": round(exact, 3), "chernoff": round(chern, 3)},
-            "eq-outage1 (exact) and eq-outage2 (Chernoff) at the paper's sigma^2, m in dB + 30",
+            "eq. (22) (exact) and eq. (23) (Chernoff) at the paper's sigma^2, m in dB + 30",
             _close(exact, PAPER[paper_key], 0.005) or _close(chern, PAPER[paper_key], 0.005),
             "matches " + ("the exact formula" if _close(exact, PAPER[paper_key], 0.005) else
                           "only the Chernoff bound" if _close(chern, PAPER[paper_key], 0.005) else "neither formula")
@@ -259,7 +259,7 @@ def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparis
         rows.append(_row(
             f"{loop}-loop outage margin at P_o = 1e-6 from our run (paper route)",
             PAPER[f"{loop}_margin_dbm"], round(a_["outage"]["paper_route"]["margin_exact"]["dbm_paper"], 3),
-            "eq-outage1 exact with sigma^2 := our pointing-error variance (the paper's route), dB + 30", None,
+            "eq. (22) exact with sigma^2 := our pointing-error variance (the paper's route), dB + 30", None,
             "not comparable: our variances differ from the paper's (rows above), and the paper's route feeds a "
             "pointing variance into a scintillation formula"))
     g = paper_formulas["open"]["margin_exact_db"] - paper_formulas["closed"]["margin_exact_db"]
@@ -272,7 +272,7 @@ def _rows(design: Any, plant: Any, scenario: Any, runs: dict[str, Any], comparis
     snr_open = paper_formulas["open"].get("snr_db_at_ber_0.1")
     rows.append(_row(
         "SNR for BER 1e-1 open loop ~ 16 dB", PAPER["open_snr_ber1e-1_db"], None if snr_open is None else
-        round(snr_open, 3), "eq-ber1 by Gauss-Hermite at sigma^2 = 0.0380, SNR = (eta E[I])^2/N0",
+        round(snr_open, 3), "eq. (24) by Gauss-Hermite at sigma^2 = 0.0380, SNR = (eta E[I])^2/N0",
         _close(snr_open, 16.0),
         "even without fading OOK needs 5.2 dB for BER 1e-1 under this SNR definition; no 3 dB or 6 dB "
         "convention reaches 16 dB"))
@@ -317,7 +317,7 @@ def render_markdown(doc: dict[str, Any]) -> str:
         "",
         f"Design: epsilon = {d['epsilon']:.6g}, K = {_fmt(d['K'])}, delta = {d['delta']:.4g}, H = {_fmt(d['H'])} on "
         f"{_fmt(d['region'])}; verified: scaled H-inf norm {d['verification']['scaled_hinf_norm']:.6f} <= 1, "
-        f"rho(A-BK) = {d['verification']['closed_loop_spectral_radius']:.4f}, max eig(eq-proof16) = "
+        f"rho(A-BK) = {d['verification']['closed_loop_spectral_radius']:.4f}, max eig(LMI (20)) = "
         f"{d['verification']['lmi_max_eigenvalue']:.3g}.",
         "",
         "| claim | paper | ours | source | verdict | reason |",

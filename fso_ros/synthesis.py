@@ -1,6 +1,6 @@
-r"""H-infinity state-feedback synthesis of Theorem 1 (eq-thm-1), corrected, with independent verification.
+r"""H-infinity state-feedback synthesis of Theorem 1 (eq. (10)), corrected, with independent verification.
 
-The paper's eq-thm-1 is mis-typed (block (3,4) must be :math:`\mathbb{E}^T`, not
+The paper's eq. (10) is mis-typed (block (3,4) must be :math:`\mathbb{E}^T`, not
 :math:`\mathbb{Y}`, and the :math:`-\delta^{-1}\mathbf{I}` block makes it bilinear
 in :math:`\delta`; docs/model.md Sec. 4). With :math:`t = \varepsilon^2` and
 :math:`\mu = 1/\delta` the theorem's condition is the jointly convex LMI
@@ -20,7 +20,7 @@ optimum of the theorem's condition (:func:`synthesize`). The paper's six-block
 form, typos fixed, is an LMI for fixed :math:`\delta`; :func:`synthesize_line_search`
 minimises it over :math:`\delta` as the cross-check.
 
-Every result is verified without the LMI solver (:func:`verify`): the eq-proof16
+Every result is verified without the LMI solver (:func:`verify`): the eq. (20)
 matrix assembled from :math:`K, P = Y^{-1}, \varepsilon, \delta` must be negative
 definite, :math:`A - BK` Schur, and the scaled H-infinity norm
 :math:`\|[C; \sqrt\delta H](zI - A + BK)^{-1}[R/\varepsilon, E/\sqrt\delta]\|_\infty \le 1`
@@ -156,7 +156,7 @@ class _JointProblem:
 
 
 class _FixedDeltaProblem:
-    """The paper's six-block eq-thm-1 with its typos fixed, an LMI for fixed delta."""
+    """The paper's six-block eq. (10) with its typos fixed, an LMI for fixed delta."""
 
     def __init__(self, n: int, m: int, nw: int, nphi: int, ny: int, nh: int) -> None:
         import cvxpy as cp
@@ -293,7 +293,7 @@ def _finish(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float, 
 def check_certificate(plant: AugmentedPlant, verification: Verification, epsilon: float, delta: float) -> None:
     """Accept :func:`verify`'s figures as a Theorem 1 certificate of ``epsilon``, or raise.
 
-    The multiplier ``1/delta`` is above its bound (when the plant has a nonlinearity), eq-proof16 is
+    The multiplier ``1/delta`` is above its bound (when the plant has a nonlinearity), eq. (20) is
     negative definite, ``A - BK`` is Schur and the scaled H-infinity norm is at most 1 (+ NORM_TOLERANCE).
 
     Raises
@@ -310,7 +310,7 @@ def check_certificate(plant: AugmentedPlant, verification: Verification, epsilon
             f"{epsilon:.4g}); hint: shrink synthesis.region_p so that H stays well below 1")
     if not verification.lmi_max_eigenvalue < 0.0:
         raise SynthesisError(
-            f"the solver's result fails the independent check: eq-proof16 assembled from K, P = Y^-1 has "
+            f"the solver's result fails the independent check: eq. (20) assembled from K, P = Y^-1 has "
             f"eigenvalue {verification.lmi_max_eigenvalue:.3g} >= 0 (numerically marginal problem)")
     if verification.closed_loop_spectral_radius >= 1.0:
         raise SynthesisError(f"the synthesised K leaves A - BK unstable (spectral radius "
@@ -346,7 +346,7 @@ def certify_gain(plant: AugmentedPlant, K: FloatArray, solver: str = "CLARABEL",
     # sum_j (Acl^j)' Acl^j is the identity; if the verification refuses that result, once more after
     # whitening those coordinates again, then with CVXOPT. The predictor gains of long latencies have
     # nilpotent, strongly non-normal shift chains on which Clarabel otherwise stops with an invalid
-    # certificate (measured at L = 10: status optimal_inaccurate and an eq-proof16 eigenvalue of +32
+    # certificate (measured at L = 10: status optimal_inaccurate and an eq. (20) eigenvalue of +32
     # in the original coordinates; at L = 20 the second whitening was needed).
     from scipy.linalg import solve_discrete_lyapunov
 
@@ -378,7 +378,7 @@ def certify_gain(plant: AugmentedPlant, K: FloatArray, solver: str = "CLARABEL",
             lmi.C.value, lmi.H.value = whitened.C, whitened.H
             status = _solve(lmi.problem, attempt_solver)
             # "optimal_inaccurate" still yields a candidate certificate (Y, t, mu); it counts only if the
-            # independent verification (eq-proof16 assembled in numpy, the scaled H-infinity norm)
+            # independent verification (eq. (20) assembled in numpy, the scaled H-infinity norm)
             # accepts it, so a loose solve can cost epsilon a little but never validity.
             if status not in ("optimal", "optimal_inaccurate") or lmi.Y.value is None:
                 raise SynthesisError(
@@ -391,7 +391,7 @@ def certify_gain(plant: AugmentedPlant, K: FloatArray, solver: str = "CLARABEL",
             delta = 1.0 / mu if mu > 0 else math.inf
             Y_w = np.asarray(lmi.Y.value)
             Y_w = (Y_w + Y_w.T) / 2
-            # Verified in the coordinates it was solved in: eq-proof16 there is D' M D of the plant's
+            # Verified in the coordinates it was solved in: eq. (20) there is D' M D of the plant's
             # (D = diag(T, I, I, T, I, I)), the same condition, assembled from a well-conditioned P.
             checked = _finish(whitened, K_w, math.sqrt(t), delta, Y_w, status, attempt_solver, start,
                               verify_result)
@@ -555,7 +555,7 @@ def verify(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float,
            Y: FloatArray | None = None) -> Verification:
     """Independent checks of ``(K, epsilon, delta)`` with numpy only.
 
-    ``lmi_max_eigenvalue`` is the largest eigenvalue of eq-proof16 (typos fixed)
+    ``lmi_max_eigenvalue`` is the largest eigenvalue of eq. (20) (typos fixed)
     assembled from ``K``, ``P = Y^{-1}``, ``epsilon`` and ``delta`` (nan without ``Y``).
     """
     A, B, E, R, C, H = plant.A, plant.B, plant.E, plant.R, plant.C, plant.H
