@@ -610,7 +610,7 @@ def _summary(graph: Graph) -> dict[str, Any]:
     # every process of the graph (recorder included), all of its threads, from its start of the run on
     cpu = {n: r["run_cpu_s"] for n, r in reports.items() if r.get("run_cpu_s") is not None}
     return {
-        "mode": graph.scenario.mode, "steps": steps, "elapsed_s": elapsed,
+        "mode": graph.scenario.mode, "rate_hz": 1.0 / graph.scenario.channel.dt, "steps": steps, "elapsed_s": elapsed,
         "steps_per_s": steps / elapsed if elapsed > 0 else None,
         "late_periods": late, "missed_periods": missed,
         "worst_on_time_fraction": min(on_time) if on_time else None,
@@ -631,8 +631,46 @@ def _summary(graph: Graph) -> dict[str, Any]:
                         if graph.options.bag is not None else None),
         "domain_id": graph.domain_id, "run_dir": str(graph.options.run_dir),
         "rejected_nonfinite": {n: r.get("rejected_nonfinite", {}) for n, r in reports.items()},
+        "freshness": _freshness(reports) if graph.scenario.mode == "realtime" else None,
         "nodes": reports,
     }
+
+
+#: Real time: below this on-time fraction of the worst node, or above this stale fraction of the detector's
+#: inputs, the summary warns that the run measured the machine's timing as much as the control law.
+TIMING_WARNING_ON_TIME = 0.5
+TIMING_WARNING_STALE = 0.5
+
+
+def _freshness(reports: dict[str, dict[str, Any]]) -> dict[str, float | None]:
+    """Real time: the fractions of samples whose data were not fresh where they were used."""
+    def fraction(node: str, key: str, of: str = "periods_served") -> float | None:
+        report = reports.get(node) or {}
+        count, total = report.get(key), report.get(of)
+        return None if count is None or not total else int(count) / int(total)
+
+    return {
+        # the detector's slot ended before the beam or aperture sample of its sample arrived
+        "detector_stale_inputs": fraction("photodetector_feedback", "stale_inputs"),
+        # the controller's slot had no new complete measurement (it predicted from an older one)
+        "controller_held_measurements": fraction("hinf_controller", "held_measurements"),
+        # channel steps that had no control of their own sample (u* applied) / controls applied a step late
+        "channel_steps_without_control": fraction("transmitter_channel", "steps_without_control"),
+        "channel_late_controls": fraction("transmitter_channel", "late_controls"),
+    }
+
+
+def timing_warning(summary: dict[str, Any]) -> str | None:
+    """A real-time run whose schedule the machine did not keep: the sentence that says so, else None."""
+    on_time, fresh = summary.get("worst_on_time_fraction"), summary.get("freshness") or {}
+    stale = fresh.get("detector_stale_inputs")
+    if on_time is None or (on_time >= TIMING_WARNING_ON_TIME and (stale is None or stale <= TIMING_WARNING_STALE)):
+        return None
+    rate = summary.get("rate_hz")
+    return (f"the machine did not keep the {f'{rate:g} Hz ' if rate else ''}schedule: worst node "
+            f"{100 * on_time:.0f} % of periods on time, {100 * (stale or 0.0):.0f} % of the detector's inputs stale; "
+            f"the pointing-error statistics of this run describe this machine's timing as much as the control law "
+            f"(compare with --mode lockstep)")
 
 
 #: Longest --match-timeout: a graph on this machine matches in seconds; a day is a typo, nan is never.
@@ -801,6 +839,13 @@ def print_summary(summary: dict[str, Any]) -> None:
     if summary.get("worst_on_time_fraction") is not None:
         print(f"  real time: worst node {100 * summary['worst_on_time_fraction']:.2f} % of periods on time, "
               f"worst p99 lateness {summary['worst_lateness_p99_ms']:.3f} ms")
+    fresh = summary.get("freshness")
+    if fresh:
+        print("  freshness (fraction of samples): " + ", ".join(
+            f"{name.replace('_', ' ')} {value:.3f}" for name, value in fresh.items() if value is not None))
+    warning = timing_warning(summary)
+    if warning:
+        print(f"fso launch: warning: {warning}", file=sys.stderr)
     if summary.get("cpu_cores") is not None:
         print(f"  CPU of the graph's processes: {summary['cpu_cores']:.2f} cores over the run "
               + ", ".join(f"{name} {seconds:.2f} s" for name, seconds in summary["run_cpu_s"].items()))
