@@ -77,8 +77,8 @@ def sleep_loop_floor(duration: float, dt: float = 1e-3) -> dict[str, object]:
     with the same timer slack and the same slot accounting (RunClock) as the nodes' loops."""
     import time
 
-    from fso_ros.nodes.common import RunClock
-    from fso_ros.rosutil import precise_sleep_until, set_timer_slack
+    from fso_ros.ros.clock import RunClock
+    from fso_ros.ros.realtime import precise_sleep_until, set_timer_slack
 
     set_timer_slack(1)
     wait_for_quiet_host()
@@ -165,7 +165,7 @@ def run(steps: int = 10000, ring_s: float = 5.0, realtime_s: float = 10.0) -> di
         out["realtime"] = realtime(realtime_s, Path(tmp))
         _log_realtime(out["realtime"], floor)
         try:
-            from fso_ros.rosutil import check_fifo_priority
+            from fso_ros.ros.realtime import check_fifo_priority
 
             check_fifo_priority(FIFO_PRIORITY)
         except FsoError as exc:

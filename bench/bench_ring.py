@@ -6,10 +6,10 @@ Process 0 injects one token on ``/fso_bench/ring_1``; process i republishes what
 on ``ring_0``) and their round-trip times during a fixed window that starts ``--warmup`` seconds
 after the injection, itself sent only once every process reported all its endpoints matched.
 
-Every process is spun with :func:`fso_ros.rosutil.spin_until_shutdown` (the same loop the nodes
-use), with the package QoS from :func:`fso_ros.rosutil.fso_qos` (or the volatile variant for
+Every process is spun with :func:`fso_ros.ros.spin.spin_until_shutdown` (the same loop the nodes
+use), with the package QoS from :func:`fso_ros.ros.qos.fso_qos` (or the volatile variant for
 comparison), in its own process group, on a domain id leased with
-:class:`fso_ros.rosutil.DomainLease`, with :func:`fso_ros.rosutil.ros_environment` (discovery
+:class:`fso_ros.ros.domain.DomainLease`, with :func:`fso_ros.ros.domain.ros_environment` (discovery
 restricted to localhost). Children are always stopped (SIGTERM, then SIGKILL of the group)
 and reaped.
 
@@ -59,7 +59,7 @@ _DURABILITY = {"package": "transient_local", "volatile": "volatile"}
 def _qos_profile(qos: str, depth: int) -> Any:
     from rclpy.qos import DurabilityPolicy
 
-    from fso_ros.rosutil import fso_qos
+    from fso_ros.ros.qos import fso_qos
 
     profile = fso_qos(depth)
     if qos == "volatile":
@@ -93,13 +93,8 @@ def _worker(args: argparse.Namespace) -> int:
     import rclpy
     from std_msgs.msg import Float64
 
-    from fso_ros.rosutil import (
-        install_stop_handlers,
-        make_executor,
-        spin_until_shutdown,
-        stop_signal,
-        wait_for_matches,
-    )
+    from fso_ros.ros.signals import install_stop_handlers, stop_signal
+    from fso_ros.ros.spin import make_executor, spin_until_shutdown, wait_for_matches
 
     index, n = args.index, args.processes
     parent = os.getppid()
@@ -354,7 +349,7 @@ def measure_ring(
 ) -> dict[str, Any]:
     """Run one ring and return its measurements.
 
-    :param qos: ``"package"`` (:func:`fso_ros.rosutil.fso_qos`: reliable, transient local,
+    :param qos: ``"package"`` (:func:`fso_ros.ros.qos.fso_qos`: reliable, transient local,
         keep last ``qos_depth``) or ``"volatile"`` (the same but volatile durability).
     :param domain_id: use this domain id; default: lease one (from ``domain_ids``, else from
         ``$FSO_ROS_DOMAIN_IDS``, else 1..101) for the duration of the run.
@@ -365,12 +360,9 @@ def measure_ring(
     :raises GraphError: if the ring does not match, loses the token or a process dies.
     :raises ParameterError: for invalid arguments.
     """
-    from fso_ros.rosutil import (
-        EXECUTORS,
-        DomainLease,
-        qos_to_dict,
-        ros_environment,
-    )
+    from fso_ros.ros.domain import DomainLease, ros_environment
+    from fso_ros.ros.qos import qos_to_dict
+    from fso_ros.ros.spin import EXECUTORS
 
     if isinstance(n_processes, bool) or not isinstance(n_processes, int) or n_processes < 2:
         raise ParameterError(f"parameter 'n_processes' must be an integer >= 2, got {n_processes!r}")
@@ -507,7 +499,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.worker:
         return _worker(args)
 
-    from fso_ros.rosutil import parse_domain_ids
+    from fso_ros.ros.domain import parse_domain_ids
 
     try:
         domain_ids = parse_domain_ids(args.domain_ids) if args.domain_ids else None

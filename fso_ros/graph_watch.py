@@ -81,7 +81,7 @@ class InputWriterWatch:
 def claim_domain(domain_id: int, force: bool) -> Any:
     """The launcher's lease of an explicit ``--domain-id``: refused (GraphError, exit 6) if another fso
     graph or ROS process uses the id, unless ``force`` (then a warning, and no lease if none is free)."""
-    from fso_ros.rosutil import lease_domain_id
+    from fso_ros.ros.domain import lease_domain_id
 
     try:
         return lease_domain_id(domain_id)

@@ -200,7 +200,7 @@ class Graph:
 
     # ----- processes --------------------------------------------------------------------
     def start_processes(self) -> None:
-        from fso_ros.rosutil import choose_free_domain_id, ros_environment
+        from fso_ros.ros.domain import choose_free_domain_id, ros_environment
 
         from fso_ros.graph_watch import claim_domain
 
@@ -314,7 +314,8 @@ class Graph:
         import rclpy
         from std_msgs.msg import String
 
-        from fso_ros.rosutil import fso_sync_qos, make_executor
+        from fso_ros.ros.qos import fso_sync_qos
+        from fso_ros.ros.spin import make_executor
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
@@ -333,7 +334,7 @@ class Graph:
         """Publish the monitor's announcement on fso/sync (as an epoch source; ``epoch`` once started)."""
         from std_msgs.msg import String
 
-        from fso_ros.nodes.common import announcement
+        from fso_ros.ros.sync import announcement
 
         self.start_pub.publish(String(data=announcement(MONITOR_NODE, self.scenario.mode, self.scenario.dt,
                                                         MONITOR_NODE, epoch)))
@@ -427,7 +428,7 @@ class Graph:
         return {child.name: child.report() for child in self.children}
 
     def run(self) -> None:
-        from fso_ros.nodes.common import START_LEAD_S
+        from fso_ros.ros.sync import START_LEAD_S
 
         self.wait_for_graph()
         self.t_start = time.monotonic()
@@ -699,7 +700,7 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
 
         synthesize(augmented_plant(scenario), scenario.solver)  # fail fast (exit 3) before any process starts
     if scenario.mode == "realtime" and scenario.realtime_priority > 0:
-        from fso_ros.rosutil import check_fifo_priority
+        from fso_ros.ros.realtime import check_fifo_priority
 
         check_fifo_priority(scenario.realtime_priority)  # exit 2 now, not from four nodes later
     if options.run_dir is None:

@@ -1,6 +1,6 @@
 """The node graph's topology, in one place: nodes, topics, who publishes and who subscribes.
 
-Pure data (no ROS import): the nodes (:mod:`fso_ros.nodes.common`), the launcher
+Pure data (no ROS import): the nodes (:mod:`fso_ros.ros.node`), the launcher
 (:mod:`fso_ros.launch`: which endpoints the complete graph must show before it starts) and the
 analysis (:mod:`fso_ros.analysis`: which bag topic plays which role) read it from here.
 

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from fso_ros.rosutil import choose_free_domain_id
+from fso_ros.ros.domain import choose_free_domain_id
 
 LOOP_NODES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
 _CDR_FLOAT64 = struct.Struct("<4sd")

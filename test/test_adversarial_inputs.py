@@ -132,7 +132,7 @@ def test_nan_is_a_double() -> None:
 @pytest.fixture(scope="module")
 def ros_domain() -> Iterator[int]:
     """A leased domain for the in-process rclpy contexts of this module (no other graph sees them)."""
-    from fso_ros.rosutil import choose_free_domain_id
+    from fso_ros.ros.domain import choose_free_domain_id
 
     lease = choose_free_domain_id()
     try:
@@ -346,7 +346,7 @@ def test_cli_and_node_agree_on_typed_files(tmp_path: Path, ros_domain: int) -> N
 
 def test_stricter_files_are_refused_by_cli_and_node_start(tmp_path: Path, ros_domain: int) -> None:
     """rcl alone accepts these; the CLI refuses them naming the line, and so does a node's start-up check."""
-    from fso_ros.nodes.common import check_ros_arguments
+    from fso_ros.ros.args import check_ros_arguments
 
     for name, (text, fragment) in STRICTER_FILES.items():
         path = _write(tmp_path, name, text)

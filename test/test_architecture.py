@@ -25,7 +25,9 @@ PURE = ("fso_ros.models.", "fso_ros.models", "fso_ros.synthesis", "fso_ros.metri
         "fso_ros.config", "fso_ros.design", "fso_ros.control_law", "fso_ros.delay_design", "fso_ros.degradation",
         "fso_ros.link_budget", "fso_ros.link_cli", "fso_ros.validation", "fso_ros.noise", "fso_ros.errors",
         "fso_ros.paramfile", "fso_ros.cdr", "fso_ros.plots", "fso_ros.analysis", "fso_ros.topology",
-        "fso_ros.cliutil", "fso_ros.bag", "fso_ros.bag.")
+        "fso_ros.cliutil", "fso_ros.bag", "fso_ros.bag.", "fso_ros.nodes.node_parameters", "fso_ros.ros",
+        "fso_ros.ros.signals", "fso_ros.ros.realtime", "fso_ros.ros.domain", "fso_ros.ros.clock", "fso_ros.ros.report",
+        "fso_ros.ros.sync", "fso_ros.ros.args")
 #: ... except these (``fso replay`` starts the rclpy node once its arguments are checked).
 NOT_PURE = ("fso_ros.bag.cli",)
 
@@ -222,7 +224,31 @@ def test_pure_modules_never_import_ros() -> None:
         " -> ".join(path or []) for path in offending.values())
     # and the check sees ROS where it is
     assert ros_path(graph, "fso_ros.nodes.hinf_controller") is not None
+    for name in ("qos", "spin", "subscriptions", "node", "loops", "run", "help"):
+        assert ros_path(graph, f"fso_ros.ros.{name}") is not None, name
     assert ros_path(graph, "fso_ros.bag.cli") is not None
+
+
+def test_ros_package_is_one_concern_per_module_and_the_old_grab_bags_are_gone() -> None:
+    graph = import_graph()
+    ros = sorted(m for m in graph if m.startswith("fso_ros.ros."))
+    assert ros == sorted(f"fso_ros.ros.{name}" for name in (
+        "args", "clock", "domain", "help", "loops", "node", "qos", "realtime", "report", "run", "signals", "spin",
+        "subscriptions", "sync")), ros
+    assert "fso_ros.rosutil" not in graph and "fso_ros.nodes.common" not in graph
+    # the node files build on the package, never on one another
+    for module, deps in graph.items():
+        if module.startswith("fso_ros.nodes.") and module != "fso_ros.nodes.node_parameters":
+            assert not {d for d in deps if d.startswith("fso_ros.nodes.")} - {"fso_ros.nodes.node_parameters"}, module
+
+
+@pytest.mark.parametrize("name", ["fso_ros.ros.clock", "fso_ros.ros.args", "fso_ros.ros.domain", "fso_ros.ros.sync",
+                                  "fso_ros.ros.realtime", "fso_ros.ros.signals", "fso_ros.ros.report"])
+def test_pure_ros_modules_import_without_rclpy(name: str) -> None:
+    code = f"import sys, importlib; importlib.import_module({name!r}); print('rclpy' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"
 
 
 def test_command_modules_do_not_import_the_parser() -> None:

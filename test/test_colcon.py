@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from fso_testutil import REPO
 
-from fso_ros.rosutil import choose_free_domain_id
+from fso_ros.ros.domain import choose_free_domain_id
 
 NODES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller",
          "mcap_recorder", "bag_replay")

@@ -113,7 +113,7 @@ def test_gid_text_is_rclpys_format() -> None:
 HOSTILE = r"""
 import sys, time, rclpy
 from std_msgs.msg import Float64
-from fso_ros.rosutil import fso_data_qos
+from fso_ros.ros.qos import fso_data_qos
 topic, mode = sys.argv[1], sys.argv[2]
 rclpy.init()
 node = rclpy.create_node("intruder")
@@ -132,7 +132,7 @@ def _domain_of(launcher: subprocess.Popen[str], marker: str) -> int:
 
 
 def _start_hostile(domain_id: int, topic: str, mode: str, tmp: Path) -> subprocess.Popen[str]:
-    from fso_ros.rosutil import ros_environment
+    from fso_ros.ros.domain import ros_environment
 
     env = ros_environment(domain_id)
     env["ROS_LOG_DIR"] = str(tmp / "hostile_logs")
@@ -191,7 +191,7 @@ def test_a_normal_run_raises_no_false_alarm(no_leftovers: Path, mode: str) -> No
 def test_an_explicit_domain_id_leased_by_another_graph_is_refused(no_leftovers: Path) -> None:
     import os
 
-    from fso_ros.rosutil import choose_free_domain_id
+    from fso_ros.ros.domain import choose_free_domain_id
 
     with choose_free_domain_id() as lease:  # this process plays the other fso graph holding the domain
         domain = str(lease.domain_id)
@@ -237,7 +237,7 @@ def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_l
     with its reference result. Two graphs forced onto one domain at once both exit 6."""
     import threading
 
-    from fso_ros.rosutil import choose_free_domain_id
+    from fso_ros.ros.domain import choose_free_domain_id
 
     with choose_free_domain_id() as lease:
         domain = lease.domain_id
@@ -298,7 +298,7 @@ def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_l
 def test_a_replay_into_a_live_graph_is_noticed_by_both(no_leftovers: Path) -> None:
     """`fso replay` of the beam motion into a launched graph whose channel publishes it too: the run ends
     with exit 6 naming the replay, and the replay stops too."""
-    from fso_ros.rosutil import ros_environment
+    from fso_ros.ros.domain import ros_environment
 
     run_dir = no_leftovers / "run"
     launcher = start_endless_launch(run_dir)  # lockstep, as the replay (its parameters' run.mode)

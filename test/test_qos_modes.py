@@ -11,7 +11,7 @@ import yaml
 from fso_testutil import run_launch
 
 from fso_ros.bag import read_bag
-from fso_ros.rosutil import fso_data_qos, fso_recorder_qos, fso_sync_qos, qos_to_dict
+from fso_ros.ros.qos import fso_data_qos, fso_recorder_qos, fso_sync_qos, qos_to_dict
 
 
 def test_data_qos_by_mode() -> None:

@@ -30,8 +30,8 @@ from numpy.testing import assert_allclose
 
 from fso_ros.bag import BagWriter, read_bag, recover_bag
 from fso_ros.config import load_scenario
-from fso_ros.nodes.common import TOPICS
-from fso_ros.rosutil import choose_free_domain_id, ros_environment
+from fso_ros.topology import TOPICS
+from fso_ros.ros.domain import choose_free_domain_id, ros_environment
 from fso_ros.simulation import simulate
 
 #: Topic of every key of the recorder's report (its ``received`` counts).

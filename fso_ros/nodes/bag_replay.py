@@ -26,7 +26,8 @@ from std_msgs.msg import Float64
 from fso_ros.argcheck import check_topic_name, check_topic_prefix
 from fso_ros.bag import merged_order, read_bag, replay_schedule
 from fso_ros.errors import BagError, ParameterError
-from fso_ros.nodes.common import FsoNode, run_node
+from fso_ros.ros.node import FsoNode
+from fso_ros.ros.run import run_node
 from fso_ros.nodes.node_parameters import MAX_WAIT_SUBSCRIBERS, RATE_RANGE, REPLAY_PARAMETERS
 
 #: Seconds to wait, once every publisher has its subscribers, before the first message. A
@@ -91,7 +92,7 @@ class BagReplay(FsoNode):
     def _check_outputs(self) -> None:
         error = self._output_watch.check() if self.fatal is None else None
         if error is not None:
-            self._fail(error)
+            self.fail(error)
 
     def _tick(self) -> None:
         if self.done:

@@ -23,7 +23,8 @@ from typing import Any
 from fso_ros.control_law import EXTRA_HISTORY, ScalarControlLaw
 from fso_ros.design import resolve_law
 from fso_ros.models.plant import augmented_plant
-from fso_ros.nodes.common import FsoNode, run_node
+from fso_ros.ros.node import FsoNode
+from fso_ros.ros.run import run_node
 
 
 class HinfController(FsoNode):

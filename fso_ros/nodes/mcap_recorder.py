@@ -1,7 +1,7 @@
 """``mcap_recorder``: record every fso topic to a rosbag2-layout MCAP bag.
 
 Subscribes every ``fso/*`` data topic with KEEP_ALL readers of the mode's QoS
-(:func:`fso_ros.rosutil.fso_recorder_qos`; in lockstep reliable + transient-local,
+(:func:`fso_ros.ros.qos.fso_recorder_qos`; in lockstep reliable + transient-local,
 so it receives what was published before it matched, up to the transient-local
 depth; in real time best-effort + volatile, so it records what reaches it and
 counts the samples it did not get from the gaps in the publishers' sequence
@@ -37,9 +37,11 @@ from std_msgs.msg import Float64
 from fso_ros import cdr
 from fso_ros.bag import BagWriter, QosProfile
 from fso_ros.errors import BagError, ParameterError
-from fso_ros.nodes.common import TOPICS, FsoNode, run_node
 from fso_ros.nodes.node_parameters import RECORDER_PARAMETERS
-from fso_ros.rosutil import fso_recorder_qos, qos_to_dict
+from fso_ros.ros.node import FsoNode
+from fso_ros.ros.qos import fso_recorder_qos, qos_to_dict
+from fso_ros.ros.run import run_node
+from fso_ros.topology import TOPICS
 
 RECORDED = tuple(TOPICS)
 
@@ -79,10 +81,8 @@ class McapRecorder(FsoNode):
         self.lost: dict[str, int] = {}
         self._last_sequence: dict[str, int] = {}
         for key in RECORDED:
-            self.received[key] = 0
-            self.rejected[key] = 0
+            self.track_input(key, math.nan)
             self.lost[key] = 0
-            self._last_valid[key] = math.nan
             sub = self.reader.create_subscription(Float64, TOPICS[key], _never_called,
                                                   fso_recorder_qos(self.scenario.mode), raw=True)
             self.writer.add_topic(sub.topic_name, offered)
@@ -95,8 +95,7 @@ class McapRecorder(FsoNode):
     def begin(self, epoch: float | None = None) -> None:
         del epoch
         # The recorder has no sample period: it records whatever arrives, in every mode.
-        self.started = True
-        self.cpu_at_begin = time.process_time()
+        self.mark_started()
 
     def writer_watch_inputs(self) -> list[tuple[str, Any]]:
         return [(key, sub) for key, _, sub in self._subs]

@@ -1,11 +1,10 @@
 """Node-level parameters (not part of the scenario) of the nodes that have their own.
 
 :class:`NodeParameter` and the parameter tables of ``mcap_recorder`` and ``bag_replay``
-live here, not in those node modules, so that :mod:`fso_ros.nodes.common` can know every
-parameter name of the graph (a shared ``/**`` section may hold any of them) without
-importing the node modules that import it (no import cycle), and so that ``fso replay``
-checks its arguments against the replay's ranges without importing rclpy. No ROS import
-at module level.
+live here, with the parameters every node declares, not in those node modules, so that
+:mod:`fso_ros.ros.args` can know every parameter name of the graph (a shared ``/**`` section
+may hold any of them) without importing the nodes, and so that ``fso replay`` checks its
+arguments against the replay's ranges without importing rclpy. No ROS import.
 """
 
 from __future__ import annotations
@@ -23,24 +22,25 @@ class NodeParameter:
     default: Any
     description: str
 
-    @property
-    def ros_type(self) -> int:
-        """The ROS parameter type of the default."""
-        from rcl_interfaces.msg import ParameterType
 
-        value = self.default
-        if isinstance(value, bool):
-            return int(ParameterType.PARAMETER_BOOL)
-        if isinstance(value, int):
-            return int(ParameterType.PARAMETER_INTEGER)
-        if isinstance(value, float):
-            return int(ParameterType.PARAMETER_DOUBLE)
-        if isinstance(value, str):
-            return int(ParameterType.PARAMETER_STRING)
-        if isinstance(value, list) and all(isinstance(v, str) for v in value):
-            return int(ParameterType.PARAMETER_STRING_ARRAY)
-        raise TypeError(f"parameter {self.name!r}: unsupported default {value!r}")
+#: The node that announces the epoch unless ``sync.epoch_source`` names another.
+DEFAULT_EPOCH_SOURCE = "transmitter_channel"
 
+#: Parameters every fso_ros node declares besides the scenario.
+COMMON_PARAMETERS = (
+    NodeParameter("run_index", 0, "index of the run whose noise streams this node draws (simulation run j)"),
+    NodeParameter("wait_for_start", False, "lockstep: hold the first sample until the epoch source announces "
+                  "the start on fso/sync (the launcher sets it); a real-time node always waits for the epoch "
+                  "unless it is the epoch source"),
+    NodeParameter("stats_file", "", "write the run report (JSON) to this file when the run is done and at "
+                  "shutdown"),
+    NodeParameter("expected_subscribers", [""], "publish only once each topic has this many matched "
+                  "subscriptions, as 'key=count' entries (e.g. 'beam_position=2'); until then samples are held "
+                  "in order (the launcher sets it so that a late-matching recorder cannot miss the first samples)"),
+    NodeParameter("sync.epoch_source", DEFAULT_EPOCH_SOURCE, "name of the node that announces the shared "
+                  "sample epoch on fso/sync (every node of a graph must name the same one; the launcher names "
+                  "itself)"),
+)
 
 #: ``mcap_recorder``'s own parameters.
 RECORDER_PARAMETERS = (

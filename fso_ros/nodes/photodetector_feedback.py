@@ -26,7 +26,9 @@ from fso_ros import noise
 from fso_ros.models.feedback_link import ScalarFeedbackLink
 from fso_ros.models.photodetector import ScalarIrradiance
 from fso_ros.models.plant import pointing_error_scalar
-from fso_ros.nodes.common import FsoNode, RunningStats, run_node
+from fso_ros.ros.clock import RunningStats
+from fso_ros.ros.node import FsoNode
+from fso_ros.ros.run import run_node
 
 
 class PhotodetectorFeedback(FsoNode):

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from fso_ros import noise
 from fso_ros.models.aperture import aperture_step_scalar
-from fso_ros.nodes.common import FsoNode, run_node
+from fso_ros.ros.node import FsoNode
+from fso_ros.ros.run import run_node
 
 
 class ReceivingAperture(FsoNode):

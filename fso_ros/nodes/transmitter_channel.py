@@ -19,7 +19,8 @@ import numpy as np
 from fso_ros import noise
 from fso_ros.errors import SimulationError
 from fso_ros.models.channel import check_positive, step_scalar
-from fso_ros.nodes.common import FsoNode, run_node
+from fso_ros.ros.node import FsoNode
+from fso_ros.ros.run import run_node
 
 
 class TransmitterChannel(FsoNode):

@@ -19,7 +19,8 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa:
 from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from fso_ros.rosutil import choose_free_domain_id, fso_qos, ros_environment  # noqa: E402
+from fso_ros.ros.domain import choose_free_domain_id, ros_environment  # noqa: E402
+from fso_ros.ros.qos import fso_qos  # noqa: E402
 
 
 class Harness:

@@ -16,7 +16,7 @@ pytest.importorskip("rclpy")
 
 CHILD = textwrap.dedent("""
     import json, os, threading
-    from fso_ros.nodes.common import renice_other_threads
+    from fso_ros.ros.realtime import renice_other_threads
 
     started, stop = threading.Event(), threading.Event()
     tids = []
@@ -61,10 +61,10 @@ def test_report_file_only_moves_forward(tmp_path) -> None:
     # must not replace the final report.
     import time
 
-    from fso_ros.nodes.common import _ReportWriter
+    from fso_ros.ros.report import ReportWriter
 
     path = tmp_path / "node.json"
-    writer = _ReportWriter(path)
+    writer = ReportWriter(path)
     made_earlier = writer._number()  # a progress report's number, taken when its text was made
     writer.write('{"final": true}')
     writer._write_if_newer(made_earlier, '{"final": false}')

@@ -1,4 +1,4 @@
-"""Tests of fso_ros.nodes.common.RunClock: slot accounting of the real-time loop.
+"""Tests of fso_ros.ros.clock.RunClock: slot accounting of the real-time loop.
 
 Reference values are worked by hand from the definitions in RunClock's docstring
 (slot n starts at t0 + n dt; a wake-up at t serves max(next, floor((t - t0)/dt));
@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 
 pytest.importorskip("rclpy")
 
-from fso_ros.nodes.common import RunClock  # noqa: E402
+from fso_ros.ros.clock import RunClock  # noqa: E402
 
 
 def test_on_time_late_and_missed_slots() -> None:

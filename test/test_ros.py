@@ -1,4 +1,5 @@
-"""Tests of fso_ros.rosutil with real ROS processes.
+"""Tests of the ROS plumbing of fso_ros.ros (signals, spinning, QoS, matching, domains, polled
+subscriptions, real-time scheduling) with real ROS processes.
 
 Every ROS participant here (the test process's own nodes and the child processes) runs with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` on a domain id leased with ``DomainLease`` from
@@ -30,24 +31,15 @@ rclpy = pytest.importorskip("rclpy")
 
 from std_msgs.msg import Float64  # noqa: E402
 
-from fso_ros import rosutil  # noqa: E402
 from fso_ros.errors import GraphError, ParameterError  # noqa: E402
-from fso_ros.rosutil import (  # noqa: E402
-    EXECUTORS,
-    DomainLease,
-    choose_free_domain_id,
-    fso_qos,
-    make_executor,
-    parse_domain_ids,
-    qos_to_dict,
-    ros_environment,
-    spin_until_shutdown,
-    wait_for_matches,
-)
+from fso_ros.ros import domain, qos, realtime, subscriptions  # noqa: E402
+from fso_ros.ros.domain import DomainLease, choose_free_domain_id, parse_domain_ids, ros_environment  # noqa: E402
+from fso_ros.ros.qos import fso_qos, qos_to_dict  # noqa: E402
+from fso_ros.ros.spin import EXECUTORS, make_executor, spin_until_shutdown, wait_for_matches  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 
-TEST_DOMAIN_IDS = parse_domain_ids(os.environ.get(rosutil.DOMAIN_IDS_ENV, "60-80"))
+TEST_DOMAIN_IDS = parse_domain_ids(os.environ.get(domain.DOMAIN_IDS_ENV, "60-80"))
 
 
 # ------------------------------------------------------------------------------------------
@@ -167,7 +159,9 @@ SPIN_CHILD = """
     import json, sys, time
     import rclpy
     from std_msgs.msg import Float64
-    from fso_ros.rosutil import fso_qos, spin_until_shutdown, stop_signal
+    from fso_ros.ros.qos import fso_qos
+    from fso_ros.ros.signals import stop_signal
+    from fso_ros.ros.spin import spin_until_shutdown
     rclpy.init()
     node = rclpy.create_node("spin_child")
     pub = node.create_publisher(Float64, "/fso_test/tick", fso_qos())
@@ -217,7 +211,7 @@ def test_spin_until_shutdown_exits_promptly_on_signal(children):
 RESTORE_CHILD = """
     import json, time
     import rclpy
-    from fso_ros.rosutil import make_executor, spin_until_shutdown
+    from fso_ros.ros.spin import make_executor, spin_until_shutdown
     rclpy.init()
     node = rclpy.create_node("restore_child")
     t = time.monotonic()
@@ -250,7 +244,8 @@ def test_spin_until_shutdown_reinstates_rclpy_signal_handlers(children):
 RACE_CHILD = """
     import json, time
     import rclpy
-    from fso_ros.rosutil import install_stop_handlers, make_executor, spin_until_shutdown, stop_signal
+    from fso_ros.ros.signals import install_stop_handlers, stop_signal
+    from fso_ros.ros.spin import make_executor, spin_until_shutdown
     rclpy.init()
     if PERSISTENT:
         install_stop_handlers()
@@ -304,8 +299,9 @@ WAIT_CHILD = """
     import json, time
     import rclpy
     from std_msgs.msg import Float64
-    from fso_ros.rosutil import (StopRequested, fso_qos, install_stop_handlers,
-                                 spin_until_shutdown, wait_for_matches)
+    from fso_ros.ros.qos import fso_qos
+    from fso_ros.ros.signals import StopRequested, install_stop_handlers
+    from fso_ros.ros.spin import spin_until_shutdown, wait_for_matches
     rclpy.init()
     install_stop_handlers()
     node = rclpy.create_node("wait_child")
@@ -399,7 +395,8 @@ PUB_CHILD = """
     import json
     import rclpy
     from std_msgs.msg import Float64
-    from fso_ros.rosutil import fso_qos, spin_until_shutdown, wait_for_matches
+    from fso_ros.ros.qos import fso_qos
+    from fso_ros.ros.spin import spin_until_shutdown, wait_for_matches
     rclpy.init()
     node = rclpy.create_node("pub_child")
     pub = node.create_publisher(Float64, "/fso_test/ping", fso_qos())
@@ -578,7 +575,7 @@ def test_domain_lease_excludes_other_processes(tmp_path):
     holder = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(f"""
             import sys
-            from fso_ros.rosutil import DomainLease
+            from fso_ros.ros.domain import DomainLease
             lease = DomainLease(candidates=[{target}], lock_dir={str(tmp_path)!r}, probe_ports=False)
             print(lease.domain_id, flush=True)
             sys.stdin.readline()
@@ -606,7 +603,7 @@ def test_domain_lease_parameters(tmp_path, monkeypatch):
                                probe_ports=False) as lease:
         assert lease.domain_id == 62
         assert lease.environment({})["ROS_DOMAIN_ID"] == "62"
-    monkeypatch.setenv(rosutil.DOMAIN_IDS_ENV, "70-71")
+    monkeypatch.setenv(domain.DOMAIN_IDS_ENV, "70-71")
     with DomainLease(lock_dir=tmp_path, probe_ports=False) as lease:
         assert lease.domain_id in (70, 71)
     assert parse_domain_ids("61, 63,70-72") == [61, 63, 70, 71, 72]
@@ -630,12 +627,12 @@ def test_polled_subscription_is_taken_not_dispatched(ros_context):
 
     node = rclpy.create_node("poller", namespace="/rig7", context=ros_context)
     talker = rclpy.create_node("talker", namespace="/rig7", context=ros_context)
-    polled = rosutil.PolledSubscription(node, Float64, "fso/x", rosutil.fso_qos())
+    polled = subscriptions.PolledSubscription(node, Float64, "fso/x", qos.fso_qos())
     executor = make_executor("events", context=ros_context)
     try:
         assert polled.topic_name == "/rig7/fso/x"
         assert not list(node.subscriptions)  # invisible to executors
-        pub = talker.create_publisher(Float64, "fso/x", rosutil.fso_qos())
+        pub = talker.create_publisher(Float64, "fso/x", qos.fso_qos())
         deadline = time.monotonic() + 10.0
         while (pub.get_subscription_count() < 1 or polled.get_publisher_count() < 1) and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -664,16 +661,16 @@ def test_polled_subscription_is_taken_not_dispatched(ros_context):
 
 
 def test_precise_sleep_until_never_returns_early():
-    assert rosutil.set_timer_slack(1) is True
+    assert realtime.set_timer_slack(1) is True
     lateness = []
     for k in range(50):
         deadline = time.monotonic() + 0.002
-        woke = rosutil.precise_sleep_until(deadline)
+        woke = realtime.precise_sleep_until(deadline)
         assert woke >= deadline  # the defining property: a slot never starts early
         lateness.append(woke - deadline)
     # past deadlines return at once
     now = time.monotonic()
-    assert rosutil.precise_sleep_until(now - 1.0) - now < 0.01
+    assert realtime.precise_sleep_until(now - 1.0) - now < 0.01
     # timing on a shared VM is noisy: only the median is bounded (measured ~0.05-0.2 ms here)
     assert sorted(lateness)[25] < 0.002
 
@@ -684,16 +681,16 @@ def test_fifo_priority_errors_are_clear(monkeypatch):
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     with pytest.raises(ParameterError, match=r"run.realtime_priority' = 20 is not permitted.*RLIMIT_RTPRIO"):
-        rosutil.set_fifo_priority(20)
+        realtime.set_fifo_priority(20)
     with pytest.raises(ParameterError, match="realtime_priority"):
-        rosutil.check_fifo_priority(20)
-    rosutil.check_fifo_priority(0)  # normal scheduling needs no permission: never tried
+        realtime.check_fifo_priority(20)
+    realtime.check_fifo_priority(0)  # normal scheduling needs no permission: never tried
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no SCHED_FIFO on this platform")
 def test_fifo_priority_applies_to_the_calling_thread_only():
     try:
-        rosutil.set_fifo_priority(5)
+        realtime.set_fifo_priority(5)
     except ParameterError:
         pytest.skip("this user may not use SCHED_FIFO")
     result = {}
@@ -710,7 +707,7 @@ def test_fifo_priority_applies_to_the_calling_thread_only():
         # the periodic loop starts, so only the loop thread itself runs under FIFO
         assert result["policy"] in (os.SCHED_FIFO, os.SCHED_OTHER)
     finally:
-        rosutil.set_fifo_priority(0)
+        realtime.set_fifo_priority(0)
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
-    rosutil.check_fifo_priority(5)  # tries and restores
+    realtime.check_fifo_priority(5)  # tries and restores
     assert os.sched_getscheduler(0) == os.SCHED_OTHER

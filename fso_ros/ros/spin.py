@@ -1,0 +1,261 @@
+"""Executors, spinning until a stop, and waiting for matched endpoints.
+
+``MultiThreadedExecutor`` delivers ~2 messages/s across processes with the PyPI wheels here, so
+only the EventsExecutor and the single-threaded one are offered. Bad arguments raise
+:class:`~fso_ros.errors.ParameterError`, graph failures :class:`~fso_ros.errors.GraphError`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
+from rclpy.task import Future
+
+from fso_ros.errors import GraphError, ParameterError
+from fso_ros.ros.signals import SignalGuard, StopRequested, handlers_persistent, stop_signal
+
+RCLError = _rclpy_impl.RCLError
+
+__all__ = ["EXECUTORS", "RCLError", "make_executor", "spin_until_shutdown", "wait_for_matches"]
+
+#: Executor kinds accepted by :func:`make_executor` (first one is the default).
+EXECUTORS = ("events", "single")
+
+
+def _check_executor_kind(kind: object, param: str) -> str:
+    if not isinstance(kind, str) or kind not in EXECUTORS:
+        allowed = ", ".join(repr(k) for k in EXECUTORS)
+        raise ParameterError(f"parameter '{param}' must be one of {allowed}, got {kind!r}")
+    return kind
+
+
+def _is_events(executor: Any) -> bool:
+    return not isinstance(executor, SingleThreadedExecutor)
+
+
+def make_executor(kind: str = "events", *, context: Any = None, param: str = "executor") -> Any:
+    """Return a new executor of the given kind.
+
+    ``"events"``: ``rclpy.experimental.EventsExecutor`` (fastest here: 3-4x the cycles/s of the
+    single-threaded executor in bench/bench_ring.py's 4-process ring, at lower CPU per cycle;
+    never call it without a timeout, see :mod:`fso_ros.ros.signals`).
+    ``"single"``: ``rclpy.executors.SingleThreadedExecutor``.
+
+    :param context: rclpy context (default: the default context; it must be initialised for
+        ``"events"``).
+    :param param: name of the user-facing parameter, used in the error message.
+    :raises ParameterError: for an unknown kind.
+    """
+    _check_executor_kind(kind, param)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def _check_positive(value: object, param: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+        raise ParameterError(f"parameter '{param}' must be a positive, finite number of seconds, got {value!r}")
+    return float(value)
+
+
+def spin_until_shutdown(
+    node: Any,
+    executor_kind: str = "events",
+    period_s: float = 0.05,
+    should_stop: Callable[[], bool] | None = None,
+    *,
+    executor: Any = None,
+    handle_signals: bool = True,
+    shutdown_on_signal: bool = True,
+) -> None:
+    """Spin ``node`` until SIGINT/SIGTERM, ``should_stop()`` or the shutdown of its context.
+
+    The loop calls ``executor.spin_once(timeout_sec=period_s)`` (never an untimed call, which
+    hangs the EventsExecutor for good) and, before each call, checks in this order: a stop
+    signal, ``context.ok()``, ``should_stop()``.
+
+    Signals (main thread, ``handle_signals`` true): while the loop runs, SIGINT and SIGTERM
+    only record the signal (:func:`stop_signal`); the loop notices it when the current
+    ``spin_once`` returns, i.e. within ``period_s`` plus the running callback (measured: 1-10 ms
+    with traffic, <= ``period_s`` idle). No callback is interrupted by ``KeyboardInterrupt``.
+    Then, if ``shutdown_on_signal`` (default), the node's context is shut down, as rclpy's own
+    handler would have done, so that ``rclpy.ok()`` loops and later calls see it; otherwise the
+    context is left valid and the recorded signal makes later loops return at once. The
+    previous C-level handlers (rclpy's included) are put back on return, so a signal arriving
+    between two loops gets rclpy's usual treatment (context shut down; SIGINT also raises
+    ``KeyboardInterrupt``) unless :func:`install_stop_handlers` was called, which processes
+    with several loops or start-up waits should do. Without our handlers (other thread, ``handle_signals=False``)
+    rclpy's reactions ``KeyboardInterrupt`` and ``ExternalShutdownException`` also end the loop
+    normally.
+
+    On exit (normal or by exception) the node is removed from the executor and, unless the
+    executor was passed in by the caller, the executor is shut down. The node itself and the
+    rclpy context are left to the caller (``node.destroy_node()``, ``rclpy.try_shutdown()``).
+    Exceptions raised by callbacks or by ``should_stop`` propagate.
+
+    :param executor_kind: one of :data:`EXECUTORS`, used when ``executor`` is None.
+    :param period_s: timeout of each ``spin_once``; bounds the reaction time to signals and to
+        ``should_stop``.
+    :param executor: an existing executor to use (owned by the caller: not shut down here).
+    :raises ParameterError: for an unknown executor kind or a non-positive period.
+    """
+    period = _check_positive(period_s, "period_s")
+    owned = executor is None
+    if owned:
+        executor = make_executor(executor_kind, context=node.context, param="executor_kind")
+    context = node.context
+    # Batched spinning (spin_until_future_complete with a timeout) serves many events per call, but the
+    # EventsExecutor then leaves rclpy's own signal handlers changed on return; so it is used only when
+    # install_stop_handlers() owns the signals for the whole process (every fso_ros node does that).
+    batch = (Future() if handlers_persistent() and _is_events(executor)
+             and os.environ.get("FSO_SPIN_BATCH", "1") == "1" else None)
+    try:
+        executor.add_node(node)
+        with SignalGuard(handle_signals):
+            while True:
+                if stop_signal() is not None:
+                    if shutdown_on_signal:
+                        context.try_shutdown()
+                    break
+                if not context.ok():
+                    break
+                if should_stop is not None and should_stop():
+                    break
+                try:
+                    if batch is not None:
+                        # Serve every event that arrives during `period` in one call: a timed
+                        # spin_once returns after each event, and the Python loop around it
+                        # then costs more than the callback itself.
+                        executor.spin_until_future_complete(batch, timeout_sec=period)
+                    else:
+                        executor.spin_once(timeout_sec=period)
+                except (ExternalShutdownException, KeyboardInterrupt):
+                    break
+                except RCLError:
+                    # e.g. "failed to initialize wait set: the given context is not valid": the
+                    # context was shut down (rclpy's signal handler runs in its own thread)
+                    # between the ok() check and spin_once.
+                    if context.ok():
+                        raise
+                    break
+    finally:
+        try:
+            executor.remove_node(node)
+        finally:
+            if owned:
+                executor.shutdown(timeout_sec=1.0)
+
+def _required(endpoint: Any, min_count: int | Mapping[Any, int]) -> int:
+    if isinstance(min_count, Mapping):
+        for key in (endpoint, endpoint.topic_name):
+            try:
+                if key in min_count:
+                    value = min_count[key]
+                    break
+            except TypeError:  # unhashable key type in a user mapping
+                continue
+        else:
+            value = 1
+    else:
+        value = min_count
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ParameterError(f"parameter 'min_count' must be an integer >= 0, got {value!r}")
+    return value
+
+
+def wait_for_matches(
+    node: Any,
+    publishers: Iterable[Any] = (),
+    subscriptions: Iterable[Any] = (),
+    min_count: int | Mapping[Any, int] = 1,
+    timeout_s: float = 10.0,
+    executor: Any = None,
+    *,
+    poll_s: float = 0.01,
+) -> None:
+    """Wait until every publisher has at least n matched subscriptions and every subscription
+    at least n matched publishers.
+
+    ``min_count`` is one n for all endpoints, or a mapping from endpoint object or topic name
+    (as in ``endpoint.topic_name``, e.g. ``"/ring/1"``) to n; endpoints not in the mapping need 1.
+
+    Matching is done by the middleware's discovery threads, so the counts progress without
+    spinning. If ``executor`` is given, the loop spins it with ``spin_once(timeout_sec=poll_s)``
+    so that callbacks (e.g. samples of a transient-local publisher arriving early) are served
+    while waiting; the node is added to it if needed and removed again afterwards in that case.
+    Without an executor the loop sleeps ``poll_s`` between checks: it never adds ``node`` to a
+    temporary executor, because rclpy would silently take the node away from the executor it
+    belongs to.
+
+    :raises GraphError: on timeout, naming every endpoint short of its count with the count seen.
+    :raises StopRequested: (a GraphError with exit code 0) if the rclpy context is shut down
+        or a stop signal is recorded (:func:`stop_signal`) while waiting.
+    :raises ParameterError: for a negative count or a non-positive timeout.
+    """
+    timeout = _check_positive(timeout_s, "timeout_s")
+    poll = _check_positive(poll_s, "poll_s")
+    checks: list[tuple[str, Any, Callable[[], int], int]] = []
+    for pub in publishers:
+        checks.append(("publisher", pub, pub.get_subscription_count, _required(pub, min_count)))
+    for sub in subscriptions:
+        checks.append(("subscription", sub, sub.get_publisher_count, _required(sub, min_count)))
+
+    added = False
+    if executor is not None and node not in executor.get_nodes():
+        executor.add_node(node)
+        added = True
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            signum = stop_signal()
+            if not node.context.ok() or signum is not None:
+                raise StopRequested(
+                    f"node '{node.get_fully_qualified_name()}': "
+                    + ("the ROS context was shut down" if signum is None
+                       else f"stop signal {signal.Signals(signum).name} received")
+                    + " while waiting for matching endpoints"
+                )
+            try:
+                short = [(kind, ep, count(), need) for kind, ep, count, need in checks]
+            except RCLError:
+                if node.context.ok():
+                    raise
+                continue  # context shut down meanwhile: reported by the check above
+            short = [item for item in short if item[2] < item[3]]
+            if not short:
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                details = "; ".join(
+                    f"{kind} '{ep.topic_name}' has {seen} matched "
+                    f"{'subscription' if kind == 'publisher' else 'publisher'}(s), needs {need}"
+                    for kind, ep, seen, need in short
+                )
+                topics = ", ".join(sorted({ep.topic_name for _, ep, _, _ in short}))
+                raise GraphError(
+                    f"node '{node.get_fully_qualified_name()}': topics not matched within "
+                    f"{timeout:g} s: {topics} ({details}). Is the peer running, on the same "
+                    f"ROS_DOMAIN_ID ({os.environ.get('ROS_DOMAIN_ID', 'unset')}), with compatible QoS?"
+                )
+            step = min(poll, remaining)
+            if executor is not None:
+                try:
+                    executor.spin_once(timeout_sec=step)
+                except (ExternalShutdownException, RCLError):
+                    if node.context.ok():
+                        raise
+                    continue  # reported by the context check above
+            else:
+                time.sleep(step)
+    finally:
+        if added:
+            executor.remove_node(node)
