@@ -15,19 +15,10 @@ Two routes are offered, and a user can compute both:
    directly: ``sigma^2 = var(ln I)`` for the outage formulas and the empirical average
    of the conditional BER over the samples (:func:`link_metrics_from_irradiance`).
 
-Corrections to the paper applied here (see ``docs/model.md`` section 5):
-
-* The exact outage of eq-outage1 is
-  :math:`P_o(m) = \Phi\big((\ln(1/m) + \sigma^2/2)/\sigma\big)`.
-* eq-outage2 is implemented as printed,
-  :math:`m \approx \exp(\sqrt{-2\sigma^2 \ln(2 P_o)} + \sigma^2/2)`; it is the margin
-  obtained from the bound :math:`Q(x) \le \tfrac12 e^{-x^2/2}` and is therefore never
-  smaller than the exact margin.
-* ``m`` is a power *ratio*, so its natural unit is dB. The paper's "dBm" numbers match
-  ``10 log10(m) + 30``; :func:`db_to_dbm_paper` reproduces that convention only.
-* eq-ber1 prints :math:`Q(x) = \int_x^\infty e^{-t^2/2} dt`, which drops the factor
-  :math:`1/\sqrt{2\pi}`. The standard :math:`Q(x) = \tfrac12 \operatorname{erfc}(x/\sqrt2)`
-  is used.
+The corrections to the paper (exact eq-outage1, eq-outage2 as printed and an upper bound of
+the exact margin, ``m`` a power ratio whose paper "dBm" is ``10 log10(m) + 30``
+(:func:`db_to_dbm_paper`), the standard :math:`Q(x) = \tfrac12 \operatorname{erfc}(x/\sqrt2)`
+where eq-ber1 drops :math:`1/\sqrt{2\pi}`) are derived in ``docs/model.md`` section 5.
 
 SNR convention (all BER functions): the electrical SNR is referred to the *mean*
 received irradiance,
