@@ -7,21 +7,11 @@ topics ``/fso/beam_position``, ``/fso/aperture_position``, ``/fso/pointing_error
 names may carry a namespace (``/rig1/fso/pointing_error``): they are matched by suffix.
 The bag's ``custom_data`` is not used.
 
-:func:`analyze_bag` computes, from the messages alone:
-
-* the pointing-error statistics (population variance, :func:`fso_ros.metrics.pointing_error_stats`);
-* the outage margins (exact eq-outage1 and eq-outage2 "Chernoff" as printed) and the SNR
-  needed for each BER target (eq-ber1), by **two routes**:
-
-  - ``paper_route``: :math:`\sigma^2 :=` the pointing-error variance, fed into the lognormal
-    eq-aa as if it were the log-irradiance variance — what the paper does (Section 5.2;
-    0.0380 open loop, 0.0231 closed loop). :func:`fso_ros.metrics.link_metrics`.
-  - ``irradiance_route``: from the recorded ``/fso/irradiance`` (turbulence fading times
-    the geometric pointing loss): :math:`\sigma^2 = \operatorname{var}(\ln I)` (lognormal
-    fit) for the margins and the lognormal BER curve, and the SNRs solved against the
-    *empirical* BER average over the samples (:func:`fso_ros.metrics.ber_ook_from_samples`).
-    :func:`fso_ros.metrics.link_metrics_from_irradiance`.
-
+:func:`analyze_bag` computes, from the messages alone, the pointing-error statistics and the
+outage margins (exact and "Chernoff") and required SNRs by the two routes of
+:mod:`fso_ros.metrics`: ``paper_route`` (:math:`\sigma^2 :=` the pointing-error variance, as the
+paper's Section 5.2 does) and ``irradiance_route`` (from the recorded ``/fso/irradiance``:
+:math:`\sigma^2 = \operatorname{var}(\ln I)` and the empirical BER over the samples).
 :func:`compare` turns an open-loop and a closed-loop result into the paper's comparison
 (variance reduction, margin and SNR gains). Nothing here imports rclpy.
 

@@ -15,9 +15,6 @@ from fso_ros.nodes.node_parameters import COMMON_PARAMETERS, RECORDER_PARAMETERS
 if TYPE_CHECKING:
     from fso_ros.ros.node import FsoNode
 
-__all__ = ["QOS_OVERRIDES_PREFIX", "ROS_OWN_PARAMETERS", "check_parameter_overrides", "check_ros_arguments",
-           "command_line_parameters", "file_parameter_sections", "graph_parameter_names", "nearest_name",
-           "node_args", "node_parameter_names", "parameter_files", "set_node_args", "wants_help"]
 
 #: Parameters rclpy declares on every node itself (Jazzy), and the prefix of QoS overrides.
 ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")

@@ -8,8 +8,6 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunClock", "RunningStats"]
-
 
 class RunningStats:
     """Mean, population variance (Welford), min and max of a stream of floats."""

@@ -15,8 +15,6 @@ from typing import Any
 
 from fso_ros.errors import GraphError, ParameterError
 
-__all__ = ["DOMAIN_IDS_ENV", "DOMAIN_ID_MAX", "DOMAIN_ID_MIN", "DomainLease", "choose_free_domain_id",
-           "lease_domain_id", "parse_domain_ids", "ros_environment"]
 
 #: Valid ROS_DOMAIN_ID range on Linux with Fast DDS (ports 7400 + 250 * id + ... stay below the
 #: ephemeral port range).

@@ -13,8 +13,6 @@ from fso_ros.ros.node import FsoNode
 from fso_ros.ros.qos import fso_data_qos, fso_sync_qos, qos_to_dict
 from fso_ros.topology import NODE_TOPICS, SYNC_TOPIC, TOPICS
 
-__all__ = ["node_help"]
-
 
 def _qos_text(profile: Any) -> str:
     d = qos_to_dict(profile)

@@ -21,8 +21,6 @@ from fso_ros.ros.realtime import precise_sleep_until, renice_other_threads, set_
 from fso_ros.ros.signals import stop_signal
 from fso_ros.ros.subscriptions import InputWaiter
 
-__all__ = ["LOCKSTEP_POLLING", "LOOPS", "REALTIME", "Loop", "run_lockstep_polling", "run_periodic"]
-
 
 #: Real time: the executor (parameter services, the report timer) is served after every this many
 #: slots; each serving costs an executor call, and 10 ms is ample for a parameter request.

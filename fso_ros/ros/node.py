@@ -50,7 +50,6 @@ from fso_ros.ros.subscriptions import InputWaiter, PolledSubscription
 from fso_ros.ros.sync import BOOT_ID, START_LEAD_S, announcement
 from fso_ros.topology import NODE_TOPICS, SYNC_TOPIC, TOPICS
 
-__all__ = ["LATENESS_CAPACITY", "READ_ONLY_REASON", "FsoNode"]
 
 #: Lateness samples a real-time node keeps for its percentiles (10 minutes at 1 kHz, 4.8 MB); a
 #: longer run still counts late and missed periods.

@@ -9,9 +9,6 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 
 from fso_ros.errors import ParameterError
 
-__all__ = ["REALTIME_DEPTH", "fso_data_qos", "fso_lossless_qos", "fso_qos", "fso_realtime_qos", "fso_recorder_qos",
-           "fso_sync_qos", "qos_to_dict"]
-
 
 def fso_qos(depth: int = 1000) -> QoSProfile:
     """The QoS profile of every fso_ros topic.

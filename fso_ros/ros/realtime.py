@@ -9,8 +9,6 @@ import time
 
 from fso_ros.errors import ParameterError
 
-__all__ = ["check_fifo_priority", "precise_sleep_until", "renice_other_threads", "set_fifo_priority",
-           "set_timer_slack"]
 
 #: prctl(2) option of Linux; the default timer slack of a thread is 50 us.
 _PR_SET_TIMERSLACK = 29

@@ -6,8 +6,6 @@ import os
 import threading
 from pathlib import Path
 
-__all__ = ["ReportWriter"]
-
 
 class ReportWriter:
     """Atomic writes of one report file; :meth:`submit` hands the text to a daemon thread.

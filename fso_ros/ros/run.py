@@ -20,8 +20,6 @@ from fso_ros.ros.node import FsoNode
 from fso_ros.ros.signals import install_stop_handlers, stop_signal
 from fso_ros.ros.spin import RCLError, make_executor, spin_until_shutdown
 
-__all__ = ["run_node"]
-
 
 def _one_line(text: str) -> str:
     """rcl's error text, on one line and without its source locations (', at /project/src/...')."""

@@ -26,7 +26,6 @@ from typing import Any
 
 from fso_ros.errors import GraphError
 
-__all__ = ["SignalGuard", "StopRequested", "handlers_persistent", "install_stop_handlers", "stop_signal"]
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -72,7 +71,7 @@ class _SigactionSnapshot:
 
 
 class _StopSignal:
-    """Process-wide record of the stop signals received while a :func:`~fso_ros.ros.spin.spin_until_shutdown`
+    """Process-wide record of the stop signals received while a ``spin_until_shutdown``
     loop had its handlers installed."""
 
     def __init__(self) -> None:
@@ -102,27 +101,25 @@ def _on_stop_signal(signum: int, frame: Any) -> None:
 
 def stop_signal() -> int | None:
     """The stop signal (SIGINT/SIGTERM) recorded in this process, or None: received during a
-    :func:`~fso_ros.ros.spin.spin_until_shutdown` loop, or at any time after :func:`install_stop_handlers`.
-    Sticky: once set, :func:`~fso_ros.ros.spin.spin_until_shutdown` returns at once and :func:`~fso_ros.ros.spin.wait_for_matches`
-    raises :class:`StopRequested`."""
+    ``spin_until_shutdown`` loop (:mod:`fso_ros.ros.spin`), or at any time after
+    :func:`install_stop_handlers`. Sticky: once set, ``spin_until_shutdown`` returns at once and
+    ``wait_for_matches`` raises :class:`StopRequested`."""
     return _STOP.signum
 
 
 def install_stop_handlers() -> None:
     """Route SIGINT and SIGTERM to the stop record (:func:`stop_signal`) for the rest of the
-    process's life, instead of only during :func:`~fso_ros.ros.spin.spin_until_shutdown` loops.
+    process's life, instead of only during ``spin_until_shutdown`` loops.
 
-    Recommended for node processes, right after ``rclpy.init()``: without it, a signal arriving
-    *between* two loops (e.g. during :func:`~fso_ros.ros.spin.wait_for_matches` or start-up code) gets rclpy's
-    handling, and SIGINT then raises ``KeyboardInterrupt`` wherever the main thread is (measured:
-    8 of 12 SIGINTs sent right after a loop ended killed the process with a traceback, exit -2).
-    With it, every stop signal is only recorded, the next (or current) loop returns cleanly and
-    a pending :func:`~fso_ros.ros.spin.wait_for_matches` raises :class:`StopRequested`.
+    For node processes, right after ``rclpy.init()``: without it, a signal arriving *between*
+    two loops (start-up, ``wait_for_matches``) gets rclpy's handling, and SIGINT raises
+    ``KeyboardInterrupt`` wherever the main thread is (measured: 8 of 12 SIGINTs sent right after
+    a loop ended killed the process with a traceback). With it, every stop signal is only
+    recorded and the next (or current) loop returns cleanly.
 
-    rclpy's C++ handlers are replaced by one atomic swap each. They then no longer shut the
-    context down on a signal (:func:`~fso_ros.ros.spin.spin_until_shutdown` does that itself when it stops). The
-    only window left is inside ``rclpy.shutdown()``, whose handler uninstall briefly restores
-    SIGTERM's default action (microseconds, at exit). Idempotent; main thread only.
+    rclpy's C++ handlers are replaced by one atomic swap each and no longer shut the context down
+    (``spin_until_shutdown`` does when it stops). The only window left is inside
+    ``rclpy.shutdown()`` (microseconds, at exit). Idempotent; main thread only.
 
     :raises RuntimeError: outside the main thread (Python only delivers signals there).
     """
@@ -138,7 +135,7 @@ def install_stop_handlers() -> None:
 
 
 class StopRequested(GraphError):
-    """:func:`~fso_ros.ros.spin.wait_for_matches` was interrupted by a stop signal or the shutdown of the context.
+    """``wait_for_matches`` was interrupted by a stop signal or the shutdown of the context.
 
     A normal way to end a process, hence ``exit_code = 0``; a subclass of
     :class:`~fso_ros.errors.GraphError` so that ``except GraphError`` still catches it."""
@@ -190,7 +187,6 @@ class SignalGuard:
         finally:
             self._saved.clear()
             _STOP.active -= 1
-
 
 
 def handlers_persistent() -> bool:

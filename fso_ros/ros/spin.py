@@ -23,21 +23,9 @@ from fso_ros.ros.signals import SignalGuard, StopRequested, handlers_persistent,
 
 RCLError = _rclpy_impl.RCLError
 
-__all__ = ["EXECUTORS", "RCLError", "make_executor", "spin_until_shutdown", "wait_for_matches"]
 
 #: Executor kinds accepted by :func:`make_executor` (first one is the default).
 EXECUTORS = ("events", "single")
-
-
-def _check_executor_kind(kind: object, param: str) -> str:
-    if not isinstance(kind, str) or kind not in EXECUTORS:
-        allowed = ", ".join(repr(k) for k in EXECUTORS)
-        raise ParameterError(f"parameter '{param}' must be one of {allowed}, got {kind!r}")
-    return kind
-
-
-def _is_events(executor: Any) -> bool:
-    return not isinstance(executor, SingleThreadedExecutor)
 
 
 def make_executor(kind: str = "events", *, context: Any = None, param: str = "executor") -> Any:
@@ -53,7 +41,9 @@ def make_executor(kind: str = "events", *, context: Any = None, param: str = "ex
     :param param: name of the user-facing parameter, used in the error message.
     :raises ParameterError: for an unknown kind.
     """
-    _check_executor_kind(kind, param)
+    if not isinstance(kind, str) or kind not in EXECUTORS:
+        allowed = ", ".join(repr(k) for k in EXECUTORS)
+        raise ParameterError(f"parameter '{param}' must be one of {allowed}, got {kind!r}")
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
@@ -83,19 +73,12 @@ def spin_until_shutdown(
     hangs the EventsExecutor for good) and, before each call, checks in this order: a stop
     signal, ``context.ok()``, ``should_stop()``.
 
-    Signals (main thread, ``handle_signals`` true): while the loop runs, SIGINT and SIGTERM
-    only record the signal (:func:`stop_signal`); the loop notices it when the current
-    ``spin_once`` returns, i.e. within ``period_s`` plus the running callback (measured: 1-10 ms
-    with traffic, <= ``period_s`` idle). No callback is interrupted by ``KeyboardInterrupt``.
-    Then, if ``shutdown_on_signal`` (default), the node's context is shut down, as rclpy's own
-    handler would have done, so that ``rclpy.ok()`` loops and later calls see it; otherwise the
-    context is left valid and the recorded signal makes later loops return at once. The
-    previous C-level handlers (rclpy's included) are put back on return, so a signal arriving
-    between two loops gets rclpy's usual treatment (context shut down; SIGINT also raises
-    ``KeyboardInterrupt``) unless :func:`install_stop_handlers` was called, which processes
-    with several loops or start-up waits should do. Without our handlers (other thread, ``handle_signals=False``)
-    rclpy's reactions ``KeyboardInterrupt`` and ``ExternalShutdownException`` also end the loop
-    normally.
+    Signals (main thread, ``handle_signals`` true): while the loop runs, SIGINT and SIGTERM only
+    record the signal (:mod:`fso_ros.ros.signals`); the loop ends when the current ``spin_once``
+    returns (1-10 ms with traffic, <= ``period_s`` idle) and, if ``shutdown_on_signal``, shuts the
+    node's context down as rclpy's handler would. The previous C-level handlers are put back on
+    return, so between two loops rclpy's handling applies unless :func:`~.signals.install_stop_handlers` was
+    called. Otherwise rclpy's ``KeyboardInterrupt``/``ExternalShutdownException`` end the loop.
 
     On exit (normal or by exception) the node is removed from the executor and, unless the
     executor was passed in by the caller, the executor is shut down. The node itself and the
@@ -116,7 +99,7 @@ def spin_until_shutdown(
     # Batched spinning (spin_until_future_complete with a timeout) serves many events per call, but the
     # EventsExecutor then leaves rclpy's own signal handlers changed on return; so it is used only when
     # install_stop_handlers() owns the signals for the whole process (every fso_ros node does that).
-    batch = (Future() if handlers_persistent() and _is_events(executor)
+    batch = (Future() if handlers_persistent() and not isinstance(executor, SingleThreadedExecutor)
              and os.environ.get("FSO_SPIN_BATCH", "1") == "1" else None)
     try:
         executor.add_node(node)

@@ -14,8 +14,6 @@ from typing import Any
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.qos import QoSProfile
 
-__all__ = ["InputWaiter", "PolledSubscription"]
-
 
 class PolledSubscription:
     """A subscription of ``node`` that no executor sees: its owner takes the samples itself.

@@ -6,7 +6,6 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["BOOT_ID", "START_LEAD_S", "announcement"]
 
 #: Real time: sample 0 of a new schedule starts this long after its epoch is announced (delivery
 #: and the switch of every listening node into its periodic loop take a few milliseconds).
