@@ -242,6 +242,24 @@ def test_ros_package_is_one_concern_per_module_and_the_old_grab_bags_are_gone() 
             assert not {d for d in deps if d.startswith("fso_ros.nodes.")} - {"fso_ros.nodes.node_parameters"}, module
 
 
+def _private_self_names(tree: ast.AST) -> set[str]:
+    """``_name`` of every ``self._name`` a module uses, and of every ``def _name`` it defines."""
+    out = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+           and n.value.id == "self" and n.attr.startswith("_") and not n.attr.startswith("__")}
+    out |= {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name.startswith("_")
+            and not n.name.startswith("__")}
+    return out
+
+
+def test_nodes_use_no_private_state_of_the_base_class() -> None:
+    # issue 13: a node (the recorder among them) works through FsoNode's public methods and attributes
+    base = _private_self_names(ast.parse((PACKAGE_DIR / "ros" / "node.py").read_text(encoding="utf-8")))
+    assert {"_last_valid", "_polled", "_pending"} <= base  # the check sees the base class's private state
+    for path in sorted((PACKAGE_DIR / "nodes").glob("*.py")):
+        used = _private_self_names(ast.parse(path.read_text(encoding="utf-8")))
+        assert not used & base, f"{path.name} uses private state of FsoNode: {sorted(used & base)}"
+
+
 @pytest.mark.parametrize("name", ["fso_ros.ros.clock", "fso_ros.ros.args", "fso_ros.ros.domain", "fso_ros.ros.sync",
                                   "fso_ros.ros.realtime", "fso_ros.ros.signals", "fso_ros.ros.report"])
 def test_pure_ros_modules_import_without_rclpy(name: str) -> None:
