@@ -20,25 +20,21 @@ measurement itself, without prediction, as the paper does.
 
 Assumptions (stated in docs/control.md): the control of sample k is applied at the step k -> k+1
 (real time: the transmitter adds a late one to the next step's and applies no correction in a sample
-without one, which :meth:`ControlLaw.skip_to` records as 0; the next measurement reveals a slip);
+without one, which :meth:`ScalarControlLaw.skip_to` records as 0; the next measurement reveals a slip);
 before the first measurement the loop is at rest at the
 operating point, :math:`\tilde x_s = 0` and :math:`\tilde u_s = 0` for :math:`s \le 0`, which
 is exactly the state the channel and aperture start from.
 
-The class works on arrays over independent runs (the simulator) and on one run (the nodes):
-run ``j`` of a simulation and a node of run index ``j`` perform the same floating-point
-operations in the same order.
+The law is written once, as :func:`law_step` on plain values: the controller node runs it through
+:class:`ScalarControlLaw`, and the simulator's kernel (:mod:`fso_ros.loop_kernel`) compiles the same
+function with numba, so run ``j`` of a simulation and a node of run index ``j`` perform the same
+floating-point operations in the same order.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import NDArray
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
+from typing import Any
 
 #: Extra samples of control history kept beyond ``L`` for measurements older than the design
 #: latency (real time); a measurement older than ``L + EXTRA_HISTORY`` samples is not used.
@@ -71,141 +67,171 @@ class LawSpec:
                              f"(latency {self.latency_steps}, {'predicting' if self.predict else 'fixed'})")
 
 
-class ControlLaw:
-    """State of the control law over ``runs`` independent runs; call :meth:`step` once per sample.
+#: :func:`law_step` events: nothing to count, a measurement older than ``L`` was predicted
+#: forward, a measurement was older than the history and not used.
+EVENT_NONE, EVENT_PREDICTED, EVENT_TOO_OLD = 0, 1, 2
+
+
+def control_at(history: Any, off: int, size: int, sample: int) -> float:
+    """The control :math:`\tilde u` sent at ``sample`` (0 before sample 0: at rest)."""
+    return 0.0 if sample < 0 else history[off + sample % size]
+
+
+def advance_base(k: int, L: int, base_p: float, base_l: float, base_at: int, history: Any, off: int,
+                 size: int, law: Any) -> tuple[float, float, int]:
+    """Move the estimate to sample ``k - L`` with the control sent at ``k - L - 1`` (an estimate that
+    already refers to ``k - L`` or later, after a fresher measurement, stays); returns
+    ``(base_p, base_l, base_at)``."""
+    target = k - L
+    if base_at < target:
+        hu = control_at(history, off, size, target - 1)
+        p = law[2] * base_p + law[3] * base_l + law[6] * hu
+        base_l = law[4] * base_p + law[5] * base_l + law[7] * hu
+        return p, base_l, target
+    return base_p, base_l, base_at
+
+
+def law_step(k: int, delivered: bool, theta: float, alpha: float, given: bool, sample: int, L: int,
+             predict: bool, base_p: float, base_l: float, base_sample: int, base_at: int, history: Any,
+             off: int, size: int, law: Any, K_u: Any) -> tuple[float, float, float, int, int, int]:
+    r"""One sample ``k`` of the law for one run, in plain values: the one writing of the law.
+
+    :class:`ScalarControlLaw` (the controller node) calls it with lists, and
+    :mod:`fso_ros.loop_kernel` compiles this same function for the simulator (arrays; every run's
+    history a slice ``off .. off + size - 1`` of one array), so both run the same operations in
+    the same order.
+
+    Parameters
+    ----------
+    k
+        The sample.
+    delivered, theta, alpha
+        Whether a measurement arrived now, and its positions.
+    given, sample
+        Whether the sample it was taken at is known (real time), and that sample; otherwise it is
+        ``k - L``, the link's latency.
+    L, predict
+        The law's latency (0 for the ``fixed`` law) and whether it predicts.
+    base_p, base_l, base_sample, base_at
+        The law's estimate, the sample of its newest measurement and the sample it refers to.
+    history, off, size
+        The ring of past controls (slot ``s`` at ``off + s % size``); slot ``k`` is written.
+    law
+        ``(k_p, k_l, a11, a12, a21, a22, b1, b2, x_star, u_star, c_p, c_l)``.
+    K_u
+        The gains of the past controls (``L`` entries).
+
+    Returns
+    -------
+    tuple
+        ``(u, base_p, base_l, base_sample, base_at, event)`` with :math:`u_k = u^* + \tilde u_k`
+        and ``event`` one of :data:`EVENT_NONE`, :data:`EVENT_PREDICTED`, :data:`EVENT_TOO_OLD`.
+    """
+    event = EVENT_NONE
+    if not predict:
+        if delivered:
+            base_p = theta / law[10] - law[8]
+            base_l = alpha / law[11]
+    elif delivered and not given:
+        # sample k - L: it replaces the estimate (no prediction to make)
+        base_p = theta / law[10] - law[8]
+        base_l = alpha / law[11]
+        base_sample = k - L
+        base_at = k - L
+    else:
+        base_p, base_l, base_at = advance_base(k, L, base_p, base_l, base_at, history, off, size, law)
+        taken = sample if given else k - L
+        if delivered and taken > base_sample:
+            x_p = theta / law[10] - law[8]
+            x_l = alpha / law[11]
+            age = k - taken
+            if age == L:
+                base_p = x_p
+                base_l = x_l
+                base_sample = taken
+                base_at = taken
+            elif age > size:
+                event = EVENT_TOO_OLD
+            else:
+                # older than L: predict forward over the controls sent since; fresher than L: used as
+                # the estimate of x~_{k-L} (the law's state has no slot for a fresher measurement)
+                for j in range(k - age, k - L):
+                    hu = control_at(history, off, size, j)
+                    p = law[2] * x_p + law[3] * x_l + law[6] * hu
+                    x_l = law[4] * x_p + law[5] * x_l + law[7] * hu
+                    x_p = p
+                if age > L:
+                    event = EVENT_PREDICTED
+                base_p = x_p
+                base_l = x_l
+                base_sample = taken
+                base_at = taken if taken > k - L else k - L
+    u_dev = -(law[0] * base_p + law[1] * base_l)
+    for j in range(L):
+        u_dev = u_dev - K_u[j] * control_at(history, off, size, k - L + j)
+    history[off + k % size] = u_dev
+    return law[9] + u_dev, base_p, base_l, base_sample, base_at, event
+
+
+def law_parameters(spec: LawSpec) -> tuple[float, ...]:
+    """The ``law`` tuple of :func:`law_step` for ``spec``."""
+    (a11, a12), (a21, a22) = spec.A
+    return (float(spec.K[0]), float(spec.K[1]), float(a11), float(a12), float(a21), float(a22),
+            float(spec.B[0]), float(spec.B[1]), float(spec.x_star), float(spec.u_star), float(spec.c_p),
+            float(spec.c_l))
+
+
+class ScalarControlLaw:
+    """The control law's state for one run; call :meth:`step` once per sample (the controller node).
+
+    Each sample is :func:`law_step`, the function the simulator's kernel compiles, on this
+    object's state (plain floats and a list of past controls), so a node and run ``j`` of the
+    simulator agree exactly; test/test_loop_kernel.py and test/test_control_law.py check it.
 
     Parameters
     ----------
     spec
         The law.
-    runs
-        Independent runs (columns).
     extra_history
         Controls kept beyond ``L`` for re-predicting older measurements (0 where every
         measurement arrives exactly ``L`` samples late or not at all: the simulator, lockstep).
     """
 
-    def __init__(self, spec: LawSpec, runs: int = 1, extra_history: int = EXTRA_HISTORY) -> None:
+    def __init__(self, spec: LawSpec, extra_history: int = EXTRA_HISTORY) -> None:
         self.spec = spec
-        self.runs = runs
         self.L = spec.latency_steps if spec.predict else 0
-        K = np.asarray(spec.K, dtype=float)
-        self.k_p, self.k_l = float(K[0]), float(K[1])
-        self.K_u = K[2:].copy()
-        (self.a11, self.a12), (self.a21, self.a22) = spec.A
-        self.b1, self.b2 = spec.B
+        self.law = law_parameters(spec)
+        self.K_u = [float(v) for v in spec.K[2:]]
         self.size = self.L + 1 + (extra_history if spec.predict else 0)
-        #: ring of past controls u~; slot j lives at row j % size (zeros: at rest before sample 0)
-        self.history = np.zeros((self.size, runs))
-        self.base_p = np.zeros(runs)
-        self.base_l = np.zeros(runs)
+        #: ring of past controls u~; slot j lives at j % size (zeros: at rest before sample 0)
+        self.history = [0.0] * self.size
+        self.base_p = 0.0
+        self.base_l = 0.0
         #: sample index of the newest measurement in ``base`` (-1: none yet, the at-rest state)
-        self.base_sample = np.full(runs, -1, dtype=np.int64)
+        self.base_sample = -1
         #: the sample ``base`` estimates: k - L, or later after a measurement fresher than L (real time)
-        self.base_at = np.full(runs, -1 - self.L, dtype=np.int64)
+        self.base_at = -1 - self.L
         self.k = 0
         self.too_old = 0
         self.predicted = 0
 
-    # ----- measurements -----------------------------------------------------------------
-    def _deviation(self, theta: FloatArray, alpha: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return theta / self.spec.c_p - self.spec.x_star, alpha / self.spec.c_l
+    def step(self, delivered: bool, theta: float, alpha: float, sample: int | None = None) -> float:
+        """Sample ``k``: take what was delivered, return :math:`u_k`.
 
-    def _propagate(self, x_p: FloatArray, x_l: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return self.a11 * x_p + self.a12 * x_l + self.b1 * u, self.a21 * x_p + self.a22 * x_l + self.b2 * u
-
-    def _control_at(self, sample: int) -> FloatArray:
-        if sample < 0:
-            return np.zeros(self.runs)
-        return self.history[sample % self.size]
-
-    def step(self, delivered: NDArray[np.bool_] | bool, theta: FloatArray | float, alpha: FloatArray | float,
-             sample: IntArray | int | None = None) -> FloatArray:
-        """Sample ``k``: take what was delivered, return :math:`u_k` (array over runs).
-
-        ``delivered`` marks the runs that received a measurement now; ``theta``/``alpha`` are its
-        positions and ``sample`` the sample it was taken at (default ``k - L``, the link's
-        latency). Runs without a delivery keep predicting.
+        ``delivered`` marks a measurement received now; ``theta``/``alpha`` are its positions and
+        ``sample`` the sample it was taken at (default ``k - L``, the link's latency). Without a
+        delivery the law keeps predicting.
         """
-        k = self.k
-        if self.spec.predict:
-            if sample is None and (delivered is True or (not isinstance(delivered, bool)
-                                                         and bool(np.all(delivered)))):
-                # every run got sample k - L: it replaces the estimate (no prediction to make)
-                self.base_p, self.base_l = self._deviation(np.asarray(theta, dtype=float),
-                                                           np.asarray(alpha, dtype=float))
-                self.base_sample[:] = k - self.L
-                self.base_at[:] = k - self.L
-            else:
-                self._update_base(k, np.broadcast_to(np.asarray(delivered, dtype=bool), (self.runs,)), theta,
-                                  alpha, sample)
-        else:
-            delivered_arr = np.broadcast_to(np.asarray(delivered, dtype=bool), (self.runs,))
-            if delivered_arr.all():
-                self.base_p, self.base_l = self._deviation(np.asarray(theta, dtype=float),
-                                                           np.asarray(alpha, dtype=float))
-            elif delivered_arr.any():
-                x_p, x_l = self._deviation(np.asarray(theta, dtype=float), np.asarray(alpha, dtype=float))
-                self.base_p = np.where(delivered_arr, x_p, self.base_p)
-                self.base_l = np.where(delivered_arr, x_l, self.base_l)
-        u_dev = -(self.k_p * self.base_p + self.k_l * self.base_l)
-        for j in range(self.L):
-            u_dev = u_dev - self.K_u[j] * self._control_at(k - self.L + j)
-        self.history[k % self.size] = u_dev
-        self.k = k + 1
-        return self.spec.u_star + u_dev
-
-    def _update_base(self, k: int, delivered: NDArray[np.bool_], theta: FloatArray | float,
-                     alpha: FloatArray | float, sample: IntArray | int | None) -> None:
-        L = self.L
-        self._advance_base(k)
-        if not delivered.any():
-            return
-        taken = np.broadcast_to(np.asarray(k - L if sample is None else sample, dtype=np.int64), (self.runs,))
-        use = delivered & (taken > self.base_sample)
-        if not use.any():
-            return
-        x_p, x_l = self._deviation(np.broadcast_to(np.asarray(theta, dtype=float), (self.runs,)),
-                                   np.broadcast_to(np.asarray(alpha, dtype=float), (self.runs,)))
-        ages = k - taken
-        if np.all(ages[use] == L):
-            self.base_p = np.where(use, x_p, self.base_p)
-            self.base_l = np.where(use, x_l, self.base_l)
-            self.base_sample = np.where(use, taken, self.base_sample)
-            self.base_at = np.where(use, taken, self.base_at)
-            return
-        # Real time: measurements of other ages, one age at a time (runs = 1 there).
-        for age in np.unique(ages[use]):
-            rows = use & (ages == age)
-            if age > self.size:
-                self.too_old += int(rows.sum())
-                continue
-            p, q = x_p.copy(), x_l.copy()
-            # older than L: predict forward over the controls sent since; fresher than L: used as
-            # the estimate of x~_{k-L} (the law's state has no slot for a fresher measurement)
-            for j in range(int(k - age), k - L):
-                p, q = self._propagate(p, q, self._control_at(j))
-            if age > L:
-                self.predicted += int(rows.sum())
-            self.base_p = np.where(rows, p, self.base_p)
-            self.base_l = np.where(rows, q, self.base_l)
-            self.base_sample = np.where(rows, taken, self.base_sample)
-            self.base_at = np.where(rows, np.maximum(taken, k - L), self.base_at)
-
-    def _advance_base(self, k: int) -> None:
-        """Move the estimate to sample k - L with the control sent at k - L - 1 (runs whose estimate
-        already refers to k - L or later, after a fresher measurement, stay)."""
-        target = k - self.L
-        behind = self.base_at < target
-        if not behind.any():
-            return
-        p, q = self._propagate(self.base_p, self.base_l, self._control_at(target - 1))
-        if behind.all():
-            self.base_p, self.base_l = p, q
-        else:
-            self.base_p = np.where(behind, p, self.base_p)
-            self.base_l = np.where(behind, q, self.base_l)
-        self.base_at = np.where(behind, target, self.base_at)
+        u, self.base_p, self.base_l, self.base_sample, self.base_at, event = law_step(
+            self.k, bool(delivered), float(theta), float(alpha), sample is not None,
+            0 if sample is None else int(sample), self.L, self.spec.predict, self.base_p, self.base_l,
+            self.base_sample, self.base_at, self.history, 0, self.size, self.law, self.K_u)
+        if event == EVENT_PREDICTED:
+            self.predicted += 1
+        elif event == EVENT_TOO_OLD:
+            self.too_old += 1
+        self.k += 1
+        return u
 
     def skip_to(self, k: int) -> None:
         """Real time: samples ``self.k .. k-1`` passed without a control (missed slots); the channel
@@ -213,89 +239,7 @@ class ControlLaw:
         u~ = 0 for each."""
         while self.k < k:
             if self.spec.predict:
-                self._advance_base(self.k)
-            self.history[self.k % self.size] = 0.0
-            self.k += 1
-
-
-class ScalarControlLaw:
-    """:class:`ControlLaw` for one run in plain floats: the controller node's path.
-
-    The same state and the same floating-point operations in the same order as the array class
-    (``+``, ``-``, ``*``, ``/`` of IEEE doubles give the same bits in Python and numpy), so a node
-    and run ``j`` of the simulator agree exactly; test/test_control_law.py checks it on random
-    sequences with losses, ages and missed samples. About 10 us a sample instead of 90-290 us for
-    the array class's per-call handling of one-element arrays (measured here).
-    """
-
-    def __init__(self, spec: LawSpec, extra_history: int = EXTRA_HISTORY) -> None:
-        self.spec = spec
-        self.L = spec.latency_steps if spec.predict else 0
-        self.k_p, self.k_l = float(spec.K[0]), float(spec.K[1])
-        self.K_u = [float(v) for v in spec.K[2:]]
-        (self.a11, self.a12), (self.a21, self.a22) = spec.A
-        self.b1, self.b2 = spec.B
-        self.size = self.L + 1 + (extra_history if spec.predict else 0)
-        self.history = [0.0] * self.size
-        self.base_p = 0.0
-        self.base_l = 0.0
-        self.base_sample = -1
-        self.base_at = -1 - self.L
-        self.k = 0
-        self.too_old = 0
-        self.predicted = 0
-
-    def _control_at(self, sample: int) -> float:
-        return 0.0 if sample < 0 else self.history[sample % self.size]
-
-    def _propagate(self, x_p: float, x_l: float, u: float) -> tuple[float, float]:
-        return self.a11 * x_p + self.a12 * x_l + self.b1 * u, self.a21 * x_p + self.a22 * x_l + self.b2 * u
-
-    def _advance_base(self, k: int) -> None:
-        target = k - self.L
-        if self.base_at < target:
-            self.base_p, self.base_l = self._propagate(self.base_p, self.base_l, self._control_at(target - 1))
-            self.base_at = target
-
-    def step(self, delivered: bool, theta: float, alpha: float, sample: int | None = None) -> float:
-        """:meth:`ControlLaw.step` for one run; returns :math:`u_k`."""
-        k, L, spec = self.k, self.L, self.spec
-        if not spec.predict:
-            if delivered:
-                self.base_p, self.base_l = theta / spec.c_p - spec.x_star, alpha / spec.c_l
-        elif sample is None and delivered:
-            self.base_p, self.base_l = theta / spec.c_p - spec.x_star, alpha / spec.c_l
-            self.base_sample = self.base_at = k - L
-        else:
-            self._advance_base(k)
-            taken = k - L if sample is None else int(sample)
-            if delivered and taken > self.base_sample:
-                x_p, x_l = theta / spec.c_p - spec.x_star, alpha / spec.c_l
-                age = k - taken
-                if age == L:
-                    self.base_p, self.base_l = x_p, x_l
-                    self.base_sample = self.base_at = taken
-                elif age > self.size:
-                    self.too_old += 1
-                else:
-                    for j in range(k - age, k - L):
-                        x_p, x_l = self._propagate(x_p, x_l, self._control_at(j))
-                    if age > L:
-                        self.predicted += 1
-                    self.base_p, self.base_l = x_p, x_l
-                    self.base_sample = taken
-                    self.base_at = max(taken, k - L)
-        u_dev = -(self.k_p * self.base_p + self.k_l * self.base_l)
-        for j in range(L):
-            u_dev = u_dev - self.K_u[j] * self._control_at(k - L + j)
-        self.history[k % self.size] = u_dev
-        self.k = k + 1
-        return spec.u_star + u_dev
-
-    def skip_to(self, k: int) -> None:
-        """:meth:`ControlLaw.skip_to`."""
-        while self.k < k:
-            if self.spec.predict:
-                self._advance_base(self.k)
+                self.base_p, self.base_l, self.base_at = advance_base(
+                    self.k, self.L, self.base_p, self.base_l, self.base_at, self.history, 0, self.size, self.law)
             self.history[self.k % self.size] = 0.0
             self.k += 1

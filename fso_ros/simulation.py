@@ -325,10 +325,10 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     theta_star = ch.c_p * ch.operating_point
     fb = scenario.feedback
     ring = fb.latency_steps + 1
-    # the link's samples in flight and counts (FeedbackLink, HeldMeasurement) and the law's state
-    # (ControlLaw with extra_history=0: every measurement arrives exactly L samples late or not at all)
-    queue_theta, queue_alpha = np.zeros((ring, runs)), np.zeros((ring, runs))
-    queue_lost = np.zeros((ring, runs), dtype=np.bool_)
+    # the link's samples in flight and counts (link_transmit, one ring per run) and the law's state
+    # (ScalarControlLaw with extra_history=0: every measurement arrives exactly L samples late or not at all)
+    queue_theta, queue_alpha = np.zeros(ring * runs), np.zeros(ring * runs)
+    queue_lost = np.zeros(ring * runs, dtype=np.bool_)
     lost, held = np.zeros(runs, dtype=np.int64), np.zeros(runs, dtype=np.int64)
     predict = gain is not None and gain.predict
     law_latency = gain.latency_steps if gain is not None and gain.predict else 0
@@ -342,7 +342,7 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     base_p, base_l = np.zeros(runs), np.zeros(runs)
     base_sample = np.full(runs, -1, dtype=np.int64)
     base_at = np.full(runs, -1 - law_latency, dtype=np.int64)
-    history = np.zeros((law_latency + 1, runs))
+    history = np.zeros((law_latency + 1) * runs)
     channel = np.array([ch.a_p, ch.b_p, ch.r_p, ch.drift_gain, ch.log_center, ch.c_p], dtype=float)
     aperture = np.array([ap.a_l, ap.r_l, ap.c_l], dtype=float)
     w_p, w_l = np.empty((runs, _BLOCK)), np.empty((runs, _BLOCK))

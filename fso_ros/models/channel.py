@@ -105,13 +105,71 @@ def newton_failure(params: ChannelParams) -> SimulationError:
         f"(sigma2={params.sigma2:g}, tau_c={params.tau_c:g}, dt={params.dt:g})")
 
 
+def explicit_step(x: float, u: float, w: float, a_p: float, b_p: float, r_p: float, c: float,
+                  m: float) -> float:
+    r"""Explicit Milstein (Euler--Maruyama) step of eq-1 for one run, in plain floats.
+
+    .. math:: x_{k+1} = a^p x_k - c(\ln x_k - m)/x_k + b^p u_k + r^p w_k
+
+    The one writing of the step: :func:`step_scalar` (the nodes) calls it, and
+    :mod:`fso_ros.loop_kernel` compiles this same function for the simulator. ``c`` is the drift
+    gain, ``m`` the log centre (:class:`~fso_ros.config.ChannelParams`).
+    """
+    drift = c * (math.log(x) - m) / x
+    return a_p * x - drift + b_p * u + r_p * w
+
+
+def implicit_step(x: float, u: float, w: float, a_p: float, b_p: float, r_p: float, c: float,
+                  m: float) -> float:
+    r"""Drift-implicit Milstein step of eq-1 for one run, in plain floats; NaN if the solve failed.
+
+    The one writing of the solve (see :func:`step_scalar` for the iteration and its stopping
+    rules): :func:`step_scalar` calls it and raises on NaN, and :mod:`fso_ros.loop_kernel`
+    compiles this same function. It is written for both interpreters: plain floats, and
+    comparisons that let a NaN pass through (``1e-300 if 1e-300 > x else x`` rather than
+    ``max``), so that a NaN state ends as a failed solve in both.
+    """
+    rhs = a_p * x + b_p * u + r_p * w
+    xs = 1e-300 if 1e-300 > x else x
+    s = math.log(xs)
+    es = xs
+    d = (rhs - c * (s - m) / xs - xs) / xs
+    if abs(d) < 0.1:
+        s = s + d * (1.0 - d * (0.5 - d * (1.0 / 3.0 - d * 0.25)))
+        es = xs + xs * d
+    exact = False
+    for _ in range(_NEWTON_MAX_ITERATIONS):
+        if exact:
+            es = math.exp(s)
+        ems = 1.0 / es
+        f = es + c * (s - m) * ems - rhs
+        fprime = es + c * ems * (1.0 - (s - m))
+        q = f / fprime
+        ds = -2.0 if -2.0 > q else q
+        ds = 2.0 if 2.0 < ds else ds
+        s_old = s
+        s = s - ds
+        if exact:
+            tol = _NEWTON_TOLERANCE * (abs(s) if abs(s) > 1.0 else 1.0)
+            done = abs(ds) <= tol
+            if not done and abs(ds) <= 1e-3:
+                fsecond = es - c * ems * (2.0 - (s_old - m))
+                done = abs(fsecond) * ds * ds <= tol * abs(fprime)
+            if done:
+                # e^s = e^{s_old} e^{-ds}: for |ds| <= 2e-6 three terms of the series are exact to
+                # rounding (the remainder ds^3/6 is below 2e-18), which saves an exp
+                return es * (1.0 - ds * (1.0 - 0.5 * ds)) if abs(ds) <= 2e-6 else math.exp(s)
+        exact = True
+    return math.nan
+
+
 def step_scalar(x: float, u: float, w: float, params: ChannelParams) -> float:
     r""":func:`step_explicit` / :func:`step_implicit` for one run, in plain floats (the ROS node's path).
 
-    The node steps one sample at a time; numpy's per-call overhead would dominate there. The array
-    functions and the simulator run the same arithmetic in the same order, compiled
-    (:mod:`fso_ros.loop_kernel`), with the same C-library ``log``/``exp``, so they give the same
-    bits; test/test_loop_kernel.py checks it.
+    Calls :func:`explicit_step` or :func:`implicit_step`, the functions the simulator's kernel
+    (:mod:`fso_ros.loop_kernel`) compiles, so a node and the simulator run one writing of the
+    step; the compiled code keeps the interpreter's arithmetic (no fast-math, the C library's
+    ``log``/``exp``), which test/test_loop_kernel.py checks to the bit.
 
     The drift-implicit solve (Newton in :math:`s = \ln z` on :math:`F(s) = e^s + c(s - m)e^{-s} -
     \text{rhs}`, steps clipped to :math:`\pm 2`):
@@ -130,42 +188,18 @@ def step_scalar(x: float, u: float, w: float, params: ChannelParams) -> float:
     * returns :math:`z = e^{s_\text{old}}(1 - \Delta s + \Delta s^2/2)` when
       :math:`|\Delta s| \le 2\cdot 10^{-6}` (the series' remainder is below :math:`2\cdot 10^{-18}`
       relative), else :math:`e^s`.
+
+    Raises
+    ------
+    SimulationError
+        If the drift-implicit solve does not converge.
     """
-    c = params.drift_gain
-    m = params.log_center
     if params.scheme == "explicit":
-        drift = c * (math.log(x) - m) / x
-        return params.a_p * x - drift + params.b_p * u + params.r_p * w
-    rhs = params.a_p * x + params.b_p * u + params.r_p * w
-    xs = max(x, 1e-300)
-    s = math.log(xs)
-    es = xs
-    d = (rhs - c * (s - m) / xs - xs) / xs
-    if abs(d) < 0.1:
-        s = s + d * (1.0 - d * (0.5 - d * (1.0 / 3.0 - d * 0.25)))
-        es = xs + xs * d
-    exact = False
-    for _ in range(_NEWTON_MAX_ITERATIONS):
-        if exact:
-            es = math.exp(s)
-        ems = 1.0 / es
-        f = es + c * (s - m) * ems - rhs
-        fprime = es + c * ems * (1.0 - (s - m))
-        ds = min(max(f / fprime, -2.0), 2.0)
-        s_old = s
-        s = s - ds
-        if exact:
-            tol = _NEWTON_TOLERANCE * max(1.0, abs(s))
-            done = abs(ds) <= tol
-            if not done and abs(ds) <= 1e-3:
-                fsecond = es - c * ems * (2.0 - (s_old - m))
-                done = abs(fsecond) * ds * ds <= tol * abs(fprime)
-            if done:
-                # e^s = e^{s_old} e^{-ds}: for |ds| <= 2e-6 three terms of the series are exact to
-                # rounding (the remainder ds^3/6 is below 2e-18), which saves an exp
-                return es * (1.0 - ds * (1.0 - 0.5 * ds)) if abs(ds) <= 2e-6 else math.exp(s)
-        exact = True
-    raise newton_failure(params)
+        return explicit_step(x, u, w, params.a_p, params.b_p, params.r_p, params.drift_gain, params.log_center)
+    z = implicit_step(x, u, w, params.a_p, params.b_p, params.r_p, params.drift_gain, params.log_center)
+    if math.isnan(z):
+        raise newton_failure(params)
+    return z
 
 
 def channel_step(x: FloatArray, u: FloatArray | float, w: FloatArray | float,

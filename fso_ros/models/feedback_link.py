@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,15 +58,39 @@ class FeedbackLink:
         return ~lost_out, theta_out, alpha_out
 
 
+def link_transmit(k: int, theta: float, alpha: float, lost: bool, L: int, ring_theta: Any, ring_alpha: Any,
+                  ring_lost: Any, off: int) -> tuple[bool, float, float]:
+    """Sample ``k`` enters a link of latency ``L`` (lost if ``lost``); returns (delivered now, theta,
+    alpha) of the sample leaving it, sample ``k - L`` (NaN positions before sample ``L``).
+
+    The one writing of the link's bookkeeping in plain values: :class:`ScalarFeedbackLink` (the
+    photodetector node) calls it with lists and the simulator's kernel (:mod:`fso_ros.loop_kernel`)
+    compiles it with arrays; the samples in flight are a ring of ``L + 1`` slots (sample ``s`` at
+    ``off + s % (L + 1)``).
+    """
+    ring = L + 1
+    slot = off + k % ring
+    ring_theta[slot] = theta
+    ring_alpha[slot] = alpha
+    ring_lost[slot] = lost
+    if k < L:
+        return False, math.nan, math.nan
+    out = off + (k - L) % ring
+    return not ring_lost[out], ring_theta[out], ring_alpha[out]
+
+
 class ScalarFeedbackLink:
     """:class:`FeedbackLink` for one run and one sample at a time, in plain floats (the
     photodetector node; same decisions and values: loss when ``uniform < q``, delivery
-    ``latency_steps`` samples later), about 1 us per sample instead of 7-27 us for the array
-    version's per-call array handling."""
+    ``latency_steps`` samples later): :func:`link_transmit` on lists, the function the simulator's
+    kernel compiles."""
 
     def __init__(self, params: FeedbackParams) -> None:
         self.params = params
-        self._queue: deque[tuple[float, float, bool]] = deque()
+        ring = params.latency_steps + 1
+        self._theta = [0.0] * ring
+        self._alpha = [0.0] * ring
+        self._lost = [False] * ring
         self.sent = 0
         self.lost = 0
 
@@ -77,14 +102,11 @@ class ScalarFeedbackLink:
                 raise ValueError("a lossy feedback link needs the link stream's uniform draw")
             lost = uniform < self.params.drop_probability
         self.lost += lost
+        delivered, theta_out, alpha_out = link_transmit(self.sent, theta, alpha, bool(lost),
+                                                        self.params.latency_steps, self._theta, self._alpha,
+                                                        self._lost, 0)
         self.sent += 1
-        if self.params.latency_steps == 0:
-            return not lost, theta, alpha
-        self._queue.append((theta, alpha, lost))
-        if len(self._queue) <= self.params.latency_steps:
-            return False, math.nan, math.nan
-        theta_out, alpha_out, lost_out = self._queue.popleft()
-        return not lost_out, theta_out, alpha_out
+        return delivered, theta_out, alpha_out
 
 
 class HeldMeasurement:
