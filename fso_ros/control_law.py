@@ -91,6 +91,27 @@ def advance_base(k: int, L: int, base_p: float, base_l: float, base_at: int, his
     return base_p, base_l, base_at
 
 
+def deviation(theta: float, alpha: float, law: Any) -> tuple[float, float]:
+    """The deviation state :math:`(\theta/c^p - x^*, \alpha/c^l)` of measured positions (``law`` as
+    in :func:`law_step`); ``x / 1.0`` is ``x`` exactly, so the division (on the loop's critical
+    path) is skipped for the paper's unit gains."""
+    x_p = (theta if law[10] == 1.0 else theta / law[10]) - law[8]
+    x_l = alpha if law[11] == 1.0 else alpha / law[11]
+    return x_p, x_l
+
+
+def law_output(k: int, L: int, base_p: float, base_l: float, history: Any, off: int, size: int, law: Any,
+               K_u: Any) -> float:
+    """:math:`u_k = u^* - \mathbb{K} z_k` from the estimate and the past controls; records
+    :math:`\tilde u_k` in slot ``k`` of the history."""
+    u_dev = -(law[0] * base_p + law[1] * base_l)
+    for j in range(L):
+        u_dev = u_dev - K_u[j] * control_at(history, off, size, k - L + j)
+    # (size 1, no latency: slot 0 without an integer division)
+    history[off + (k % size if size > 1 else 0)] = u_dev
+    return law[9] + u_dev
+
+
 def law_step(k: int, delivered: bool, theta: float, alpha: float, given: bool, sample: int, L: int,
              predict: bool, base_p: float, base_l: float, base_sample: int, base_at: int, history: Any,
              off: int, size: int, law: Any, K_u: Any) -> tuple[float, float, float, int, int, int]:
@@ -130,20 +151,17 @@ def law_step(k: int, delivered: bool, theta: float, alpha: float, given: bool, s
     event = EVENT_NONE
     if not predict:
         if delivered:
-            base_p = theta / law[10] - law[8]
-            base_l = alpha / law[11]
+            base_p, base_l = deviation(theta, alpha, law)
     elif delivered and not given:
         # sample k - L: it replaces the estimate (no prediction to make)
-        base_p = theta / law[10] - law[8]
-        base_l = alpha / law[11]
+        base_p, base_l = deviation(theta, alpha, law)
         base_sample = k - L
         base_at = k - L
     else:
         base_p, base_l, base_at = advance_base(k, L, base_p, base_l, base_at, history, off, size, law)
         taken = sample if given else k - L
         if delivered and taken > base_sample:
-            x_p = theta / law[10] - law[8]
-            x_l = alpha / law[11]
+            x_p, x_l = deviation(theta, alpha, law)
             age = k - taken
             if age == L:
                 base_p = x_p
@@ -166,11 +184,7 @@ def law_step(k: int, delivered: bool, theta: float, alpha: float, given: bool, s
                 base_l = x_l
                 base_sample = taken
                 base_at = taken if taken > k - L else k - L
-    u_dev = -(law[0] * base_p + law[1] * base_l)
-    for j in range(L):
-        u_dev = u_dev - K_u[j] * control_at(history, off, size, k - L + j)
-    history[off + k % size] = u_dev
-    return law[9] + u_dev, base_p, base_l, base_sample, base_at, event
+    return law_output(k, L, base_p, base_l, history, off, size, law, K_u), base_p, base_l, base_sample, base_at, event
 
 
 def law_parameters(spec: LawSpec) -> tuple[float, ...]:

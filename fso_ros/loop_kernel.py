@@ -43,8 +43,8 @@ from fso_ros.models import newton as _newton
 #: :func:`run_block` status: a run's drift-implicit Newton solve did not converge.
 NOT_CONVERGED = -1
 
-_PLAIN = (_channel.explicit_step, _channel.implicit_step, _law.control_at, _law.advance_base, _law.law_step,
-          _link.link_transmit)
+_PLAIN = (_channel.explicit_step, _channel.implicit_step, _law.control_at, _law.advance_base, _law.deviation,
+          _law.law_output, _law.law_step, _link.link_transmit)
 
 
 def _digest() -> int:
@@ -61,15 +61,16 @@ _DIGEST = _digest()
 
 
 def _jit(fn: Callable[..., Any], **calls: Any) -> Any:
-    """``fn`` compiled (cached under its own file); ``calls`` name the compiled versions of the
-    plain functions it calls (numba cannot call an interpreted function)."""
+    """``fn`` compiled (cached under its own file) and inlined where it is called (numba's
+    ``inline="always"``: no call, no reference counting of the arrays it receives); ``calls`` name
+    the compiled versions of the plain functions it calls (numba cannot call an interpreted one)."""
     if calls:
         scope = dict(fn.__globals__)
         scope.update(calls)
         clone = types.FunctionType(fn.__code__, scope, fn.__name__, fn.__defaults__, fn.__closure__)
         clone.__qualname__, clone.__module__, clone.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
         fn = clone
-    return njit(cache=True, nogil=True)(fn)
+    return njit(cache=True, nogil=True, inline="always")(fn)
 
 
 # the pure modules' functions, compiled
@@ -77,7 +78,10 @@ explicit_step = _jit(_channel.explicit_step)
 implicit_step = _jit(_channel.implicit_step)
 control_at = _jit(_law.control_at)
 advance_base = _jit(_law.advance_base, control_at=control_at)
-law_step = _jit(_law.law_step, control_at=control_at, advance_base=advance_base)
+deviation = _jit(_law.deviation)
+law_output = _jit(_law.law_output, control_at=control_at)
+law_step = _jit(_law.law_step, control_at=control_at, advance_base=advance_base, deviation=deviation,
+                law_output=law_output)
 link_transmit = _jit(_link.link_transmit)
 
 
@@ -198,9 +202,18 @@ def _run_block(digest: int) -> Callable[..., Any]:
                         held[j] += 1
                 u = 0.0
                 if closed:
-                    # ScalarControlLaw.step(delivered, theta, alpha) for run j (sample k - L or nothing)
-                    u, bp, bl, bs, ba, _ = law_step(k, delivered, theta, alpha, False, 0, law_latency, predict,
-                                                    bp, bl, bs, ba, history, j * size, size, law_t, K_u)
+                    # ScalarControlLaw.step(delivered, theta, alpha) for run j: law_step's case of a
+                    # measurement of sample k - L or none (its own functions; law_step's branches for
+                    # the ages of real time compile to slower code)
+                    off = j * size
+                    if delivered:
+                        bp, bl = deviation(theta, alpha, law_t)
+                        if predict:
+                            bs = k - law_latency
+                            ba = k - law_latency
+                    elif predict:
+                        bp, bl, ba = advance_base(k, law_latency, bp, bl, ba, history, off, size, law_t)
+                    u = law_output(k, law_latency, bp, bl, history, off, size, law_t, K_u)
                 u_out[j, i] = u
                 if implicit:
                     z = implicit_step(xp, u, w_p[j, i], a_p, b_p, r_p, c, m)

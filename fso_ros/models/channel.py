@@ -81,9 +81,8 @@ def step_implicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
     r"""Drift-implicit Milstein step of eq-1.
 
     Solves :math:`z - \varphi(z)\Delta t = a^p x_k + b^p u_k + r^p w_k` for
-    :math:`z = x_{k+1} > 0` by Newton's method on
-    :math:`F(s) = e^s + c(s - m)e^{-s} - \text{rhs}`, :math:`s = \ln z`, which is
-    strictly increasing under the dt bound checked by the configuration. Each element is solved
+    :math:`z = x_{k+1} > 0` by Newton's method (:func:`step_scalar` describes the iteration).
+    Each element is solved
     on its own (:func:`step_scalar`'s iteration, compiled), so a run's result never depends on the
     other runs of a batch.
 
@@ -130,36 +129,32 @@ def implicit_step(x: float, u: float, w: float, a_p: float, b_p: float, r_p: flo
     ``max``), so that a NaN state ends as a failed solve in both.
     """
     rhs = a_p * x + b_p * u + r_p * w
-    xs = 1e-300 if 1e-300 > x else x
-    s = math.log(xs)
-    es = xs
-    d = (rhs - c * (s - m) / xs - xs) / xs
-    if abs(d) < 0.1:
-        s = s + d * (1.0 - d * (0.5 - d * (1.0 / 3.0 - d * 0.25)))
-        es = xs + xs * d
-    exact = False
+    es = 1e-300 if 1e-300 > x else x
+    s = math.log(es)
     for _ in range(_NEWTON_MAX_ITERATIONS):
-        if exact:
-            es = math.exp(s)
-        ems = 1.0 / es
-        f = es + c * (s - m) * ems - rhs
-        fprime = es + c * ems * (1.0 - (s - m))
-        q = f / fprime
-        ds = -2.0 if -2.0 > q else q
-        ds = 2.0 if 2.0 < ds else ds
-        s_old = s
-        s = s - ds
-        if exact:
+        # (s, es = e^s) is exact to rounding at every iteration
+        es2 = es * es
+        den = es2 + c * (1.0 - (s - m))  # e^s F'(s), = z^2 G'(z) at z = e^s
+        q = (es2 + c * (s - m) - rhs * es) / den  # F(s)/F'(s), = G(z)/(z G'(z))
+        if -1e-3 <= q <= 1e-3:
+            # Newton in z: z - G/G' = z(1 - q); ln(1 - q) to five terms (remainder q^6/6 < 2e-19)
             tol = _NEWTON_TOLERANCE * (abs(s) if abs(s) > 1.0 else 1.0)
-            done = abs(ds) <= tol
-            if not done and abs(ds) <= 1e-3:
-                fsecond = es - c * ems * (2.0 - (s_old - m))
-                done = abs(fsecond) * ds * ds <= tol * abs(fprime)
+            # |G''/G'| dz^2 / z: twice the asymptotic relative error of the new iterate
+            done = abs(q) <= tol or c * abs(2.0 * (s - m) - 3.0) * q * q <= tol * den
+            es = es - es * q
             if done:
-                # e^s = e^{s_old} e^{-ds}: for |ds| <= 2e-6 three terms of the series are exact to
-                # rounding (the remainder ds^3/6 is below 2e-18), which saves an exp
-                return es * (1.0 - ds * (1.0 - 0.5 * ds)) if abs(ds) <= 2e-6 else math.exp(s)
-        exact = True
+                return es
+            s = s - q * (1.0 + q * (0.5 + q * (1.0 / 3.0 + q * (0.25 + q * 0.2))))
+        elif -0.5 <= q <= 0.5:
+            # Newton in z, then the exact logarithm (the first iteration of a usual step)
+            es = es - es * q
+            s = math.log(es)
+        else:
+            # far from the root (or NaN, which passes through): Newton in s, steps clipped to +-2
+            ds = -2.0 if -2.0 > q else q
+            ds = 2.0 if 2.0 < ds else ds
+            s = s - ds
+            es = math.exp(s)
     return math.nan
 
 
@@ -171,23 +166,24 @@ def step_scalar(x: float, u: float, w: float, params: ChannelParams) -> float:
     step; the compiled code keeps the interpreter's arithmetic (no fast-math, the C library's
     ``log``/``exp``), which test/test_loop_kernel.py checks to the bit.
 
-    The drift-implicit solve (Newton in :math:`s = \ln z` on :math:`F(s) = e^s + c(s - m)e^{-s} -
-    \text{rhs}`, steps clipped to :math:`\pm 2`):
+    The drift-implicit solve finds the root of :math:`G(z) = z + c(\ln z - m)/z - \text{rhs}`,
+    equivalently of :math:`F(s) = e^s + c(s - m)e^{-s} - \text{rhs}`, :math:`s = \ln z`, strictly
+    increasing under the dt bound the configuration checks. It keeps a pair :math:`(s, e^s)` exact to
+    rounding and computes, with one division an iteration, :math:`q = F/F' = G/(zG')`:
 
-    * starts from the explicit-Euler predictor :math:`z_0 = \text{rhs} + \varphi(x)\Delta t = x(1 + d)`,
-      :math:`s_0 = \ln x + \ln(1 + d)` with four terms of the series when :math:`|d| < 0.1`
-      (else :math:`s_0 = \ln x`), and takes :math:`z_0` (or :math:`x`) for :math:`e^{s_0}` in its
-      first iteration, which therefore needs no ``exp`` and never ends the solve;
-    * stops when the step of an exact iteration satisfies :math:`|\Delta s| \le \text{tol}`
-      (``tol`` :math:`= 10^{-14}\max(1, |s|)`, the original rule), or when the quadratic
-      convergence bound of Newton's method, :math:`|F''/F'|\,\Delta s^2` (twice the asymptotic
-      error :math:`\tfrac12|F''/F'|\Delta s^2` of the new iterate), is at most ``tol`` with
-      :math:`|\Delta s| \le 10^{-3}`: the same tolerance on the solution, usually one iteration
-      earlier (2.2 iterations a step instead of 4.2 on the paper scenario, one of them without
-      ``exp``);
-    * returns :math:`z = e^{s_\text{old}}(1 - \Delta s + \Delta s^2/2)` when
-      :math:`|\Delta s| \le 2\cdot 10^{-6}` (the series' remainder is below :math:`2\cdot 10^{-18}`
-      relative), else :math:`e^s`.
+    * :math:`|q| \le 10^{-3}`: the Newton step in :math:`z`, :math:`z \leftarrow z(1 - q)`, with
+      :math:`s \leftarrow s + \ln(1 - q)` by five terms of the series (no ``log``); it stops when
+      :math:`|q| \le \text{tol}` or when :math:`|G''/G'|\,\Delta z^2/z = c|2(s - m) - 3|\,q^2/(e^{2s}F')`,
+      twice the asymptotic relative error of the new iterate, is at most ``tol``
+      (``tol`` :math:`= 10^{-14}\max(1, |s|)`, the original tolerance on :math:`s`);
+    * :math:`10^{-3} < |q| \le 0.5`: the Newton step in :math:`z`, then :math:`s = \ln z` (one ``log``);
+    * otherwise (far from the root): the Newton step in :math:`s`, clipped to :math:`\pm 2`, then
+      :math:`e^s` (one ``exp``).
+
+    From :math:`x` (the first pair is :math:`(\ln x, x)`), the first Newton step in :math:`z` is the
+    linearly implicit Euler step, close to the root because :math:`G` is nearly linear in :math:`z`;
+    on the paper scenario a step costs the ``log`` of :math:`x`, one more ``log``, three divisions and
+    no ``exp`` (three iterations; two when the first step is already below :math:`10^{-3}`).
 
     Raises
     ------

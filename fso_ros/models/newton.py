@@ -1,6 +1,6 @@
-"""Constants of the drift-implicit Newton solve, shared by the scalar step
-(:func:`fso_ros.models.channel.step_scalar`) and the simulator's compiled loop
-(:mod:`fso_ros.loop_kernel`), which must stop on the same rule to give the same bits."""
+"""Constants of the drift-implicit Newton solve (:func:`fso_ros.models.channel.implicit_step`, the one
+writing of the solve, which the nodes call and the simulator's compiled loop :mod:`fso_ros.loop_kernel`
+compiles; numba freezes these values into the compiled code, and the kernel's cache key includes them)."""
 
 #: Most Newton iterations of one drift-implicit step before the solve counts as failed.
 NEWTON_MAX_ITERATIONS = 60

@@ -32,14 +32,15 @@ def test_scalar_link_equals_array_link(latency: int, q: float) -> None:
         if ok_s:
             delivered_count += 1
             assert (theta_s, alpha_s) == (float(theta_a[0]), float(alpha_a[0]))
-        elif len(scalar_link._queue) < latency:  # still filling: nothing has left the link yet
+        elif scalar_link.sent < latency:  # still filling: nothing has left the link yet
             assert math.isnan(theta_s) and math.isnan(alpha_s)
     assert scalar_link.sent == array_link.sent == 400
     assert scalar_link.lost == int(array_link.lost[0])
     # losses happen at rate q (binomial: 400 draws, 5 sigma) and the latency delays, never loses
     assert abs(scalar_link.lost - 400 * q) <= 5 * math.sqrt(400 * q * (1 - q)) + 1e-9
     # what left the link (400 - latency samples) arrived unless lost; the losses still in flight don't count
-    lost_in_flight = sum(lost for *_, lost in scalar_link._queue)
+    # (the samples in flight: the last `latency` sent, in the link's ring of latency + 1 slots)
+    lost_in_flight = sum(scalar_link._lost[k % (latency + 1)] for k in range(400 - latency, 400))
     assert delivered_count == (400 - latency) - (scalar_link.lost - lost_in_flight)
 
 
