@@ -92,7 +92,7 @@ def advance_base(k: int, L: int, base_p: float, base_l: float, base_at: int, his
 
 
 def deviation(theta: float, alpha: float, law: Any) -> tuple[float, float]:
-    """The deviation state :math:`(\theta/c^p - x^*, \alpha/c^l)` of measured positions (``law`` as
+    r"""The deviation state :math:`(\theta/c^p - x^*, \alpha/c^l)` of measured positions (``law`` as
     in :func:`law_step`); ``x / 1.0`` is ``x`` exactly, so the division (on the loop's critical
     path) is skipped for the paper's unit gains."""
     x_p = (theta if law[10] == 1.0 else theta / law[10]) - law[8]
@@ -102,7 +102,7 @@ def deviation(theta: float, alpha: float, law: Any) -> tuple[float, float]:
 
 def law_output(k: int, L: int, base_p: float, base_l: float, history: Any, off: int, size: int, law: Any,
                K_u: Any) -> float:
-    """:math:`u_k = u^* - \mathbb{K} z_k` from the estimate and the past controls; records
+    r""":math:`u_k = u^* - \mathbb{K} z_k` from the estimate and the past controls; records
     :math:`\tilde u_k` in slot ``k`` of the history."""
     u_dev = -(law[0] * base_p + law[1] * base_l)
     for j in range(L):

@@ -144,3 +144,30 @@ def test_a_solve_that_does_not_converge_is_an_error() -> None:
         ch_mod.step_implicit(np.array([4.0, math.nan]), 0.0, np.zeros(2), params)
     with pytest.raises(SimulationError, match="did not converge"):
         ch_mod.step_scalar(math.nan, 0.0, 0.0, params)
+
+
+def test_the_kernels_cache_key_covers_every_function_it_compiles() -> None:
+    """numba keys a cached function by its own file only: run_block and steps carry a digest of the
+    sources of the pure modules' functions they compile (loop_kernel._PLAIN). Every compiled function
+    of the module must be in it, and the digest must follow an edit of any of them."""
+    import inspect
+
+    from numba.core.registry import CPUDispatcher
+
+    from fso_ros import loop_kernel
+
+    compiled = {name: f for name, f in vars(loop_kernel).items() if isinstance(f, CPUDispatcher)}
+    plain = {f.__code__ for f in loop_kernel._PLAIN}
+    for name, dispatcher in compiled.items():
+        if name in ("run_block", "steps"):
+            assert dispatcher.py_func.__closure__ is not None
+            assert [c.cell_contents for c in dispatcher.py_func.__closure__] == [loop_kernel._DIGEST], name
+        else:
+            assert dispatcher.py_func.__code__ in plain, name
+    real = inspect.getsource
+    try:
+        inspect.getsource = lambda fn: real(fn) + ("#" if fn is ch_mod.implicit_step else "")  # type: ignore[assignment]
+        assert loop_kernel._digest() != loop_kernel._DIGEST
+    finally:
+        inspect.getsource = real
+    assert loop_kernel._digest() == loop_kernel._DIGEST
