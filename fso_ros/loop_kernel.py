@@ -3,8 +3,8 @@ r"""The compiled inner loop of the reference simulator (numba), made of the node
 One call of :func:`run_block` advances every run of a chunk over a block of steps: per step and
 run, the feedback link (:func:`~fso_ros.models.feedback_link.link_transmit`, losses from the link
 stream's uniforms), the control law (:func:`~fso_ros.control_law.law_step`), the channel step of
-the configured scheme (:func:`~fso_ros.models.channel.explicit_step` /
-:func:`~fso_ros.models.channel.implicit_step`) and the aperture step. Those functions are written
+the configured scheme (:func:`~fso_ros.models.channel_step.explicit_step` /
+:func:`~fso_ros.models.channel_step.implicit_step`) and the aperture step. Those functions are written
 once, in the pure modules, in plain values; the nodes call them through
 :func:`~fso_ros.models.channel.step_scalar`, :class:`~fso_ros.control_law.ScalarControlLaw` and
 :class:`~fso_ros.models.feedback_link.ScalarFeedbackLink`, and this module compiles the same
@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from fso_ros import control_law as _law
-from fso_ros.models import channel as _channel
+from fso_ros.models import channel_step as _channel
 from fso_ros.models import feedback_link as _link
 from fso_ros.models import newton as _newton
 
