@@ -1,11 +1,11 @@
 """What the writer, reader and recovery share on top of the ``mcap`` library.
 
-The ``mcap`` library (https://mcap.dev/spec) frames and parses the records; this
-module adds only what fso_ros bags need beyond it: the 43-byte Float64 message
-record (as a :mod:`struct` for the writer and a numpy dtype for whole-chunk
-decoding, the fast path), the channel CRC of fso_ros bags, bounded parsing of one
-record body (:func:`parse`: a damaged body raises :class:`Corrupt`, never
-anything else) and the decoding of chunk records into numpy blocks.
+The ``mcap`` library (https://mcap.dev/spec) frames and parses the records; this module adds what
+fso_ros bags need beyond it: the 43-byte Float64 message record (a :mod:`struct` for the writer, a
+numpy dtype for whole-chunk decoding, the fast path), the channel CRC of fso_ros bags, bounded
+parsing of one record body (:func:`parse`: a damaged body raises :class:`Corrupt`, never anything
+else), the decoding of chunk records into numpy blocks, and :func:`chunk_at`, a chunk located by its
+fields and accepted on its CRC alone (the library stops at the first damaged record).
 """
 
 from __future__ import annotations
@@ -25,38 +25,25 @@ from mcap.records import Channel, McapRecord, Message, Schema
 from fso_ros import cdr
 
 MAGIC = b"\x89MCAP0\r\n"
-
-#: A Message record holding a ``std_msgs/msg/Float64`` as rclpy serialises it:
-#: opcode, length, channel_id, sequence, log_time, publish_time, then the 12-byte
-#: CDR payload of :mod:`fso_ros.cdr` (4-byte encapsulation header + the double).
+HEAD = struct.Struct("<BQ")  # opcode, length: the framing of every record
+COMPRESSIONS = ("", "zstd", "lz4")
+#: A Message record holding a ``std_msgs/msg/Float64`` as rclpy serialises it: opcode, length,
+#: channel_id, sequence, log_time, publish_time, then the 12-byte CDR payload of :mod:`fso_ros.cdr`.
 FLOAT64_RECORD = struct.Struct("<BQHIqq" + cdr.FLOAT64.format.lstrip("<"))
 FLOAT64_RECORD_SIZE = FLOAT64_RECORD.size  # 43 bytes
 FLOAT64_BODY_LENGTH = FLOAT64_RECORD_SIZE - 9  # 34
-
 #: The same record as a numpy structured type, for whole-chunk decoding.
-FLOAT64_RECORD_DTYPE = np.dtype(
-    [
-        ("opcode", "u1"),
-        ("length", "<u8"),
-        ("channel_id", "<u2"),
-        ("sequence", "<u4"),
-        ("log_time", "<u8"),
-        ("publish_time", "<u8"),
-        ("encapsulation", ">u2"),
-        ("options", ">u2"),
-        ("value", "<f8"),
-    ]
-)
+FLOAT64_RECORD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), ("sequence", "<u4"),
+                                 ("log_time", "<u8"), ("publish_time", "<u8"), ("encapsulation", ">u2"),
+                                 ("options", ">u2"), ("value", "<f8")])
 assert FLOAT64_RECORD_DTYPE.itemsize == FLOAT64_RECORD_SIZE
 #: The ``encapsulation`` field of that record: the representation id of :data:`fso_ros.cdr.CDR_LE_HEADER`.
 CDR_LE_ENCAPSULATION = int.from_bytes(cdr.CDR_LE_HEADER[:2], "big")
-
 #: Channel metadata key of fso_ros bags: CRC-32 of the channel's topic, encodings, schema and other
 #: metadata. MCAP gives records outside chunks no CRC; this lets recovery verify the channel records
 #: of an unfinished file, which has no summary to compare them with. Other readers ignore the key.
 CHANNEL_CRC_KEY = "fso_ros_crc32"
-
-HEAD = struct.Struct("<BQ")  # opcode, length: the framing of every record
+_CHUNK_FIXED = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC of the records
 _I64_MAX = 2**63 - 1
 _R = TypeVar("_R", bound=McapRecord)
 
@@ -85,17 +72,11 @@ def record_bytes(rec: McapRecord) -> bytes:
 
 
 def parse(kind: type[_R], body: bytes, offset: int) -> _R:
-    """Parse one record body with the library; its fields must add up to exactly ``body``.
-
-    Raises
-    ------
-    Corrupt
-        If the body is damaged (the library raises struct, Unicode or its own errors).
-    """
+    """Parse one record body with the library; its fields must add up to exactly ``body`` (else Corrupt)."""
     stream = ReadDataStream(io.BytesIO(body))
     try:
         rec = kind.read(stream, len(body)) if kind is Message else kind.read(stream)  # type: ignore[attr-defined]
-    except Exception as exc:
+    except Exception as exc:  # the library raises struct, Unicode and its own errors
         raise Corrupt(f"{kind.__name__} record unreadable ({type(exc).__name__})", offset) from None
     if stream.count != len(body):
         raise Corrupt(f"{kind.__name__} record fields do not add up to its length", offset)
@@ -134,38 +115,28 @@ class MessageBlock:
 
 
 def float64_from_cdr(payload: bytes) -> float | None:
-    """Value of a CDR-serialised ``std_msgs/msg/Float64``, or None if it is not one."""
-    if len(payload) < 12 or payload[0] != 0:
+    """Value of a CDR-serialised ``std_msgs/msg/Float64`` (any CDR representation), or None if it is not one."""
+    if len(payload) < 12 or payload[0] != 0 or payload[1] not in (0x00, 0x01, 0x06, 0x07):
         return None
-    kind = payload[1]
-    if kind in (0x01, 0x07):  # CDR_LE, PLAIN_CDR2_LE
-        return float(struct.unpack_from("<d", payload, 4)[0])
-    if kind in (0x00, 0x06):  # CDR_BE, PLAIN_CDR2_BE
-        return float(struct.unpack_from(">d", payload, 4)[0])
-    return None
+    return float(struct.unpack_from("<d" if payload[1] in (0x01, 0x07) else ">d", payload, 4)[0])
 
 
 def decode_chunk_records(data: bytes, base: int) -> tuple[MessageBlock, list[Schema], list[Channel]]:
     """Decode the records of an (uncompressed) chunk.
 
-    The fast path views a chunk made only of 43-byte Float64 message records as a
-    numpy structured array; anything else is walked record by record with the
-    library's parsers.
+    The fast path views a chunk made only of 43-byte Float64 message records as a numpy structured
+    array; anything else is walked record by record with the library's parsers.
     """
     n, rest = divmod(len(data), FLOAT64_RECORD_SIZE)
     if n and not rest:
         arr = np.frombuffer(data, FLOAT64_RECORD_DTYPE)
-        if (
-            bool((arr["opcode"] == Opcode.MESSAGE).all())
-            and bool((arr["length"] == FLOAT64_BODY_LENGTH).all())
-            and bool((arr["encapsulation"] == CDR_LE_ENCAPSULATION).all())
-        ):
+        if (bool((arr["opcode"] == Opcode.MESSAGE).all()) and bool((arr["length"] == FLOAT64_BODY_LENGTH).all())
+                and bool((arr["encapsulation"] == CDR_LE_ENCAPSULATION).all())):
             log, pub = arr["log_time"], arr["publish_time"]
             if int(log.max()) > _I64_MAX or int(pub.max()) > _I64_MAX:
                 raise Corrupt("message timestamp does not fit in int64", base)
-            block = MessageBlock(arr["channel_id"].astype(np.uint16), log.astype(np.int64),
-                                 pub.astype(np.int64), arr["value"].astype(np.float64))
-            return block, [], []
+            return MessageBlock(arr["channel_id"].astype(np.uint16), log.astype(np.int64), pub.astype(np.int64),
+                                arr["value"].astype(np.float64)), [], []
     messages: list[Message] = []
     schemas: list[Schema] = []
     channels: list[Channel] = []
@@ -177,13 +148,10 @@ def decode_chunk_records(data: bytes, base: int) -> tuple[MessageBlock, list[Sch
         end = pos + 9 + length
         if end > len(data):
             raise Corrupt("record runs past the end of its chunk", base + pos)
-        body = data[pos + 9 : end]
-        if opcode == Opcode.MESSAGE:
-            messages.append(parse(Message, body, base + pos))
-        elif opcode == Opcode.SCHEMA:
-            schemas.append(parse(Schema, body, base + pos))
-        elif opcode == Opcode.CHANNEL:
-            channels.append(parse(Channel, body, base + pos))
+        kind: Any = {Opcode.MESSAGE: Message, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}.get(opcode)
+        if kind is not None:
+            rec = parse(kind, data[pos + 9 : end], base + pos)
+            (messages if kind is Message else schemas if kind is Schema else channels).append(rec)
         elif opcode < 0x80:
             raise Corrupt(f"record opcode 0x{opcode:02x} is not allowed in a chunk", base + pos)
         pos = end
@@ -195,13 +163,11 @@ def messages_block(messages: Sequence[Message], base: int = 0) -> MessageBlock:
     if any(m.log_time > _I64_MAX or m.publish_time > _I64_MAX for m in messages):
         raise Corrupt("message timestamp does not fit in int64", base)
     values = [float64_from_cdr(m.data) for m in messages]
-    return MessageBlock(
-        np.array([m.channel_id for m in messages], dtype=np.uint16),
-        np.array([m.log_time for m in messages], dtype=np.int64),
-        np.array([m.publish_time for m in messages], dtype=np.int64),
-        np.array([math.nan if v is None else v for v in values], dtype=np.float64),
-        {m.channel_id for m, v in zip(messages, values) if v is None},
-    )
+    return MessageBlock(np.array([m.channel_id for m in messages], dtype=np.uint16),
+                        np.array([m.log_time for m in messages], dtype=np.int64),
+                        np.array([m.publish_time for m in messages], dtype=np.int64),
+                        np.array([math.nan if v is None else v for v in values], dtype=np.float64),
+                        {m.channel_id for m, v in zip(messages, values) if v is None})
 
 
 def concatenate(blocks: Sequence[MessageBlock]) -> MessageBlock:
@@ -210,16 +176,56 @@ def concatenate(blocks: Sequence[MessageBlock]) -> MessageBlock:
         return blocks[0]
     if not blocks:
         return messages_block([])
-    return MessageBlock(
-        np.concatenate([b.channel_id for b in blocks]),
-        np.concatenate([b.log_time for b in blocks]),
-        np.concatenate([b.publish_time for b in blocks]),
-        np.concatenate([b.value for b in blocks]),
-        set().union(*(b.undecodable for b in blocks)),
-    )
+    arrays = [np.concatenate([getattr(b, k) for b in blocks]) for k in ("channel_id", "log_time", "publish_time",
+                                                                         "value")]
+    return MessageBlock(*arrays, set().union(*(b.undecodable for b in blocks)))  # type: ignore[call-arg, arg-type]
 
 
-def channel_of(rec: Any) -> Channel:
-    """A copy of a library Channel record with a plain-dict metadata (comparable with ``==``)."""
-    return Channel(id=rec.id, topic=rec.topic, message_encoding=rec.message_encoding,
-                   metadata=dict(rec.metadata), schema_id=rec.schema_id)
+@dataclass
+class ChunkFound:
+    """A chunk found by :func:`chunk_at`: where it ends, its records, and whether its header was damaged."""
+
+    end: int
+    block: MessageBlock
+    schemas: list[Schema]
+    channels: list[Channel]
+    uncompressed_size: int
+    header_damaged: bool
+
+
+def chunk_at(buf: Any, pos: int, limit: int) -> ChunkFound | str:
+    """The chunk whose record starts at ``pos`` in ``buf[:limit]``, or why there is none.
+
+    Its extent is taken from its data length, not from the record's length, and its records are
+    accepted on their CRC alone: a chunk whose opcode, record length or time range was damaged is kept.
+    """
+    fixed_at = pos + 9
+    if fixed_at + _CHUNK_FIXED.size + 4 > limit:
+        return "the file ends inside a chunk header"
+    _start, _end, size, crc = _CHUNK_FIXED.unpack_from(buf, fixed_at)
+    n = struct.unpack_from("<I", buf, fixed_at + _CHUNK_FIXED.size)[0]
+    name_at = fixed_at + _CHUNK_FIXED.size + 4
+    if n > 8 or name_at + n + 8 > limit:
+        return "not a chunk (bad compression field)"
+    compression = bytes(buf[name_at : name_at + n]).decode("ascii", "replace")
+    if compression not in COMPRESSIONS:
+        return f"not a chunk (compression {compression!r})"
+    data_at = name_at + n + 8
+    end = data_at + struct.unpack_from("<Q", buf, name_at + n)[0]
+    if end > limit:
+        return "the file ends inside a chunk"
+    opcode, length = HEAD.unpack_from(buf, pos)
+    header_damaged = opcode != Opcode.CHUNK or length != end - pos - 9
+    if crc == 0 and header_damaged:
+        return "not a chunk (no CRC to verify it)"
+    try:
+        raw = decompress(bytes(buf[data_at:end]), compression, size, pos)
+        if len(raw) != size and not header_damaged:
+            return "chunk size does not match its record"
+        if crc and zlib.crc32(raw) != crc:
+            return "chunk CRC mismatch"
+        block, schemas, channels = decode_chunk_records(raw, pos)
+    except Corrupt as exc:
+        return f"chunk records unreadable ({exc})"
+    return ChunkFound(end, block, schemas, channels, len(raw), header_damaged)
+

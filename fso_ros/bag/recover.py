@@ -1,28 +1,21 @@
 """Recover a bag whose recording was interrupted (SIGKILL, crash, full disk) or damaged.
 
-Such a bag has an MCAP file without Data End, summary or footer, possibly ending
-in a half-written chunk or garbage, and no ``metadata.yaml``; or a finished file
-with damaged bytes. :func:`recover_bag` never throws away what it could keep:
+Such a bag has an MCAP file without Data End, summary or footer, maybe ending in a half-written
+chunk or garbage, and no ``metadata.yaml``; or a finished file with damaged bytes.
+:func:`recover_bag` never throws away what it could keep:
 
-* it walks the data section record by record and, past a record it cannot read
-  (a flipped byte in a header, a length, a channel record), resynchronises on the
-  next record that proves itself: a chunk whose CRC verifies, or a schema/channel
-  record that re-encodes to exactly its bytes. Every message of every chunk whose
-  CRC verifies is kept, even when the chunk's own opcode or length was damaged;
-  what is skipped is reported with its byte range and the reason;
-* topic and type names are checked against the summary's copy (CRC-protected:
-  it wins over a damaged data-section record) or, without one, against the
-  channel's own CRC (``fso_ros_crc32`` in its metadata, written by
-  :class:`~fso_ros.bag.BagWriter`) and ``metadata.yaml``; a name that no copy
-  confirms, or messages on a channel whose record is lost, end the recovery with
-  :class:`~fso_ros.errors.BagError` (exit 5) and the original untouched;
-* the rebuilt file is written to a temporary file (removed on any failure, e.g. a
-  full disk), then renamed; the original is kept as ``<file>.orig``. With
-  ``out=DIR`` the rebuilt bag goes to a new directory and the original bag is
-  not touched at all (recovery on a full disk).
-
-Channel metadata (topic, ``offered_qos_profiles`` string, type hash) is copied
-verbatim.
+* it walks the data section record by record and, past a record it cannot read, resynchronises on
+  the next record that proves itself: a chunk whose CRC verifies, or a schema/channel record that
+  re-encodes to exactly its bytes. Every message of every chunk whose CRC verifies is kept, even
+  when the chunk's own opcode or length was damaged; what is skipped is reported (byte range, reason);
+* topic and type names are checked against the summary's copy (CRC-protected: it wins over a
+  damaged data-section record) or, without one, against the channel's own CRC (``fso_ros_crc32``,
+  written by :class:`~fso_ros.bag.BagWriter`) and ``metadata.yaml``; a name no copy confirms, or
+  messages on a channel whose record is lost, end the recovery with BagError (exit 5), the
+  original untouched;
+* the rebuilt file is written to a temporary file (removed on any failure, e.g. a full disk), then
+  renamed, the original kept as ``<file>.orig``; with ``out=DIR`` the rebuilt bag goes to a new
+  directory and the original is not touched at all. Channel metadata is copied verbatim.
 """
 
 from __future__ import annotations
@@ -42,19 +35,9 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Header, Schema
 
 from fso_ros.bag import _mcap
-from fso_ros.bag._metadata import (
-    FLOAT64_SCHEMA,
-    FLOAT64_TYPE,
-    FLOAT64_TYPE_HASH,
-    METADATA_FILE,
-    ParsedMetadata,
-    TopicRecord,
-    build_metadata,
-    dump_yaml,
-    metadata_file_text,
-    parse_metadata_text,
-    write_metadata_file,
-)
+from fso_ros.bag._metadata import (FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, METADATA_FILE, ParsedMetadata,
+                                   TopicRecord, build_metadata, dump_yaml, metadata_file_text, parse_metadata_text,
+                                   write_metadata_file)
 from fso_ros.bag.qos import parse_qos_profiles
 from fso_ros.bag.reader import Summary, bag_directory, read_bag, read_mcap_file, read_summary
 from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, McapFile
@@ -63,15 +46,7 @@ from fso_ros.errors import BagError
 
 @dataclass(frozen=True)
 class Skipped:
-    """A byte range of the original file that recovery could not use.
-
-    Attributes
-    ----------
-    offset, end : int
-        The range ``[offset, end)``.
-    reason : str
-        Why (``"chunk CRC mismatch"``, ``"damaged record (bad opcode 0x..)"``, ...).
-    """
+    """A byte range ``[offset, end)`` of the original file that recovery could not use, and why."""
 
     offset: int
     end: int
@@ -82,37 +57,13 @@ class Skipped:
 class RecoveryReport:
     """What :func:`recover_bag` did.
 
-    Attributes
-    ----------
-    messages_recovered : dict of str to int
-        Messages per topic in the bag after recovery.
-    total : int
-        Their sum.
-    lost_window_note : str
-        One sentence on what was kept and what was lost.
-    action : str
-        ``"none"`` (the bag was complete), ``"metadata"`` (only ``metadata.yaml``
-        was rewritten from a complete MCAP) or ``"rebuilt"``.
-    mcap_path : Path or None
-        The bag's (rebuilt) MCAP file.
-    original_path : Path or None
-        Where the original was kept (``"rebuilt"`` in place only).
-    bytes_kept : int
-        End of the last record of the original that was used.
-    bytes_total : int
-        Size of the original file.
-    stop_reason : str or None
-        Why the scan of the data section ended before a Data End record.
-    messages_dropped : dict of str to int or None
-        Messages per topic the original held but the rebuilt bag does not, when
-        the original says how many it held (its summary's statistics or its
-        ``metadata.yaml``); None when nothing tells (a cut file).
-    skipped : tuple of Skipped
-        Byte ranges skipped (damaged chunks and records), in file order.
-    notes : tuple of str
-        Repairs made (a channel record taken from the summary, a schema recreated).
-    out_dir : Path or None
-        The directory of the rebuilt bag when it was written elsewhere.
+    ``action`` is ``"none"`` (the bag was complete), ``"metadata"`` (only ``metadata.yaml`` was
+    rewritten from a complete MCAP) or ``"rebuilt"``; ``original_path`` is where the original was
+    kept (rebuilt in place), ``out_dir`` the directory of a bag rebuilt elsewhere; ``bytes_kept`` the
+    end of the last record of the original that was used; ``stop_reason`` why the scan ended before
+    a Data End record; ``messages_dropped`` the messages per topic the original held (by its summary
+    or ``metadata.yaml``) but the rebuilt bag does not, None when nothing tells (a cut file);
+    ``skipped`` the byte ranges skipped, in file order; ``notes`` the repairs made.
     """
 
     messages_recovered: dict[str, int]
@@ -130,36 +81,20 @@ class RecoveryReport:
     out_dir: Path | None = None
 
 
-# --------------------------------------------------------------------------- the chunk scanner
-
-_HEAD = struct.Struct("<BQ")
 _U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
-_CHUNK_FIXED = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC of the records
-_COMPRESSIONS = ("", "zstd", "lz4")
 _SCHEMA_ENCODINGS = ("ros2msg", "ros2idl", "omgidl", "jsonschema", "protobuf", "flatbuffer", "")
 #: A ROS topic (relative or absolute) or message type name: what a damaged record rarely still is.
 _TOPIC = re.compile(r"/?[A-Za-z_~{][A-Za-z0-9_~{}]*(/[A-Za-z_][A-Za-z0-9_{}]*)*")
 _TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)+")
-#: Schema and channel records are small; a longer one is a damaged length.
+#: Schema, channel and header records are small; a longer one is a damaged length.
 _MAX_SMALL_RECORD = 1 << 20
 #: Opcodes a resynchronisation tries: chunk, schema, channel, data end.
 _RESYNC_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.DATA_END)
 
 
 @dataclass
-class _Chunk:
-    end: int
-    block: _mcap.MessageBlock
-    schemas: list[Schema]
-    channels: list[Channel]
-    uncompressed_size: int
-    header_damaged: bool
-
-
-@dataclass
 class _Found:
-    """What the scan of the data section found."""
+    """What the scan of the data section found (schemas and channels: every copy, with its offset)."""
 
     schemas: dict[int, list[tuple[int, Schema]]] = field(default_factory=dict)
     channels: dict[int, list[tuple[int, Channel]]] = field(default_factory=dict)
@@ -173,67 +108,31 @@ class _Found:
     magic_ok: bool = True
 
 
-def _chunk_at(buf: Any, pos: int, limit: int) -> _Chunk | str:
-    """The chunk whose record starts at ``pos``, or why there is none.
-
-    The chunk's extent is taken from its data length, not from the record's
-    length, and the records are accepted on their CRC alone: a chunk whose
-    opcode, record length or time range was damaged is still kept.
-    """
-    fixed_at = pos + 9
-    if fixed_at + _CHUNK_FIXED.size + 4 > limit:
-        return "the file ends inside a chunk header"
-    _start, _end, size, crc = _CHUNK_FIXED.unpack_from(buf, fixed_at)
-    n = _U32.unpack_from(buf, fixed_at + _CHUNK_FIXED.size)[0]
-    name_at = fixed_at + _CHUNK_FIXED.size + 4
-    if n > 8 or name_at + n + 8 > limit:
-        return "not a chunk (bad compression field)"
-    compression = bytes(buf[name_at : name_at + n]).decode("ascii", "replace")
-    if compression not in _COMPRESSIONS:
-        return f"not a chunk (compression {compression!r})"
-    data_len = _U64.unpack_from(buf, name_at + n)[0]
-    data_at = name_at + n + 8
-    end = data_at + data_len
-    if end > limit:
-        return "the file ends inside a chunk"
-    opcode, length = _HEAD.unpack_from(buf, pos)
-    header_damaged = opcode != Opcode.CHUNK or length != end - pos - 9
-    if crc == 0 and header_damaged:
-        return "not a chunk (no CRC to verify it)"
-    try:
-        raw = _mcap.decompress(bytes(buf[data_at:end]), compression, size, pos)
-        if len(raw) != size and not header_damaged:
-            return "chunk size does not match its record"
-        if crc and zlib.crc32(raw) != crc:
-            return "chunk CRC mismatch"
-        block, schemas, channels = _mcap.decode_chunk_records(raw, pos)
-    except _mcap.Corrupt as exc:
-        return f"chunk records unreadable ({exc})"
-    return _Chunk(end, block, schemas, channels, len(raw), header_damaged)
-
-
-def _small_record(buf: Any, pos: int, limit: int, opcode: int) -> tuple[int, Any] | str:
-    """A schema or channel record at ``pos`` that re-encodes to exactly its bytes, or why not."""
-    length = _HEAD.unpack_from(buf, pos)[1]
+def _small_record(buf: Any, pos: int, limit: int, kind: Any) -> tuple[int, Any] | str:
+    """A header, schema or channel record at ``pos`` that re-encodes to exactly its bytes, or why not."""
+    length = _mcap.HEAD.unpack_from(buf, pos)[1]
     end = pos + 9 + length
     if length > _MAX_SMALL_RECORD or end > limit:
         return "record length runs past the file" if end > limit else "record length implausible"
     raw = bytes(buf[pos:end])
     try:
-        info: Any = _mcap.parse(Schema if opcode == Opcode.SCHEMA else Channel, raw[9:], pos + 9)
+        info = _mcap.parse(kind, raw[9:], pos + 9)
         again = _mcap.record_bytes(info)
     except (_mcap.Corrupt, UnicodeEncodeError, struct.error) as exc:
         return f"damaged record ({exc})"
     if isinstance(info, Schema):
         plausible = info.id != 0 and bool(_TYPE.fullmatch(info.name)) and info.encoding in _SCHEMA_ENCODINGS
+    elif isinstance(info, Channel):
+        plausible = bool(_TOPIC.fullmatch(info.topic)) and info.message_encoding.isprintable() and bool(
+            info.message_encoding)
     else:
-        plausible = bool(_TOPIC.fullmatch(info.topic)) and info.message_encoding.isprintable() and (
-            bool(info.message_encoding))
+        plausible = True
     if again != raw:
         return "damaged record (its fields do not add up to its length)"
-    if not plausible:
-        return "damaged record (implausible name or encoding)"
-    return end, info
+    return (end, info) if plausible else "damaged record (implausible name or encoding)"
+
+
+_KINDS: dict[int, Any] = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}
 
 
 def _resync(buf: Any, start: int, limit: int) -> int | None:
@@ -246,100 +145,67 @@ def _resync(buf: Any, start: int, limit: int) -> int | None:
         at, op = min(live)
         if at + 9 <= limit:
             if op == Opcode.CHUNK:
-                if isinstance(_chunk_at(buf, at, limit), _Chunk):
+                if isinstance(_mcap.chunk_at(buf, at, limit), _mcap.ChunkFound):
                     return at
             elif op == Opcode.DATA_END:
-                if _HEAD.unpack_from(buf, at)[1] == 4 and at + 13 <= limit:
+                if _mcap.HEAD.unpack_from(buf, at)[1] == 4 and at + 13 <= limit:
                     return at
-            elif not isinstance(_small_record(buf, at, limit, op), str):
+            elif not isinstance(_small_record(buf, at, limit, _KINDS[op]), str):
                 return at
         nxt[op] = buf.find(bytes([op]), at + 1, limit)
 
 
-def _message_index_ok(buf: Any, pos: int, end: int) -> bool:
-    if end - pos < 9 + 6:
-        return False
-    n = _U32.unpack_from(buf, pos + 11)[0]
-    return n % 16 == 0 and pos + 15 + n == end
-
-
-def _header_end(buf: Any, pos: int, limit: int) -> int | None:
-    """End of the Header record at ``pos`` if it re-encodes to exactly its bytes (else it is damaged)."""
-    if pos + 9 > limit:
-        return None
-    opcode, length = _HEAD.unpack_from(buf, pos)
-    end = pos + 9 + length
-    if opcode != Opcode.HEADER or length > _MAX_SMALL_RECORD or end > limit:
-        return None
-    try:
-        header = _mcap.parse(Header, bytes(buf[pos + 9 : end]), pos + 9)
-    except _mcap.Corrupt:
-        return None
-    return end if _mcap.record_bytes(header) == bytes(buf[pos:end]) else None
-
-
 def _loose_message_ok(buf: Any, pos: int, end: int, limit: int, found: _Found) -> bool:
+    """No CRC covers a message outside a chunk: it is kept only if it is exactly a Float64 record on a
+    known channel (a channel record whose opcode flipped to 0x05 is not)."""
     if end > limit or end - pos != _mcap.FLOAT64_RECORD_SIZE:
         return False
     channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
-    payload = bytes(buf[pos + 31 : end])
-    return channel_id in found.channels and _mcap.float64_from_cdr(payload) is not None
+    return channel_id in found.channels and _mcap.float64_from_cdr(bytes(buf[pos + 31 : end])) is not None
 
 
 def _scan(buf: Any, size: int, limit: int) -> _Found:
     """Walk the data section of ``buf[:limit]``, resynchronising past damage."""
-    found = _Found()
-    magic = bytes(buf[: len(_mcap.MAGIC)])
-    found.magic_ok = magic == _mcap.MAGIC
+    found = _Found(magic_ok=bytes(buf[: len(_mcap.MAGIC)]) == _mcap.MAGIC)
     pos = len(_mcap.MAGIC)
-    header_end = _header_end(buf, pos, limit)
-    if header_end is not None:
-        pos = header_end
-    found.good_until = pos
-
-    def skip(start: int, reason: str) -> int | None:
-        resumed = _resync(buf, start + 1, limit)
-        found.skipped.append(Skipped(start, limit if resumed is None else resumed, reason))
-        return resumed
-
+    header = _small_record(buf, pos, limit, Header) if pos + 9 <= limit and buf[pos] == Opcode.HEADER else ""
+    pos = found.good_until = pos if isinstance(header, str) else header[0]
     while pos < limit:
         if limit - pos < 9:
             found.stop_reason = f"the file ends inside a record header at byte {pos}"
             break
-        opcode, length = _HEAD.unpack_from(buf, pos)
+        opcode, length = _mcap.HEAD.unpack_from(buf, pos)
         end = pos + 9 + length
         reason: str
         if opcode == Opcode.DATA_END and length == 4 and end <= limit:
             found.good_until = end
             return found
-        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-            small = _small_record(buf, pos, limit, opcode)
+        if opcode in _KINDS:
+            small = _small_record(buf, pos, limit, _KINDS[opcode])
             if not isinstance(small, str):
-                table = found.schemas if opcode == Opcode.SCHEMA else found.channels
-                table.setdefault(small[1].id, []).append((pos, small[1]))
+                (found.schemas if opcode == Opcode.SCHEMA else found.channels).setdefault(  # type: ignore[attr-defined]
+                    small[1].id, []).append((pos, small[1]))
                 pos = found.good_until = small[0]
                 continue
             reason = small
         elif opcode == Opcode.HEADER and pos == len(_mcap.MAGIC):
             # (a cut one, if nothing verifiable follows; a damaged length, if something does)
             reason = "the Header record runs past the file" if end > limit else "damaged Header record"
-        elif opcode == Opcode.MESSAGE_INDEX and end <= limit and _message_index_ok(buf, pos, end):
+        elif opcode == Opcode.MESSAGE_INDEX and end <= limit and end - pos >= 15 and (
+                pos + 15 + _U32.unpack_from(buf, pos + 11)[0] == end and length % 16 == 6):
             pos = found.good_until = end
             continue
         elif opcode in (Opcode.METADATA, Opcode.ATTACHMENT) and end <= limit:
             pos = found.good_until = end  # nothing to keep from them: metadata.yaml is rebuilt
             continue
         elif opcode == Opcode.MESSAGE and _loose_message_ok(buf, pos, end, limit, found):
-            # No CRC covers a message outside a chunk: it is kept only if it is exactly a Float64
-            # record on a known channel (a channel record whose opcode flipped to 0x05 is not).
-            block, _, _ = _mcap.decode_chunk_records(bytes(buf[pos:end]), pos)
-            found.blocks.append(block)
+            found.blocks.append(_mcap.decode_chunk_records(bytes(buf[pos:end]), pos)[0])
             pos = found.good_until = end
             continue
         else:
             # A chunk, or a record whose opcode was damaged: a chunk proves itself by its CRC.
-            chunk = _chunk_at(buf, pos, limit)
-            if isinstance(chunk, _Chunk):
+            chunk = _mcap.chunk_at(buf, pos, limit)
+            if isinstance(chunk, _mcap.ChunkFound):
                 if chunk.header_damaged:
                     found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
                                        f"{len(chunk.block.log_time)} messages were kept (their CRC verifies)")
@@ -353,21 +219,19 @@ def _scan(buf: Any, size: int, limit: int) -> _Found:
                 pos = found.good_until = chunk.end
                 continue
             reason = chunk if opcode == Opcode.CHUNK else f"damaged record (opcode 0x{opcode:02x})"
-        resumed = skip(pos, reason)
+        resumed = _resync(buf, pos + 1, limit)
         if resumed is None:
             cut = "ends inside" in reason or "runs past the file" in reason
-            if cut:
-                found.skipped.pop()  # the cut tail of an unfinished write: reported as the stop reason
+            if not cut:  # (a cut tail of an unfinished write is reported as the stop reason only)
+                found.skipped.append(Skipped(pos, limit, reason))
             found.stop_reason = f"{reason} at byte {pos}" + ("" if cut else ", and no verifiable record after it")
             break
+        found.skipped.append(Skipped(pos, resumed, reason))
         pos = resumed
     else:
         if limit == size:
             found.stop_reason = "the file ends after its last complete record"
     return found
-
-
-# --------------------------------------------------------------------------- names and counts
 
 
 @dataclass(frozen=True)
@@ -385,13 +249,8 @@ def _distinct(copies: list[tuple[int, Any]]) -> list[tuple[int, Any]]:
     return out
 
 
-def _resolve(
-    path: Path,
-    found: _Found,
-    summary: Summary | None,
-    meta: ParsedMetadata | None,
-    counts: dict[int, int],
-) -> dict[int, _Topic]:
+def _resolve(path: Path, found: _Found, summary: Summary | None, meta: ParsedMetadata | None,
+             counts: dict[int, int]) -> dict[int, _Topic]:
     """The channel table of the rebuilt file; every name checked against a second copy."""
     untouched = f"{path} was left untouched"
     out: dict[int, _Topic] = {}
@@ -402,19 +261,15 @@ def _resolve(
         if unlisted:
             raise BagError(f"{path}: {counts[unlisted[0]]} messages of CRC-verified chunks are on channel "
                            f"{unlisted[0]}, which the summary does not list; {untouched}")
-        ids = sorted(summary.channels)
-    else:
-        ids = sorted(set(found.channels) | set(counts))
-    for cid in ids:
+    for cid in sorted(summary.channels) if summary is not None else sorted(set(found.channels) | set(counts)):
         copies = _distinct(found.channels.get(cid, []))
         reference = summary.channels.get(cid) if summary else None
+        verified: Schema | None = None
         if reference is not None:
             channel = reference
-            for offset, copy in copies:
-                if copy != reference:
-                    found.notes.append(
-                        f"the channel record at byte {offset} says {copy.topic!r}; the summary's "
-                        f"CRC-checked copy says {reference.topic!r}, which was used")
+            found.notes.extend(f"the channel record at byte {offset} says {copy.topic!r}; the summary's "
+                               f"CRC-checked copy says {reference.topic!r}, which was used"
+                               for offset, copy in copies if copy != reference)
         else:
             # No summary: a record that carries our channel CRC must verify (with its schema).
             checked = []
@@ -437,19 +292,15 @@ def _resolve(
                                f"whose Channel record {damage} and has no copy in a summary; recovering "
                                f"would lose them, so {untouched}")
             channel, verified = checked[0][1], checked[0][2]
-        type_name, schema_data = _schema_of(path, channel, found, summary, meta,
-                                            verified if reference is None else None)
-        if meta is not None:
-            record = meta.topics.get(channel.topic)
-            if record is None or record.type != type_name:
-                listed = "does not list it" if record is None else f"says {record.type!r}"
-                if reference is None:
-                    raise BagError(
-                        f"{path}: channel {cid} names topic {channel.topic!r} ({type_name}) but "
-                        f"metadata.yaml {listed} (it lists {sorted(meta.topics)}): the channel record "
-                        f"is damaged or the metadata is not this file's; {untouched}")
-                found.notes.append(f"metadata.yaml {listed} for {channel.topic!r}; the summary's CRC-checked "
-                                   f"copy was used")
+        type_name, schema_data = _schema_of(path, channel, found, summary, meta, verified)
+        record = meta.topics.get(channel.topic) if meta is not None else None
+        if meta is not None and (record is None or record.type != type_name):
+            listed = "does not list it" if record is None else f"says {record.type!r}"
+            if reference is None:
+                raise BagError(f"{path}: channel {cid} names topic {channel.topic!r} ({type_name}) but "
+                               f"metadata.yaml {listed} (it lists {sorted(meta.topics)}): the channel record "
+                               f"is damaged or the metadata is not this file's; {untouched}")
+            found.notes.append(f"metadata.yaml {listed} for {channel.topic!r}; the summary's CRC-checked copy was used")
         if type_name != FLOAT64_TYPE:
             raise BagError(f"{path}: topic {channel.topic!r} is {type_name or 'schemaless'!r}: recovery "
                            f"rebuilds {FLOAT64_TYPE} bags only; {untouched}")
@@ -460,10 +311,9 @@ def _resolve(
 def _verify(channel: Channel, found: _Found) -> tuple[bool | None, Schema | None]:
     """Check a channel record against its :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`.
 
-    Returns ``(True, schema)`` with the schema it verifies with (a schema record found,
-    or the Float64 schema this package writes, if the schema record was lost or
-    damaged), ``(False, None)`` if it verifies with none, ``(None, None)`` if the record
-    carries no CRC (another writer's file: then nothing can be checked).
+    ``(True, schema)`` with the schema it verifies with (a schema record found, or the Float64
+    schema this package writes if that record was lost), ``(False, None)`` if none verifies,
+    ``(None, None)`` if the record carries no CRC (another writer's file: nothing to check).
     """
     expected = channel.metadata.get(_mcap.CHANNEL_CRC_KEY)
     if expected is None:
@@ -476,14 +326,8 @@ def _verify(channel: Channel, found: _Found) -> tuple[bool | None, Schema | None
     return False, None
 
 
-def _schema_of(
-    path: Path,
-    channel: Channel,
-    found: _Found,
-    summary: Summary | None,
-    meta: ParsedMetadata | None,
-    verified: Schema | None = None,
-) -> tuple[str, bytes]:
+def _schema_of(path: Path, channel: Channel, found: _Found, summary: Summary | None, meta: ParsedMetadata | None,
+               verified: Schema | None) -> tuple[str, bytes]:
     sid = channel.schema_id
     if verified is not None:  # the channel's CRC confirmed this schema
         if all(verified != copy for _, copy in found.schemas.get(sid, [])):
@@ -492,10 +336,8 @@ def _schema_of(
         return verified.name, verified.data
     if summary is not None and sid in summary.schemas:
         schema = summary.schemas[sid]
-        for offset, copy in _distinct(found.schemas.get(sid, [])):
-            if copy != schema:
-                found.notes.append(f"the schema record at byte {offset} was damaged; the summary's copy "
-                                   f"({schema.name}) was used")
+        found.notes.extend(f"the schema record at byte {offset} was damaged; the summary's copy ({schema.name}) "
+                           f"was used" for offset, copy in _distinct(found.schemas.get(sid, [])) if copy != schema)
         return schema.name, schema.data
     copies = _distinct(found.schemas.get(sid, []))
     if len(copies) == 1:
@@ -503,8 +345,8 @@ def _schema_of(
     # A lost schema record: the type is still known if the channel's type hash, or metadata.yaml,
     # identifies it as the one type this package writes.
     record = meta.topics.get(channel.topic) if meta is not None else None
-    if channel.metadata.get("topic_type_hash") == FLOAT64_TYPE_HASH or (
-            record is not None and record.type == FLOAT64_TYPE):
+    if channel.metadata.get("topic_type_hash") == FLOAT64_TYPE_HASH or (record is not None
+                                                                       and record.type == FLOAT64_TYPE):
         found.notes.append(f"the schema of {channel.topic!r} was lost; it was recreated as {FLOAT64_TYPE} "
                            f"(from the channel's type hash or metadata.yaml)")
         return FLOAT64_TYPE, FLOAT64_SCHEMA
@@ -514,9 +356,8 @@ def _schema_of(
     raise BagError(f"{path}: schema {sid} is defined {len(copies)} different ways; {path} was left untouched")
 
 
-def _metadata_for(
-    file_name: str, topics: dict[int, _Topic], counts_by_topic: dict[str, int], start: int, end: int
-) -> dict[str, object]:
+def _metadata_for(file_name: str, topics: dict[int, _Topic], counts: dict[str, int], start: int,
+                  end: int) -> dict[str, object]:
     records = []
     for topic in topics.values():
         channel = topic.channel
@@ -527,30 +368,8 @@ def _metadata_for(
         records.append(TopicRecord(
             name=channel.topic, type=topic.type_name, serialization_format=channel.message_encoding, qos=qos,
             type_description_hash=channel.metadata.get("topic_type_hash", ""),
-            message_count=counts_by_topic.get(channel.topic, 0)))
+            message_count=counts.get(channel.topic, 0)))
     return build_metadata(file_name=file_name, topics=records, starting_time_ns=start, duration_ns=end - start)
-
-
-# --------------------------------------------------------------------------- files
-
-
-def _find_mcap(bag_dir: Path) -> Path:
-    meta_path = bag_dir / METADATA_FILE
-    if meta_path.is_file():
-        meta = _try_metadata(bag_dir)
-        if meta is not None and len(meta.relative_file_paths) == 1:
-            candidate = bag_dir / Path(meta.relative_file_paths[0]).name
-            if candidate.is_file():
-                return candidate
-    found = sorted(p for p in bag_dir.glob("*.mcap") if p.is_file())
-    if not found:
-        raise BagError(f"{bag_dir}: nothing to recover (no .mcap file)")
-    if len(found) > 1:
-        raise BagError(
-            f"{bag_dir}: {len(found)} .mcap files ({', '.join(p.name for p in found)}); "
-            f"fso bag recover handles single-file bags only"
-        )
-    return found[0]
 
 
 def _try_metadata(bag_dir: Path) -> ParsedMetadata | None:
@@ -560,49 +379,38 @@ def _try_metadata(bag_dir: Path) -> ParsedMetadata | None:
         return None
 
 
+def _find_mcap(bag_dir: Path, meta: ParsedMetadata | None) -> Path:
+    if meta is not None and len(meta.relative_file_paths) == 1:
+        candidate = bag_dir / Path(meta.relative_file_paths[0]).name
+        if candidate.is_file():
+            return candidate
+    found = sorted(p for p in bag_dir.glob("*.mcap") if p.is_file())
+    if not found:
+        raise BagError(f"{bag_dir}: nothing to recover (no .mcap file)")
+    if len(found) > 1:
+        raise BagError(f"{bag_dir}: {len(found)} .mcap files ({', '.join(p.name for p in found)}); "
+                       f"fso bag recover handles single-file bags only")
+    return found[0]
+
+
 def _backup_name(path: Path) -> Path:
-    candidate = path.with_name(path.name + ".orig")
-    n = 1
+    candidate, n = path.with_name(path.name + ".orig"), 1
     while candidate.exists():
-        candidate = path.with_name(f"{path.name}.orig{n}")
-        n += 1
+        candidate, n = path.with_name(f"{path.name}.orig{n}"), n + 1
     return candidate
 
 
-def _complete_file(path: Path) -> bool:
-    """True if the MCAP has a valid footer and summary matching its data."""
-    try:
-        read_mcap_file(path, decode=True, progress=None)
-    except BagError:
-        return False
-    return True
-
-
-def _summary(buf: Any, size: int) -> Summary | None:
-    """The summary through the footer if its CRC verifies (then it is trustworthy), else None."""
-
-    try:
-        summary = read_summary(buf, size)  # an mmap is a stream too
-    except _mcap.Corrupt:
-        return None
-    # A summary without a CRC proves nothing: it is used only when it has one.
-    tail = bytes(buf[size - 12 : size - 8])
-    return summary if _U32.unpack(tail)[0] else None
-
-
-def _write_rebuilt(
-    target: Path, topics: dict[int, _Topic], blocks: list[_mcap.MessageBlock], info: dict[str, object]
-) -> None:
+def _write_rebuilt(target: Path, topics: dict[int, _Topic], blocks: list[_mcap.MessageBlock],
+                   info: dict[str, object]) -> None:
     """Write the rebuilt MCAP to ``target`` (which must not exist); remove it on any failure."""
     writer: McapFile | None = None
     try:
         writer = McapFile(target, chunk_size=DEFAULT_CHUNK_SIZE)
         lut = np.zeros(65536, dtype=np.uint16)
         for old, topic in topics.items():
-            channel = topic.channel
-            lut[old] = writer.add_channel(
-                channel.topic, topic.type_name, topic.schema,
-                channel.metadata.get("offered_qos_profiles", ""), channel.metadata.get("topic_type_hash", ""))
+            meta = topic.channel.metadata
+            lut[old] = writer.add_channel(topic.channel.topic, topic.type_name, topic.schema,
+                                          meta.get("offered_qos_profiles", ""), meta.get("topic_type_hash", ""))
         for block in blocks:
             writer.write_block(lut[block.channel_id], block.log_time, block.publish_time, block.value)
         writer.finish(dump_yaml(info))
@@ -611,9 +419,8 @@ def _write_rebuilt(
             writer.abandon()
         target.unlink(missing_ok=True)
         if isinstance(exc, BagError):
-            reason = str(exc).split(";")[0]
-            raise BagError(f"{reason}; the partial rebuilt file was removed and nothing else was changed"
-                           f" (use --out DIR on a disk with room)") from None
+            raise BagError(f"{str(exc).split(';')[0]}; the partial rebuilt file was removed and nothing else was "
+                           f"changed (use --out DIR on a disk with room)") from None
         raise
 
 
@@ -627,6 +434,13 @@ def _write_text(path: Path, text: str) -> None:
         path.unlink(missing_ok=True)
         raise BagError(f"cannot write {path}: {exc.strerror or exc}; nothing was changed "
                        f"(use --out DIR on a disk with room)") from None
+
+
+def _replace_metadata(bag_dir: Path, tmp_meta: Path) -> None:
+    meta_path = bag_dir / METADATA_FILE
+    if meta_path.exists():
+        os.replace(meta_path, _backup_name(meta_path))
+    os.replace(tmp_meta, meta_path)
 
 
 def _prepare_out(out: Path) -> bool:
@@ -644,9 +458,6 @@ def _prepare_out(out: Path) -> bool:
     return True
 
 
-# --------------------------------------------------------------------------- the command
-
-
 def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> RecoveryReport:
     """Make an interrupted or damaged bag readable again.
 
@@ -655,23 +466,21 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
     directory : str or Path
         The bag directory.
     out : str or Path, optional
-        Write the rebuilt bag to this new (or empty) directory instead, leaving
-        ``directory`` untouched (e.g. when its disk is full).
+        Write the rebuilt bag to this new (or empty) directory instead, leaving ``directory``
+        untouched (e.g. when its disk is full).
 
     Returns
     -------
     RecoveryReport
-        Messages per topic kept and dropped, what was skipped and why, what was
-        done. A bag that :func:`~fso_ros.bag.read_bag` already reads is left
-        untouched (``action="none"``).
+        Messages per topic kept and dropped, what was skipped and why, what was done. A bag that
+        :func:`~fso_ros.bag.read_bag` already reads is left untouched (``action="none"``).
 
     Raises
     ------
     BagError
-        If the directory holds no MCAP file, several, or one without anything
-        verifiable; if a topic or type name cannot be confirmed, or messages of a
-        verified chunk have no channel; if writing fails (the temporary file is
-        removed). In every case the original is unchanged.
+        If the directory holds no MCAP file, several, or one without anything verifiable; if a topic
+        or type name cannot be confirmed, or messages of a verified chunk have no channel; if writing
+        fails (the temporary file is removed). In every case the original is unchanged.
     """
     bag_dir = bag_directory(directory)
     out_dir = None if out is None else Path(out)
@@ -684,70 +493,59 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
             counts = {name: len(t) for name, t in data.topics.items()}
             path = bag_dir / Path(data.metadata["relative_file_paths"][0]).name
             size = path.stat().st_size
-            return RecoveryReport(
-                messages_recovered=counts, total=sum(counts.values()),
-                lost_window_note="the bag is complete; nothing was lost and nothing was changed",
-                action="none", mcap_path=path, bytes_kept=size, bytes_total=size, messages_dropped={})
-
-    path = _find_mcap(bag_dir)
-    meta = _try_metadata(bag_dir)
+            return RecoveryReport(counts, sum(counts.values()), "the bag is complete; nothing was lost and nothing "
+                                  "was changed", mcap_path=path, bytes_kept=size, bytes_total=size, messages_dropped={})
+    meta = _try_metadata(bag_dir) if (bag_dir / METADATA_FILE).is_file() else None
+    path = _find_mcap(bag_dir, meta)
     try:
         with open(path, "rb") as stream:
             size = os.fstat(stream.fileno()).st_size
             if size == 0:
                 raise BagError(f"{path} cannot be recovered: the file is empty")
             with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-                summary = _summary(buf, size)
-                limit = summary.summary_start if summary is not None else size
-                found = _scan(buf, size, limit)
+                try:  # a summary without a CRC proves nothing: it is used only when it has one
+                    summary: Summary | None = read_summary(buf, size)  # type: ignore[arg-type]
+                except _mcap.Corrupt:
+                    summary = None
+                summary = summary if summary is not None and summary.crc else None
+                found = _scan(buf, size, summary.summary_start if summary is not None else size)
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
     if not found.blocks and not found.channels and (summary is None or not summary.channels):
         what = "not an MCAP file (bad magic)" if not found.magic_ok else found.stop_reason or "nothing found"
-        raise BagError(f"{path} cannot be recovered: {what}; no channel record and no chunk whose CRC "
-                       f"verifies")
-
-    ids = np.concatenate([b.channel_id for b in found.blocks]) if found.blocks else np.empty(0, np.uint16)
-    counts_by_id = {int(i): int(c) for i, c in zip(*np.unique(ids, return_counts=True))}
+        raise BagError(f"{path} cannot be recovered: {what}; no channel record and no chunk whose CRC verifies")
+    block = _mcap.concatenate(found.blocks)
+    counts_by_id = {int(i): int(c) for i, c in zip(*np.unique(block.channel_id, return_counts=True))}
     topics = _resolve(path, found, summary, meta, counts_by_id)
-    undecodable = set().union(*(b.undecodable for b in found.blocks)) if found.blocks else set()
-    for cid in undecodable:
+    for cid in block.undecodable:
         raise BagError(f"{path}: topic {topics[cid].channel.topic!r} has messages that are not CDR "
                        f"{FLOAT64_TYPE}: recovery rebuilds {FLOAT64_TYPE} bags only; {path} was left untouched")
     counts_by_topic: dict[str, int] = {}
     for cid, topic in topics.items():
         name = topic.channel.topic
         counts_by_topic[name] = counts_by_topic.get(name, 0) + counts_by_id.get(cid, 0)
-    dropped = _dropped(topics, counts_by_id, counts_by_topic, summary, meta)
-    logs = [b.log_time for b in found.blocks if len(b.log_time)]
-    start = min(int(x.min()) for x in logs) if logs else 0
-    end = max(int(x.max()) for x in logs) if logs else 0
+    start, end = (int(block.log_time.min()), int(block.log_time.max())) if len(block.log_time) else (0, 0)
     total = sum(counts_by_topic.values())
     info = _metadata_for(path.name, topics, counts_by_topic, start, end)
-    common = dict(messages_recovered=counts_by_topic, total=total, bytes_total=size,
-                  stop_reason=found.stop_reason, messages_dropped=dropped, skipped=tuple(found.skipped),
-                  notes=tuple(found.notes))
-
+    common: dict[str, Any] = dict(
+        messages_recovered=counts_by_topic, total=total, bytes_total=size, stop_reason=found.stop_reason,
+        messages_dropped=_dropped(topics, counts_by_id, counts_by_topic, summary, meta),
+        skipped=tuple(found.skipped), notes=tuple(found.notes))
+    tmp_meta = bag_dir / f".{METADATA_FILE}.recovering"
     clean = found.stop_reason is None and not found.skipped and not found.notes
-    if out_dir is None and clean and _complete_file(path):
-        # The MCAP was finished; only metadata.yaml is missing or wrong.
-        tmp_meta = bag_dir / f".{METADATA_FILE}.recovering"
+    if out_dir is None and clean and _complete_file(path):  # the MCAP was finished; only metadata.yaml is not
         tmp_meta.unlink(missing_ok=True)
         _write_text(tmp_meta, metadata_file_text(info))
-        meta_path = bag_dir / METADATA_FILE
-        if meta_path.exists():
-            os.replace(meta_path, _backup_name(meta_path))
-        os.replace(tmp_meta, meta_path)
-        return RecoveryReport(
-            lost_window_note="the MCAP file was complete; only metadata.yaml was rewritten, no message was lost",
-            action="metadata", mcap_path=path, bytes_kept=size, **common)  # type: ignore[arg-type]
-
+        _replace_metadata(bag_dir, tmp_meta)
+        return RecoveryReport(lost_window_note="the MCAP file was complete; only metadata.yaml was rewritten, no "
+                              "message was lost", action="metadata", mcap_path=path, bytes_kept=size, **common)
+    original = None
     if out_dir is not None:
         created = _prepare_out(out_dir)
-        target = out_dir / path.name
+        target, tmp = out_dir / path.name, out_dir / f".{path.name}.recovering"
         try:
-            _write_rebuilt(out_dir / f".{path.name}.recovering", topics, found.blocks, info)
-            os.replace(out_dir / f".{path.name}.recovering", target)
+            _write_rebuilt(tmp, topics, found.blocks, info)
+            os.replace(tmp, target)
             write_metadata_file(out_dir, info)
         except BaseException:
             for leftover in (target, out_dir / METADATA_FILE):
@@ -758,10 +556,8 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
                 except OSError:
                     pass
             raise
-        original = None
     else:
-        tmp = path.with_name(f".{path.name}.recovering")
-        tmp_meta = bag_dir / f".{METADATA_FILE}.recovering"
+        target, tmp = path, path.with_name(f".{path.name}.recovering")
         tmp.unlink(missing_ok=True)
         tmp_meta.unlink(missing_ok=True)
         _write_rebuilt(tmp, topics, found.blocks, info)
@@ -774,23 +570,22 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
         original = _backup_name(path)
         os.replace(path, original)
         os.replace(tmp, path)
-        meta_path = bag_dir / METADATA_FILE
-        if meta_path.exists():
-            os.replace(meta_path, _backup_name(meta_path))
-        os.replace(tmp_meta, meta_path)
-        target = path
-    return RecoveryReport(
-        lost_window_note=_note(found, total, size), action="rebuilt", mcap_path=target,
-        original_path=original, bytes_kept=found.good_until, out_dir=out_dir, **common)  # type: ignore[arg-type]
+        _replace_metadata(bag_dir, tmp_meta)
+    return RecoveryReport(lost_window_note=_note(found, total, size), action="rebuilt", mcap_path=target,
+                          original_path=original, bytes_kept=found.good_until, out_dir=out_dir, **common)
 
 
-def _dropped(
-    topics: dict[int, _Topic],
-    counts_by_id: dict[int, int],
-    counts_by_topic: dict[str, int],
-    summary: Summary | None,
-    meta: ParsedMetadata | None,
-) -> dict[str, int] | None:
+def _complete_file(path: Path) -> bool:
+    """True if the MCAP has a valid footer and summary matching its data."""
+    try:
+        read_mcap_file(path, decode=True, progress=None)
+    except BagError:
+        return False
+    return True
+
+
+def _dropped(topics: dict[int, _Topic], counts_by_id: dict[int, int], counts_by_topic: dict[str, int],
+             summary: Summary | None, meta: ParsedMetadata | None) -> dict[str, int] | None:
     """Messages per topic the original says it held but that were not kept (None: unknown)."""
     if summary is not None and summary.statistics is not None:
         held = summary.statistics.channel_message_counts
@@ -800,13 +595,11 @@ def _dropped(
             out[name] = out.get(name, 0) + max(0, held.get(cid, 0) - counts_by_id.get(cid, 0))
         return out
     if meta is not None:
-        return {name: max(0, rec.message_count - counts_by_topic.get(name, 0))
-                for name, rec in meta.topics.items()}
+        return {name: max(0, rec.message_count - counts_by_topic.get(name, 0)) for name, rec in meta.topics.items()}
     return None
 
 
 def _note(found: _Found, total: int, size: int) -> str:
-    per_chunk = math.ceil(found.largest_chunk / _mcap.FLOAT64_RECORD_SIZE)
     parts = [f"kept {total} messages of {found.chunks} chunks whose CRC verifies"]
     if found.skipped:
         parts.append("skipped " + "; ".join(f"bytes {s.offset}..{s.end} ({s.reason})" for s in found.skipped))
@@ -814,6 +607,7 @@ def _note(found: _Found, total: int, size: int) -> str:
     if found.stop_reason is not None and lost_tail and not (found.skipped and found.skipped[-1].end == size):
         parts.append(f"the last {lost_tail} bytes were dropped ({found.stop_reason})")
     if found.stop_reason is not None:
+        per_chunk = math.ceil(found.largest_chunk / _mcap.FLOAT64_RECORD_SIZE)
         parts.append(f"messages still in the writer's unfinished chunk when it stopped are lost: up to "
                      f"{max(per_chunk - 1, 0)} Float64 messages at this file's chunk size")
     return "; ".join(parts)

@@ -41,25 +41,11 @@ def _times(log_times_ns: ArrayLike, name: str) -> np.ndarray:
 
 
 def replay_schedule(log_times_ns: ArrayLike, rate: float = 1.0) -> np.ndarray:
-    """Wall-clock offsets, in seconds from the first message, at which to publish.
+    """Wall-clock offsets ``(t - t[0]) / 1e9 / rate``, in seconds from the first message, at which to publish.
 
-    Parameters
-    ----------
-    log_times_ns : array_like of int
-        Log times in ns, sorted (non-decreasing), e.g. ``TopicData.log_time_ns`` or
-        :attr:`MergedOrder.log_time_ns`.
-    rate : float
-        Playback rate, finite and > 0 (1 = real time, 2 = twice as fast).
-
-    Returns
-    -------
-    numpy.ndarray of float64
-        ``(t - t[0]) / 1e9 / rate``; empty for no messages.
-
-    Raises
-    ------
-    ParameterError
-        If ``rate`` is not a finite number > 0 or the times are not sorted integers.
+    ``log_times_ns`` are sorted integer log times (e.g. ``TopicData.log_time_ns`` or
+    :attr:`MergedOrder.log_time_ns`); ``rate`` is finite and > 0 (2 = twice as fast). A bad one
+    raises :class:`~fso_ros.errors.ParameterError`; no message gives an empty array.
     """
     speed = _check_rate(rate)
     times = _times(log_times_ns, "log_times_ns")
@@ -70,52 +56,29 @@ def replay_schedule(log_times_ns: ArrayLike, rate: float = 1.0) -> np.ndarray:
 
 @dataclass(frozen=True)
 class MergedOrder:
-    """Messages of several topics in log-time order.
-
-    Attributes
-    ----------
-    topics : tuple of str
-        Topic names; ``topic_index`` refers to this tuple.
-    topic_index : numpy.ndarray of intp
-        For each position in the merged order, the topic of the message.
-    message_index : numpy.ndarray of intp
-        Its index within that topic's arrays.
-    log_time_ns : numpy.ndarray of int64
-        Its log time (non-decreasing).
-    """
+    """Messages of several topics in log-time order: per position, the topic (an index into
+    ``topics``), the index of the message within that topic's arrays, and its log time."""
 
     topics: tuple[str, ...]
-    topic_index: np.ndarray
-    message_index: np.ndarray
-    log_time_ns: np.ndarray
+    topic_index: np.ndarray  # intp
+    message_index: np.ndarray  # intp
+    log_time_ns: np.ndarray  # int64, non-decreasing
 
     def __len__(self) -> int:
         return len(self.log_time_ns)
 
 
 def merged_order(log_times_ns: Mapping[str, ArrayLike]) -> MergedOrder:
-    """Interleave topics by log time.
+    """Interleave topics (sorted log times per topic) by log time.
 
-    Ties are broken by the topics' order in the mapping, then by message index,
-    so the order is deterministic and keeps each topic's own order.
-
-    Parameters
-    ----------
-    log_times_ns : mapping of str to array_like of int
-        Sorted log times per topic, e.g. ``{n: t.log_time_ns for n, t in bag.topics.items()}``.
-
-    Returns
-    -------
-    MergedOrder
-        The merged order.
+    Ties are broken by the topics' order in the mapping, then by message index, so the order is
+    deterministic and keeps each topic's own order.
     """
     names = tuple(log_times_ns)
     arrays = [_times(log_times_ns[n], f"log_times_ns[{n!r}]") for n in names]
     sizes = [len(a) for a in arrays]
     times = np.concatenate(arrays) if arrays else np.empty(0, np.int64)
     topic = np.repeat(np.arange(len(names), dtype=np.intp), sizes)
-    index = (
-        np.concatenate([np.arange(s, dtype=np.intp) for s in sizes]) if sizes else np.empty(0, np.intp)
-    )
+    index = np.concatenate([np.arange(s, dtype=np.intp) for s in sizes]) if sizes else np.empty(0, np.intp)
     order = np.lexsort((index, topic, times))
     return MergedOrder(names, topic[order], index[order], times[order])

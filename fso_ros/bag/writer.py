@@ -1,39 +1,26 @@
 """Write rosbag2-layout MCAP bags of ``std_msgs/msg/Float64`` topics without rclpy.
 
-A bag is a directory holding ``<name>_0.mcap`` and, once the writer is closed,
-``metadata.yaml`` — the layout ``ros2 bag record -s mcap`` produces on Jazzy, so
-``ros2 bag info``/``play``, the ``mcap`` tools and ``rosbags`` read it.
+A bag is a directory holding ``<name>_0.mcap`` and, once the writer is closed, ``metadata.yaml``:
+the layout of ``ros2 bag record -s mcap`` on Jazzy, read by ``ros2 bag``, the ``mcap`` tools and
+``rosbags``. Records are framed by the ``mcap`` library's record classes, except the messages:
+those are packed straight into 43-byte Message records (:data:`~fso_ros.bag._mcap.FLOAT64_RECORD`)
+in an in-memory chunk, written with its message indexes in one unbuffered ``write`` once it
+reaches ``chunk_size`` bytes (64 KiB: 1,525 messages).
 
-Every record but the messages is framed by the ``mcap`` library's record classes.
-Messages are packed straight into MCAP Message records with :mod:`struct`
-(CDR of Float64 is the 4-byte encapsulation header ``00 01 00 00`` followed by the
-little-endian double: 12 bytes, exactly what ``rclpy.serialization`` produces;
-:mod:`fso_ros.cdr`). Records accumulate in an in-memory chunk; when the chunk reaches ``chunk_size``
-bytes it is written, with its message indexes, in one unbuffered ``write`` to the
-file. Each message record is 43 bytes, so the default 64 KiB chunk holds 1,525
-messages.
+**Why not** ``mcap.writer.Writer``: it puts the schema and channel records into the first chunk,
+so a damaged first chunk of a killed recording (which has no summary) would take every topic
+name with it; here they stand outside the chunks, each with its own CRC
+(:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`). And its per-message ``add_message`` costs several
+times this :meth:`McapFile.write` (``bench/bench_bag.py``; numbers in BENCHMARKS.md).
 
-**Why not** ``mcap.writer.Writer``: it writes the schema and channel records into
-the first chunk (it has no other place for them), so a damaged first chunk of a
-killed recording, which has no summary, would take every topic name with it and
-recovery could keep none of the later chunks; here they stand outside the chunks,
-each with its own CRC (:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`). And its
-per-message ``add_message`` costs 5-6 times this batched :meth:`BagWriter.write`
-(``bench/bench_bag.py``, 1e6 messages, 2026-12-16: 67 k vs 338 k messages per CPU
-second, 8.4x vs 42x the 8 topics x 1 kHz the recorder must sustain).
+**Loss window.** A killed process loses only the chunk being filled: at most
+``loss_window(chunk_size) = ceil(chunk_size / 43) - 1`` messages (1,524 at 64 KiB, 0.19 s of
+8 topics at 1 kHz); :meth:`McapFile.flush` bounds it in time. Only :meth:`BagWriter.close` and
+``flush(fsync=True)`` put the data on the disk, so a crash of the whole machine can lose more.
 
-**Loss window.** If the process dies (SIGKILL, crash), every chunk already
-written is in the file (the OS holds it) and ``fso bag recover`` gets it back; what is lost is the chunk being filled: at most
-``loss_window(chunk_size) = ceil(chunk_size / 43) - 1`` messages (1,524 at 64 KiB,
-about 0.19 s of an 8-topic, 1 kHz recording). Call :meth:`BagWriter.flush`
-periodically to also bound that window in time. Only :meth:`BagWriter.close` and
-``flush(fsync=True)`` force the data onto the disk, so a crash of the whole machine
-can lose more.
-
-**Write errors** (disk full, file size limit): the first failed write cuts the
-file back to the end of its last complete record (truncating never needs space),
-so the file is a clean prefix that ``fso bag recover`` rebuilds; the writer is then
-failed: every later call raises the same :class:`~fso_ros.errors.BagError`.
+**Write errors** (disk full, file size limit): the first failed write cuts the file back to the
+end of its last complete record (truncating needs no space), a clean prefix that ``fso bag
+recover`` rebuilds; every later call raises the same :class:`~fso_ros.errors.BagError`.
 """
 
 from __future__ import annotations
@@ -47,47 +34,23 @@ from types import TracebackType
 from typing import Any, BinaryIO, Mapping, NoReturn, Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
-
 from mcap.opcode import Opcode
-from mcap.records import (
-    Channel,
-    Chunk,
-    ChunkIndex,
-    DataEnd,
-    Header,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Header, Metadata, MetadataIndex, Schema, Statistics,
+                          SummaryOffset)
+from numpy.typing import ArrayLike
 
 from fso_ros import cdr
 from fso_ros.bag import _mcap
-from fso_ros.bag._metadata import (
-    FLOAT64_SCHEMA,
-    FLOAT64_TYPE,
-    FLOAT64_TYPE_HASH,
-    TopicRecord,
-    build_metadata,
-    dump_yaml,
-    write_metadata_file,
-)
+from fso_ros.bag._metadata import (FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, TopicRecord, build_metadata,
+                                   dump_yaml, write_metadata_file)
 from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, qos_profiles_to_yaml
 from fso_ros.errors import BagError, ParameterError
 
-#: Default chunk size in bytes: small enough that a SIGKILL loses at most
-#: 1,524 Float64 messages, large enough to keep the writer fast.
+#: Default chunk size in bytes: a SIGKILL loses at most 1,524 Float64 messages, and the writer stays fast.
 DEFAULT_CHUNK_SIZE = 64 * 1024
-MIN_CHUNK_SIZE = 1024
-MAX_CHUNK_SIZE = 64 * 1024 * 1024
+MIN_CHUNK_SIZE, MAX_CHUNK_SIZE = 1024, 64 * 1024 * 1024
 LIBRARY = "fso_ros.bag"
-
-_PACK = _mcap.FLOAT64_RECORD.pack
-_OP = Opcode.MESSAGE
-_LEN = _mcap.FLOAT64_BODY_LENGTH
-_CDR = cdr.CDR_LE_HEADER
+_PACK, _OP, _LEN, _CDR = _mcap.FLOAT64_RECORD.pack, Opcode.MESSAGE, _mcap.FLOAT64_BODY_LENGTH, cdr.CDR_LE_HEADER
 _RECORD = _mcap.FLOAT64_RECORD_SIZE
 
 
@@ -101,52 +64,45 @@ def loss_window(chunk_size: int = DEFAULT_CHUNK_SIZE) -> int:
     return messages_per_chunk(chunk_size) - 1
 
 
+def _open_output(path: Path) -> BinaryIO:
+    """Create ``path`` unbuffered; the one place the writers open their file (tests inject ENOSPC here)."""
+    return open(path, "xb", buffering=0)
+
+
 def _check_chunk_size(chunk_size: int) -> int:
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int):
         raise ParameterError(f"chunk_size must be an integer number of bytes, got {chunk_size!r}")
     if not MIN_CHUNK_SIZE <= chunk_size <= MAX_CHUNK_SIZE:
-        raise ParameterError(
-            f"chunk_size must be in [{MIN_CHUNK_SIZE}, {MAX_CHUNK_SIZE}] bytes, got {chunk_size}"
-        )
+        raise ParameterError(f"chunk_size must be in [{MIN_CHUNK_SIZE}, {MAX_CHUNK_SIZE}] bytes, got {chunk_size}")
     return chunk_size
 
 
-def _open_output(path: Path) -> BinaryIO:
-    """Create ``path`` for writing, unbuffered (one ``write`` per chunk).
-
-    The one place the writers open their file: tests replace it to inject write
-    errors (``ENOSPC`` after N bytes) into a real writer.
-    """
-    return open(path, "xb", buffering=0)
+def _stamps(value: ArrayLike, name: str) -> np.ndarray:
+    arr = np.asarray(value).reshape(-1)
+    if arr.size and arr.dtype.kind not in "iu":
+        raise ParameterError(f"{name} must be integers (ns), got dtype {arr.dtype}")
+    if arr.size and (int(arr.min()) < 0 or int(arr.max()) > 2**63 - 1):
+        raise ParameterError(f"{name} must be in [0, 2**63) ns")
+    return arr.astype(np.int64)
 
 
 class McapFile:
-    """An MCAP file being written: chunks, indexes, summary and footer.
+    """An MCAP file being written: Float64 chunks, message indexes, summary and footer.
 
-    Records are framed by the ``mcap`` library's record classes; Float64 messages
-    are batched here as 43-byte records (:data:`~fso_ros.bag._mcap.FLOAT64_RECORD`),
-    and each chunk with its message indexes goes to the file in one ``write``.
-    Schema and channel records are written outside the chunks, so that a damaged
-    chunk never takes a channel with it. Subclassed by :class:`BagWriter`; used
-    directly by recovery, which copies channel metadata verbatim.
+    Subclassed by :class:`BagWriter`; used directly by recovery, which copies channel metadata verbatim.
     """
 
     #: The one-line error of the first failed write; the writer is unusable once set.
     error: str | None = None
 
     def __init__(self, path: Path, *, chunk_size: int) -> None:
-        self._chunk_size = _check_chunk_size(chunk_size)
-        self._path = path
+        self._chunk_size, self._path = _check_chunk_size(chunk_size), path
         try:
             self._file = _open_output(path)
         except OSError as exc:
             raise BagError(f"cannot create {path}: {exc.strerror or exc}") from None
-        self._closed = False
-        self._offset = 0
-        self._crc = 0
-        self._buf = bytearray()
+        self._closed, self._offset, self._crc, self._buf = False, 0, 0, bytearray()
         self._channel_ids: dict[str, int] = {}
-        self._topics: dict[int, str] = {}
         self._types: dict[int, str] = {}
         self._schemas: dict[str, Schema] = {}
         self._channels: list[Channel] = []
@@ -155,8 +111,6 @@ class McapFile:
         self._start: int | None = None
         self._end: int | None = None
         self._emit(_mcap.MAGIC + _mcap.record_bytes(Header("ros2", LIBRARY)))
-
-    # ----------------------------------------------------------------- plumbing
 
     def _emit(self, data: bytes) -> None:
         if self.error is not None:
@@ -179,12 +133,7 @@ class McapFile:
         return sum(self._counts.values())
 
     def _fail(self, exc: OSError, *, synced: bool = False) -> NoReturn:
-        """Make the writer failed after a write error and raise the error.
-
-        A short write can leave part of a record in the file; cutting the file back
-        to the end of the last complete record (``ftruncate`` frees space, it never
-        needs any) leaves a clean prefix for recovery.
-        """
+        """Fail the writer after a write error: cut the file back to its last complete record, raise."""
         if not synced:
             try:
                 os.ftruncate(self._file.fileno(), self._offset)
@@ -192,11 +141,9 @@ class McapFile:
                 pass
         self.abandon()
         done = "could not be put on disk" if synced else f"keeps the {self._offset} bytes written before"
-        self.error = (
-            f"cannot write to {self._path}: {exc.strerror or exc}; the file {done} "
-            f"({self.messages_in_file} messages in complete chunks): run `fso bag recover "
-            f"{self._path.parent}` (with --out DIR on another disk if this one is full)"
-        )
+        self.error = (f"cannot write to {self._path}: {exc.strerror or exc}; the file {done} "
+                      f"({self.messages_in_file} messages in complete chunks): run `fso bag recover "
+                      f"{self._path.parent}` (with --out DIR on another disk if this one is full)")
         raise BagError(self.error)
 
     def abandon(self) -> None:
@@ -210,33 +157,28 @@ class McapFile:
         self._closed = True
 
     def add_channel(self, topic: str, type_name: str, schema: bytes, qos_yaml: str, type_hash: str) -> int:
-        """Write a schema (once per type) and a channel record; return the channel id.
+        """Write a schema (once per type) and a channel record outside any chunk; return the channel id.
 
-        The channel metadata holds ``offered_qos_profiles`` (the YAML string rosbag2
-        writes), ``topic_type_hash`` if given, and :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`.
+        The channel metadata holds ``offered_qos_profiles`` (rosbag2's YAML string), ``topic_type_hash``
+        if given, and :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`.
         """
         if self._closed:
             raise BagError(f"{self._path}: the writer is closed")
         if topic in self._channel_ids:
             raise BagError(f"topic {topic!r} was already added")
         if type_name not in self._schemas:
-            self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg",
-                                              name=type_name)
+            self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg", name=type_name)
             self._emit(_mcap.record_bytes(self._schemas[type_name]))
         info = self._schemas[type_name]
-        metadata = {"offered_qos_profiles": qos_yaml}
-        if type_hash:
-            metadata["topic_type_hash"] = type_hash
+        metadata = {"offered_qos_profiles": qos_yaml, **({"topic_type_hash": type_hash} if type_hash else {})}
         metadata[_mcap.CHANNEL_CRC_KEY] = _mcap.channel_crc(topic, "cdr", info, metadata)
-        channel_id = len(self._channel_ids) + 1
-        channel = Channel(id=channel_id, topic=topic, message_encoding="cdr", metadata=metadata, schema_id=info.id)
-        self._channels.append(channel)
+        channel = Channel(id=len(self._channel_ids) + 1, topic=topic, message_encoding="cdr", metadata=metadata,
+                          schema_id=info.id)
         self._emit(_mcap.record_bytes(channel))
-        self._channel_ids[topic] = channel_id
-        self._topics[channel_id] = topic
-        self._types[channel_id] = type_name
-        self._counts[channel_id] = 0
-        return channel_id
+        self._channels.append(channel)
+        self._channel_ids[topic] = channel.id
+        self._types[channel.id], self._counts[channel.id] = type_name, 0
+        return channel.id
 
     def _not_writable(self, topic: Any) -> BagError:
         if self.error is not None:
@@ -245,71 +187,31 @@ class McapFile:
             return BagError(f"{self._path}: the writer is closed")
         return BagError(f"topic {topic!r} was not added (call add_topic first)")
 
-    @staticmethod
-    def _bad_message(value: Any, log_time_ns: Any, publish_time_ns: Any) -> ParameterError:
-        for name, stamp in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
-            if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)):
-                return ParameterError(f"{name} must be an integer of nanoseconds, got {stamp!r}")
-            if not 0 <= int(stamp) < 2**63:
-                return ParameterError(f"{name} must be in [0, 2**63) ns, got {stamp!r}")
-        return ParameterError(f"value must be a real number, got {value!r}")
-
-    # ----------------------------------------------------------------- writing
-
     def write(self, topic: str, value: float, log_time_ns: int, publish_time_ns: int) -> None:
-        """Append one Float64 message.
+        """Append one Float64 message: ``value`` on ``topic`` (added before), times in ns in ``[0, 2**63)``.
 
-        Parameters
-        ----------
-        topic : str
-            A topic added with :meth:`BagWriter.add_topic`.
-        value : float
-            The ``data`` field.
-        log_time_ns : int
-            Receive (log) time, ns since the epoch, in ``[0, 2**63)``.
-        publish_time_ns : int
-            Publish time, ns, in ``[0, 2**63)``.
-
-        Raises
-        ------
-        BagError
-            If the topic is unknown or the writer is closed.
-        ParameterError
-            If a time is negative or not an integer, or ``value`` is not a number.
+        Raises BagError if the topic is unknown or the writer closed or failed, ParameterError if a
+        time is not such an integer or ``value`` is not a number.
         """
         try:
             if log_time_ns < 0 or publish_time_ns < 0:
                 raise ValueError
-            self._buf += _PACK(
-                _OP, _LEN, self._channel_ids[topic], 0, log_time_ns, publish_time_ns, _CDR, value
-            )
+            self._buf += _PACK(_OP, _LEN, self._channel_ids[topic], 0, log_time_ns, publish_time_ns, _CDR, value)
         except KeyError:
             raise self._not_writable(topic) from None
         except (struct.error, TypeError, ValueError):
-            raise self._bad_message(value, log_time_ns, publish_time_ns) from None
+            for name, stamp in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
+                if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)):
+                    raise ParameterError(f"{name} must be an integer of nanoseconds, got {stamp!r}") from None
+                if not 0 <= int(stamp) < 2**63:
+                    raise ParameterError(f"{name} must be in [0, 2**63) ns, got {stamp!r}") from None
+            raise ParameterError(f"value must be a real number, got {value!r}") from None
         if len(self._buf) >= self._chunk_size:
             self._finish_chunk()
 
-    def write_array(
-        self,
-        topic: str,
-        values: ArrayLike,
-        log_time_ns: ArrayLike,
-        publish_time_ns: ArrayLike | None = None,
-    ) -> None:
-        """Append many messages of one topic at once (vectorised :meth:`write`).
-
-        Parameters
-        ----------
-        topic : str
-            A topic added with :meth:`BagWriter.add_topic`.
-        values : array_like of float
-            The ``data`` fields.
-        log_time_ns : array_like of int
-            Log times (same length as ``values``).
-        publish_time_ns : array_like of int, optional
-            Publish times; defaults to ``log_time_ns``.
-        """
+    def write_array(self, topic: str, values: ArrayLike, log_time_ns: ArrayLike,
+                    publish_time_ns: ArrayLike | None = None) -> None:
+        """Append many messages of one topic at once (vectorised :meth:`write`; publish times default to log)."""
         if self._closed or topic not in self._channel_ids:
             raise self._not_writable(topic)
         try:
@@ -319,33 +221,18 @@ class McapFile:
         logs = _stamps(log_time_ns, "log_time_ns")
         pubs = logs if publish_time_ns is None else _stamps(publish_time_ns, "publish_time_ns")
         if not len(vals) == len(logs) == len(pubs):
-            raise ParameterError(
-                f"values, log_time_ns and publish_time_ns must have the same length, "
-                f"got {len(vals)}, {len(logs)}, {len(pubs)}"
-            )
-        ids = np.full(len(vals), self._channel_ids[topic], dtype=np.uint16)
-        self.write_block(ids, logs, pubs, vals)
+            raise ParameterError(f"values, log_time_ns and publish_time_ns must have the same length, "
+                                 f"got {len(vals)}, {len(logs)}, {len(pubs)}")
+        self.write_block(np.full(len(vals), self._channel_ids[topic], dtype=np.uint16), logs, pubs, vals)
 
-    def write_block(
-        self, channel_ids: np.ndarray, logs: np.ndarray, pubs: np.ndarray, values: np.ndarray
-    ) -> None:
+    def write_block(self, channel_ids: np.ndarray, logs: np.ndarray, pubs: np.ndarray, values: np.ndarray) -> None:
         """Append messages of any channels (ids from :meth:`add_channel`), in order."""
-        n = len(values)
-        if n == 0:
-            return
-        arr = np.zeros(n, dtype=_mcap.FLOAT64_RECORD_DTYPE)
-        arr["opcode"] = _OP
-        arr["length"] = _LEN
-        arr["channel_id"] = channel_ids
-        arr["log_time"] = logs
-        arr["publish_time"] = pubs
-        arr["encapsulation"] = _mcap.CDR_LE_ENCAPSULATION
-        arr["value"] = values
-        data = memoryview(arr.tobytes())
-        done = 0
-        while done < n:
-            room = max(1, math.ceil((self._chunk_size - len(self._buf)) / _RECORD))
-            take = min(room, n - done)
+        arr = np.zeros(len(values), dtype=_mcap.FLOAT64_RECORD_DTYPE)
+        arr["opcode"], arr["length"], arr["encapsulation"] = _OP, _LEN, _mcap.CDR_LE_ENCAPSULATION
+        arr["channel_id"], arr["log_time"], arr["publish_time"], arr["value"] = channel_ids, logs, pubs, values
+        data, done = memoryview(arr.tobytes()), 0
+        while done < len(arr):
+            take = min(max(1, math.ceil((self._chunk_size - len(self._buf)) / _RECORD)), len(arr) - done)
             self._buf += data[done * _RECORD : (done + take) * _RECORD]
             done += take
             if len(self._buf) >= self._chunk_size:
@@ -357,50 +244,39 @@ class McapFile:
         data = bytes(self._buf)
         self._buf.clear()
         arr = np.frombuffer(data, _mcap.FLOAT64_RECORD_DTYPE)
-        ids = arr["channel_id"]
-        logs = arr["log_time"]
+        ids, logs = arr["channel_id"], arr["log_time"]
         start, end = int(logs.min()), int(logs.max())
-        chunk = _mcap.record_bytes(Chunk(compression="", data=data, message_end_time=end, message_start_time=start,
-                              uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
-        # Message indexes (log time, offset in the chunk) per channel, sorted by time: numpy, not
-        # the library's per-entry loop.
+        chunk = _mcap.record_bytes(Chunk(message_start_time=start, message_end_time=end, uncompressed_size=len(data),
+                                         uncompressed_crc=zlib.crc32(data), compression="", data=data))
+        # Message indexes (log time, offset in the chunk) per channel, sorted by time: numpy, not the
+        # library's per-entry loop.
         offsets = np.arange(len(arr), dtype=np.uint64) * np.uint64(_RECORD)
         order = np.lexsort((logs, ids))
-        cuts = np.flatnonzero(np.diff(ids[order])) + 1
         index_offsets: dict[int, int] = {}
         counted: dict[int, int] = {}
         parts: list[bytes] = []
         position = self._offset + len(chunk)
-        for group in np.split(order, cuts):
+        for group in np.split(order, np.flatnonzero(np.diff(ids[order])) + 1):
             channel_id = int(ids[group[0]])
             pairs = np.empty((len(group), 2), dtype="<u8")
             pairs[:, 0], pairs[:, 1] = logs[group], offsets[group]
             raw = pairs.tobytes()
-            rec = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(raw), channel_id, len(raw)) + raw
-            index_offsets[channel_id] = position
-            position += len(rec)
-            parts.append(rec)
-            counted[channel_id] = len(group)
-        indexes = b"".join(parts)
-        chunk_offset = self._offset
+            parts.append(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(raw), channel_id, len(raw)) + raw)
+            index_offsets[channel_id], counted[channel_id] = position, len(group)
+            position += len(parts[-1])
+        indexes, chunk_offset = b"".join(parts), self._offset
         self._emit(chunk + indexes)
         for channel_id, n in counted.items():  # counted once they are in the file (a failed write keeps none)
             self._counts[channel_id] += n
         self._chunk_indexes.append(ChunkIndex(
-            chunk_length=len(chunk), chunk_start_offset=chunk_offset, compression="", compressed_size=len(data),
-            message_end_time=end, message_index_length=len(indexes), message_index_offsets=index_offsets,
-            message_start_time=start, uncompressed_size=len(data)))
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
+            chunk_length=len(chunk), message_index_offsets=index_offsets, message_index_length=len(indexes),
+            compression="", compressed_size=len(data), uncompressed_size=len(data)))
         self._start = start if self._start is None else min(self._start, start)
         self._end = end if self._end is None else max(self._end, end)
 
     def flush(self, fsync: bool = False) -> None:
-        """Write the chunk being filled now (shrinks the loss window to zero).
-
-        Parameters
-        ----------
-        fsync : bool
-            Also ask the OS to put the file on disk.
-        """
+        """Write the chunk being filled now (the loss window drops to zero); ``fsync``: put the file on disk."""
         if self._closed:
             return
         self._finish_chunk()
@@ -421,43 +297,28 @@ class McapFile:
         self._emit(_mcap.record_bytes(DataEnd(self._crc)))
         summary_start = self._offset
         stats = Statistics(
-            attachment_count=0, channel_count=len(self._channels),
-            channel_message_counts=dict(sorted(self._counts.items())), chunk_count=len(self._chunk_indexes),
-            message_count=sum(self._counts.values()), message_end_time=self._end or 0,
-            message_start_time=self._start or 0, metadata_count=len(metadata_indexes),
-            schema_count=len(self._schemas))
-        groups: list[tuple[int, list[Any]]] = [
-            (Opcode.SCHEMA, list(self._schemas.values())),
-            (Opcode.CHANNEL, self._channels),
-            (Opcode.STATISTICS, [stats]),
-            (Opcode.CHUNK_INDEX, self._chunk_indexes),
-            (Opcode.METADATA_INDEX, metadata_indexes),
-        ]
+            message_count=sum(self._counts.values()), schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0, metadata_count=len(metadata_indexes),
+            chunk_count=len(self._chunk_indexes), message_start_time=self._start or 0,
+            message_end_time=self._end or 0, channel_message_counts=dict(sorted(self._counts.items())))
+        groups: list[tuple[int, Sequence[Any]]] = [
+            (Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, metadata_indexes)]
         body, offsets = bytearray(), bytearray()
         for opcode, records in groups:
             if records:
                 data = b"".join(_mcap.record_bytes(r) for r in records)
-                offsets += _mcap.record_bytes(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(body),
-                                                 group_length=len(data)))
+                offsets += _mcap.record_bytes(SummaryOffset(opcode, summary_start + len(body), len(data)))
                 body += data
         head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_start + len(body))
         summary = bytes(body + offsets)
-        crc = zlib.crc32(head, zlib.crc32(summary))
-        self._emit(summary + head + struct.pack("<I", crc) + _mcap.MAGIC)
+        self._emit(summary + head + struct.pack("<I", zlib.crc32(head, zlib.crc32(summary))) + _mcap.MAGIC)
         try:
             os.fsync(self._file.fileno())
         except OSError as exc:
             self._fail(exc, synced=True)
         self._file.close()
-
-
-def _stamps(value: ArrayLike, name: str) -> np.ndarray:
-    arr = np.asarray(value).reshape(-1)
-    if arr.size and arr.dtype.kind not in "iu":
-        raise ParameterError(f"{name} must be integers (ns), got dtype {arr.dtype}")
-    if arr.size and (int(arr.min()) < 0 or int(arr.max()) > 2**63 - 1):
-        raise ParameterError(f"{name} must be in [0, 2**63) ns")
-    return arr.astype(np.int64)
 
 
 class BagWriter(McapFile):
@@ -466,14 +327,11 @@ class BagWriter(McapFile):
     Parameters
     ----------
     directory : str or Path
-        The bag directory. Created if missing; an existing non-empty directory
-        (or a file) is refused.
+        The bag directory; created if missing, refused if it is a file or not empty.
     name : str, optional
-        Stem of the MCAP file, ``<name>_0.mcap``; defaults to the directory name
-        as ``ros2 bag record`` does.
+        Stem of the MCAP file, ``<name>_0.mcap``; defaults to the directory name, as ``ros2 bag record``.
     chunk_size : int
-        Chunk size in bytes (default 64 KiB: 1,525 messages per chunk; a SIGKILL
-        loses at most ``loss_window(chunk_size)`` = 1,524 messages).
+        Chunk size in bytes, in [1 KiB, 64 MiB] (default 64 KiB; see :func:`loss_window`).
     custom_data : mapping of str to str, optional
         Stored as ``custom_data`` in ``metadata.yaml``.
 
@@ -488,16 +346,10 @@ class BagWriter(McapFile):
     ...     bag.write("/fso/error", 0.25, log_time_ns=t, publish_time_ns=t)
     """
 
-    def __init__(
-        self,
-        directory: str | os.PathLike[str],
-        *,
-        name: str | None = None,
-        chunk_size: int = DEFAULT_CHUNK_SIZE,
-        custom_data: Mapping[str, str] | None = None,
-    ) -> None:
+    def __init__(self, directory: str | os.PathLike[str], *, name: str | None = None,
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, custom_data: Mapping[str, str] | None = None) -> None:
         self._closed = True  # until the file exists, close() has nothing to do
-        _check_chunk_size(chunk_size)
+        _check_chunk_size(chunk_size)  # before the directory is made
         bag_dir = Path(directory)
         if bag_dir.exists() or bag_dir.is_symlink():
             if not bag_dir.is_dir():
@@ -507,16 +359,14 @@ class BagWriter(McapFile):
         stem = bag_dir.resolve().name if name is None else name
         if not isinstance(stem, str) or not stem or "/" in stem or stem in (".", ".."):
             raise ParameterError(f"name must be a non-empty file name without '/', got {name!r}")
-        if custom_data is not None and not all(
-            isinstance(k, str) and isinstance(v, str) for k, v in custom_data.items()
-        ):
+        if custom_data is not None and not all(isinstance(k, str) and isinstance(v, str)
+                                               for k, v in custom_data.items()):
             raise ParameterError("custom_data must map strings to strings")
         try:
             bag_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise BagError(f"cannot create {bag_dir}: {exc.strerror or exc}") from None
-        self._directory = bag_dir
-        self._file_name = f"{stem}_0.mcap"
+        self._directory, self._file_name = bag_dir, f"{stem}_0.mcap"
         self._custom_data = dict(custom_data) if custom_data else None
         self._qos: dict[str, tuple[QosProfile, ...]] = {}
         super().__init__(bag_dir / self._file_name, chunk_size=chunk_size)
@@ -542,93 +392,50 @@ class BagWriter(McapFile):
         return sum(self._counts.values()) + len(self._buf) // _RECORD
 
     def add_topic(self, name: str, qos: QosProfile | Sequence[QosProfile] = DEFAULT_QOS) -> None:
-        """Declare a ``std_msgs/msg/Float64`` topic.
+        """Declare a ``std_msgs/msg/Float64`` topic (a name starting with ``/``) and its offered QoS.
 
-        Parameters
-        ----------
-        name : str
-            Fully qualified topic name (starts with ``/``).
-        qos : QosProfile or sequence of QosProfile
-            The offered QoS recorded for the topic (one profile per publisher);
-            defaults to reliable, transient local, keep last 1000.
-
-        Raises
-        ------
-        BagError
-            If the topic was already added or the writer is closed.
-        ParameterError
-            If the name or the QoS is not valid.
+        ``qos`` is one profile per publisher (default :data:`~fso_ros.bag.qos.DEFAULT_QOS`). Raises
+        BagError if the topic was added already or the writer is closed, ParameterError for a bad name or QoS.
         """
         if not isinstance(name, str) or not name.startswith("/") or len(name) < 2:
             raise ParameterError(f"topic name must be a string starting with '/', got {name!r}")
         profiles = (qos,) if isinstance(qos, QosProfile) else tuple(qos)
         if not all(isinstance(p, QosProfile) for p in profiles):
             raise ParameterError("qos must be a QosProfile or a sequence of QosProfile")
-        self.add_channel(
-            name, FLOAT64_TYPE, FLOAT64_SCHEMA, qos_profiles_to_yaml(profiles), FLOAT64_TYPE_HASH
-        )
+        self.add_channel(name, FLOAT64_TYPE, FLOAT64_SCHEMA, qos_profiles_to_yaml(profiles), FLOAT64_TYPE_HASH)
         self._qos[name] = profiles
 
-    def _metadata(self) -> dict[str, Any]:
-        topics = [
-            TopicRecord(
-                name=topic,
-                type=self._types[channel_id],
-                serialization_format="cdr",
-                qos=self._qos[topic],
-                type_description_hash=FLOAT64_TYPE_HASH,
-                message_count=self._counts[channel_id],
-            )
-            for channel_id, topic in self._topics.items()
-        ]
-        start = self._start or 0
-        return build_metadata(
-            file_name=self._file_name,
-            topics=topics,
-            starting_time_ns=start,
-            duration_ns=(self._end or 0) - start,
-            custom_data=self._custom_data,
-        )
-
     def close(self) -> None:
-        """Finish the MCAP (summary, indexes, footer) and write ``metadata.yaml``.
+        """Finish the MCAP (summary, indexes, footer) and write ``metadata.yaml``; twice is harmless.
 
-        Closing twice is harmless.
-
-        Raises
-        ------
-        BagError
-            If a write failed (now or before: a failed writer raises its error
-            again). The file is then a clean prefix that ``fso bag recover`` rebuilds.
+        Raises BagError if a write failed, now or before; the file is then a clean prefix that
+        ``fso bag recover`` rebuilds.
         """
         if self.error is not None:
             raise BagError(self.error)
         if self._closed:
             return
         self._finish_chunk()
-        info = self._metadata()
+        topics = [TopicRecord(name=c.topic, type=self._types[c.id], serialization_format="cdr", qos=self._qos[c.topic],
+                              type_description_hash=FLOAT64_TYPE_HASH, message_count=self._counts[c.id])
+                  for c in self._channels]
+        start = self._start or 0
+        info = build_metadata(file_name=self._file_name, topics=topics, starting_time_ns=start,
+                              duration_ns=(self._end or 0) - start, custom_data=self._custom_data)
         self.finish(dump_yaml(info))
-        self._closed = True
-        self._channel_ids = {}
+        self._closed, self._channel_ids = True, {}
         try:
             write_metadata_file(self._directory, info)
         except BagError as exc:
-            self.error = (
-                f"{exc}; the MCAP file {self._file_name} is complete: run `fso bag recover "
-                f"{self._directory}` to write metadata.yaml"
-            )
+            self.error = (f"{exc}; the MCAP file {self._file_name} is complete: run `fso bag recover "
+                          f"{self._directory}` to write metadata.yaml")
             raise BagError(self.error) from None
 
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
         if exc_type is not None and self.error is not None:
             return  # the write error is already propagating; do not raise it a second time
         self.close()
-
