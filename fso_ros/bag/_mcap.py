@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import io
 import math
+import re
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence, TypeVar
+from typing import Any, Callable, Mapping, Sequence, TypeVar
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Channel, McapRecord, Message, Schema
+from mcap.records import Channel, Header, McapRecord, Message, Schema
 
 from fso_ros import cdr
 
@@ -183,14 +184,15 @@ def concatenate(blocks: Sequence[MessageBlock]) -> MessageBlock:
 
 @dataclass
 class ChunkFound:
-    """A chunk found by :func:`chunk_at`: where it ends, its records, and whether its header was damaged."""
+    """A chunk found by :func:`chunk_at`: its records, whether its header was damaged, and ``key``, what
+    its chunk index must say (offset, length, start, end, compression, compressed and uncompressed size)."""
 
     end: int
     block: MessageBlock
     schemas: list[Schema]
     channels: list[Channel]
-    uncompressed_size: int
     header_damaged: bool
+    key: tuple[int, int, int, int, str, int, int]
 
 
 def chunk_at(buf: Any, pos: int, limit: int) -> ChunkFound | str:
@@ -202,7 +204,7 @@ def chunk_at(buf: Any, pos: int, limit: int) -> ChunkFound | str:
     fixed_at = pos + 9
     if fixed_at + _CHUNK_FIXED.size + 4 > limit:
         return "the file ends inside a chunk header"
-    _start, _end, size, crc = _CHUNK_FIXED.unpack_from(buf, fixed_at)
+    start, stop, size, crc = _CHUNK_FIXED.unpack_from(buf, fixed_at)
     n = struct.unpack_from("<I", buf, fixed_at + _CHUNK_FIXED.size)[0]
     name_at = fixed_at + _CHUNK_FIXED.size + 4
     if n > 8 or name_at + n + 8 > limit:
@@ -227,5 +229,192 @@ def chunk_at(buf: Any, pos: int, limit: int) -> ChunkFound | str:
         block, schemas, channels = decode_chunk_records(raw, pos)
     except Corrupt as exc:
         return f"chunk records unreadable ({exc})"
-    return ChunkFound(end, block, schemas, channels, len(raw), header_damaged)
+    return ChunkFound(end, block, schemas, channels, header_damaged,
+                      (pos, end - pos, start, stop, compression, end - data_at, len(raw)))
 
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A byte range ``[offset, end)`` of a file that recovery could not use, and why."""
+
+    offset: int
+    end: int
+    reason: str
+
+
+@dataclass
+class Found:
+    """What :func:`scan` found in a data section (schemas and channels: every copy, with its offset)."""
+
+    schemas: dict[int, list[tuple[int, Schema]]] = field(default_factory=dict)
+    channels: dict[int, list[tuple[int, Channel]]] = field(default_factory=dict)
+    blocks: list[MessageBlock] = field(default_factory=list)
+    chunks: list[ChunkFound] = field(default_factory=list)
+    skipped: list[Skipped] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    good_until: int = 0
+    stop_reason: str | None = None
+    magic_ok: bool = True
+
+
+_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl", "omgidl", "jsonschema", "protobuf", "flatbuffer", "")
+#: A ROS topic (relative or absolute) or message type name: what a damaged record rarely still is.
+_TOPIC = re.compile(r"/?[A-Za-z_~{][A-Za-z0-9_~{}]*(/[A-Za-z_][A-Za-z0-9_{}]*)*")
+_TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)+")
+#: Header, schema and channel records are small; a longer one is a damaged length.
+_MAX_SMALL_RECORD = 1 << 20
+_SMALL: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}
+#: Opcodes a resynchronisation tries: chunk, schema, channel, data end.
+_RESYNC_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.DATA_END)
+
+
+def _small_record(buf: Any, pos: int, limit: int, strict: bool = False) -> tuple[int, Any] | str:
+    """A header, schema or channel record at ``pos`` (or why not): it must fit, parse to its last byte
+    and, when resynchronising (not ``strict``), re-encode to exactly its bytes and look like a ROS name."""
+    opcode, length = HEAD.unpack_from(buf, pos)
+    end = pos + 9 + length
+    if length > _MAX_SMALL_RECORD or end > limit:
+        return "record length runs past the file" if end > limit else "record length implausible"
+    raw = bytes(buf[pos:end])
+    try:
+        info = parse(_SMALL[opcode], raw[9:], pos + 9)
+        if strict:
+            return end, info
+        again = record_bytes(info)
+    except (Corrupt, UnicodeEncodeError, struct.error) as exc:
+        return f"damaged record ({exc})"
+    if again != raw:
+        return "damaged record (its fields do not add up to its length)"
+    if isinstance(info, Schema):
+        plausible = info.id != 0 and bool(_TYPE.fullmatch(info.name)) and info.encoding in _SCHEMA_ENCODINGS
+    elif isinstance(info, Channel):
+        plausible = bool(_TOPIC.fullmatch(info.topic)) and info.message_encoding.isprintable() and bool(
+            info.message_encoding)
+    else:
+        plausible = True
+    return (end, info) if plausible else "damaged record (implausible name or encoding)"
+
+
+def _resync(buf: Any, start: int, limit: int) -> int | None:
+    """Offset of the first record at or after ``start`` that proves itself, or None."""
+    nxt = {op: buf.find(bytes([op]), start, limit) for op in _RESYNC_OPCODES}
+    while True:
+        live = [(at, op) for op, at in nxt.items() if at >= 0]
+        if not live:
+            return None
+        at, op = min(live)
+        if at + 9 <= limit:
+            if op == Opcode.CHUNK:
+                if isinstance(chunk_at(buf, at, limit), ChunkFound):
+                    return at
+            elif op == Opcode.DATA_END:
+                if HEAD.unpack_from(buf, at)[1] == 4 and at + 13 <= limit:
+                    return at
+            elif not isinstance(_small_record(buf, at, limit), str):
+                return at
+        nxt[op] = buf.find(bytes([op]), at + 1, limit)
+
+
+def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
+         progress: Callable[[int], None] | None = None) -> Found:
+    """Walk the data section ``buf[:limit]`` record by record: the one parser of the data section.
+
+    ``strict`` (the reader): the first damage raises :class:`Corrupt`, the file must hold one Header
+    first and end with a Data End whose CRC (if any) verifies, right at ``limit``, and every
+    chunk's time range must cover its messages. Otherwise (recovery) the walk resynchronises past
+    damage on the next record that proves itself, and records what it skipped and why. ``progress``
+    gets the messages decoded so far after each chunk; ``size`` is the file's (a walk that ends
+    there without Data End says so in ``stop_reason``).
+    """
+    found = Found(magic_ok=bytes(buf[: len(MAGIC)]) == MAGIC)
+    pos = len(MAGIC)
+    header = _small_record(buf, pos, limit, strict) if pos + 9 <= limit and buf[pos] == Opcode.HEADER else ""
+    if strict and (not found.magic_ok or isinstance(header, str)):
+        raise Corrupt("not an MCAP file (bad magic)" if not found.magic_ok else
+                      "the file does not start with one Header record", 0 if not found.magic_ok else pos)
+    pos = found.good_until = pos if isinstance(header, str) else header[0]
+    decoded = 0
+    while pos < limit:
+        if limit - pos < 9:
+            found.stop_reason = f"the file ends inside a record header at byte {pos}"
+            break
+        opcode, length = HEAD.unpack_from(buf, pos)
+        end = pos + 9 + length
+        reason: str
+        if opcode == Opcode.DATA_END and length == 4 and end <= limit:
+            crc = int.from_bytes(buf[pos + 9 : end], "little")
+            if strict and (end != limit or (crc and crc != zlib.crc32(memoryview(buf)[:pos]))):
+                raise Corrupt("Data End record is bad, the data section CRC mismatches or the summary does not "
+                              "follow", pos)
+            found.good_until = end
+            return found
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            small = _small_record(buf, pos, limit, strict)
+            if not isinstance(small, str):
+                table: Any = found.schemas if opcode == Opcode.SCHEMA else found.channels
+                table.setdefault(small[1].id, []).append((pos, small[1]))
+                pos = found.good_until = small[0]
+                continue
+            reason = small
+        elif opcode == Opcode.HEADER and pos == len(MAGIC) and not strict:
+            # (a cut one, if nothing verifiable follows; a damaged length, if something does)
+            reason = "the Header record runs past the file" if end > limit else "damaged Header record"
+        elif end <= limit and (opcode in (Opcode.METADATA, Opcode.ATTACHMENT) or (opcode >= 0x80 and strict) or (
+                opcode == Opcode.MESSAGE_INDEX and length >= 6 and length == 6 + struct.unpack_from(
+                    "<I", buf, pos + 11)[0] and length % 16 == 6)):
+            pos = found.good_until = end  # nothing to keep: indexes and metadata.yaml are rebuilt
+            continue
+        elif opcode == Opcode.MESSAGE and end <= limit and (strict or _loose_float64(buf, pos, end, found)):
+            # No CRC covers a message outside a chunk: recovery keeps one only if it is exactly a
+            # Float64 record on a known channel (a channel record whose opcode flipped to 0x05 is not).
+            found.blocks.append(decode_chunk_records(bytes(buf[pos:end]), pos)[0])
+            pos = found.good_until = end
+            continue
+        else:
+            # A chunk, or a record whose opcode was damaged: a chunk proves itself by its CRC.
+            chunk = chunk_at(buf, pos, limit)
+            if isinstance(chunk, ChunkFound):
+                logs = chunk.block.log_time
+                if strict and (chunk.header_damaged or len(logs) and (
+                        int(logs.min()) < chunk.key[2] or int(logs.max()) > chunk.key[3])):
+                    raise Corrupt("chunk record header damaged or its time range does not cover its messages", pos)
+                if chunk.header_damaged:
+                    found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
+                                       f"{len(logs)} messages were kept (their CRC verifies)")
+                found.blocks.append(chunk.block)
+                found.chunks.append(chunk)
+                for schema in chunk.schemas:
+                    found.schemas.setdefault(schema.id, []).append((pos, schema))
+                for channel in chunk.channels:
+                    found.channels.setdefault(channel.id, []).append((pos, channel))
+                pos = found.good_until = chunk.end
+                decoded += len(logs)
+                if progress is not None:
+                    progress(decoded)
+                continue
+            reason = chunk if opcode == Opcode.CHUNK else f"damaged record (opcode 0x{opcode:02x})"
+        if strict:
+            raise Corrupt(reason, pos)
+        resumed = _resync(buf, pos + 1, limit)
+        if resumed is None:
+            cut = "ends inside" in reason or "runs past the file" in reason
+            if not cut:  # (a cut tail of an unfinished write is reported as the stop reason only)
+                found.skipped.append(Skipped(pos, limit, reason))
+            found.stop_reason = f"{reason} at byte {pos}" + ("" if cut else ", and no verifiable record after it")
+            break
+        found.skipped.append(Skipped(pos, resumed, reason))
+        pos = resumed
+    else:
+        if limit == size:
+            found.stop_reason = "the file ends after its last complete record"
+    if strict:
+        raise Corrupt("record runs past the data section", pos)
+    return found
+
+
+def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:
+    if end - pos != FLOAT64_RECORD_SIZE:
+        return False
+    channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
+    return channel_id in found.channels and float64_from_cdr(bytes(buf[pos + 31 : end])) is not None

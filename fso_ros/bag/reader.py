@@ -1,14 +1,13 @@
 """Read rosbag2 MCAP bags of ``std_msgs/msg/Float64`` topics into numpy arrays.
 
 :func:`read_bag` checks everything it reads: the magic, header, footer and summary CRC, the
-data-section CRC (in a file without one, each chunk's CRC), that the summary (statistics, channels,
+data-section CRC and every chunk CRC, that the summary (statistics, channels,
 chunk indexes) describes the data section exactly, and that ``metadata.yaml`` agrees with the MCAP
 (topics, types, QoS, counts, start and duration). Any failure is a one-line
 :class:`~fso_ros.errors.BagError`; a bag never closed (no footer, no ``metadata.yaml``) is reported
-as such, pointing at ``fso bag recover``. The ``mcap`` library parses the records (its
-``StreamReader`` the summary, ``breakup_chunk`` compressed chunks); the summary CRC, which it does
-not check, is checked here. Uncompressed chunks of 43-byte Float64 records (what
-:class:`~fso_ros.bag.BagWriter` writes) are decoded as one numpy structured array each.
+as such, pointing at ``fso bag recover``. The data section is walked by
+:func:`fso_ros.bag._mcap.scan` (strict), the parser recovery uses too; the summary by the ``mcap``
+library's ``StreamReader``, after its CRC, which the library does not check, is checked here.
 """
 
 from __future__ import annotations
@@ -25,8 +24,8 @@ from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, ChunkIndex, Header, Message, Schema, Statistics
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, ChunkIndex, Schema, Statistics
+from mcap.stream_reader import StreamReader
 
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import FLOAT64_TYPE, METADATA_FILE, ParsedMetadata, read_metadata_file
@@ -165,94 +164,18 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     return summary
 
 
-@dataclass
-class _Scan:
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    #: per chunk, what its chunk index must say: offset, length, start, end, compression, sizes
-    chunks: list[tuple[int, int, int, int, str, int, int]] = field(default_factory=list)
-    blocks: list[_mcap.MessageBlock] = field(default_factory=list)
-    data_end_offset: int = -1
-
-
-def _register(scan: _Scan, schemas: Iterable[Schema], channels: Iterable[Channel], at: int) -> None:
-    for schema in schemas:
-        if schema.id == 0 or scan.schemas.setdefault(schema.id, schema) != schema:
-            raise _mcap.Corrupt(f"schema id {schema.id} is invalid or redefined differently", at)
-    for channel in channels:
-        if scan.channels.setdefault(channel.id, channel) != channel:
-            raise _mcap.Corrupt(f"channel id {channel.id} is redefined differently", at)
-        if channel.schema_id != 0 and channel.schema_id not in scan.schemas:
-            raise _mcap.Corrupt(f"channel {channel.topic!r} refers to unknown schema {channel.schema_id}", at)
-
-
-#: The data-section records parsed with the library; message indexes, metadata and attachments are skipped.
-_PARSED: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
-                           Opcode.CHUNK: Chunk, Opcode.MESSAGE: Message}
-_SKIPPED = (Opcode.MESSAGE_INDEX, Opcode.METADATA, Opcode.ATTACHMENT)
-
-
-def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _Scan:
-    """Walk the data section ``buf[:summary_start]``: every record must fit and be read to its last byte."""
-    scan = _Scan()
-    limit, pos, decoded = summary.summary_start, len(_mcap.MAGIC), 0
-    if bytes(buf[:pos]) != _mcap.MAGIC:
-        raise _mcap.Corrupt("not an MCAP file (bad magic)", 0)
-    while True:
-        opcode, length = _mcap.HEAD.unpack_from(buf, pos) if pos + 9 <= limit else (None, 0)
-        end = pos + 9 + length
-        if opcode is None or end > limit:
-            raise _mcap.Corrupt("record runs past the data section", pos)
-        if opcode == Opcode.DATA_END:
-            crc = int.from_bytes(buf[pos + 9 : end], "little") if length == 4 else -1
-            if crc < 0 or (crc and crc != zlib.crc32(memoryview(buf)[:pos])):
-                raise _mcap.Corrupt("Data End record is bad or the data section CRC mismatches", pos)
-            scan.data_end_offset = pos
-            return scan
-        if (opcode == Opcode.HEADER) != (pos == len(_mcap.MAGIC)):
-            raise _mcap.Corrupt("the file does not start with one Header record", pos)
-        if opcode in _PARSED:
-            rec = _mcap.parse(_PARSED[opcode], buf[pos + 9 : end], pos)
-            _register(scan, [rec] if isinstance(rec, Schema) else [], [rec] if isinstance(rec, Channel) else [], pos)
-            if isinstance(rec, (Chunk, Message)):
-                if isinstance(rec, Chunk):
-                    block = _chunk_block(scan, rec, pos, not summary.data_crc)
-                    scan.chunks.append((pos, end - pos, rec.message_start_time, rec.message_end_time,
-                                        rec.compression, len(rec.data), rec.uncompressed_size))
-                else:
-                    block = _mcap.messages_block([rec])
-                known = np.zeros(65536, dtype=bool)
-                known[list(scan.channels)] = True
-                if not known[block.channel_id].all():
-                    raise _mcap.Corrupt("message on an unknown channel id", pos)
-                scan.blocks.append(block)
-                decoded += len(block.log_time)
-                if progress is not None:
-                    progress(decoded)
-        elif opcode not in _SKIPPED and opcode < 0x80:
-            raise _mcap.Corrupt(f"unexpected record opcode 0x{opcode:02x} in the data section", pos)
-        pos = end
-
-
-def _chunk_block(scan: _Scan, chunk: Chunk, at: int, check_crc: bool) -> _mcap.MessageBlock:
-    if chunk.compression not in _mcap.COMPRESSIONS:
-        raise _mcap.Corrupt(f"unsupported chunk compression {chunk.compression!r}", at)
-    if chunk.compression == "":  # what BagWriter writes: the numpy fast path
-        if len(chunk.data) != chunk.uncompressed_size:
-            raise _mcap.Corrupt("chunk size does not match its record", at)
-        if check_crc and chunk.uncompressed_crc and zlib.crc32(chunk.data) != chunk.uncompressed_crc:
-            raise _mcap.Corrupt("chunk CRC mismatch", at)
-        block, schemas, channels = _mcap.decode_chunk_records(chunk.data, at)
-    else:
-        records = breakup_chunk(chunk, validate_crc=check_crc)
-        schemas = [r for r in records if isinstance(r, Schema)]
-        channels = [r for r in records if isinstance(r, Channel)]
-        block = _mcap.messages_block([r for r in records if isinstance(r, Message)])
-    _register(scan, schemas, channels, at)
-    if len(block.log_time) and (int(block.log_time.min()) < chunk.message_start_time
-                                or int(block.log_time.max()) > chunk.message_end_time):
-        raise _mcap.Corrupt("chunk time range does not cover its messages", at)
-    return block
+def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _mcap.Found:
+    """The data section ``buf[:summary_start]`` read strictly; each schema and channel defined once, known."""
+    found = _mcap.scan(buf, summary.summary_start, strict=True, progress=progress)
+    for kind, table in (("schema", found.schemas), ("channel", found.channels)):
+        for key, copies in table.items():
+            if (kind == "schema" and key == 0) or any(c != copies[0][1] for _, c in copies):
+                raise _mcap.Corrupt(f"{kind} id {key} is invalid or redefined differently", copies[-1][0])
+    for key, copies in found.channels.items():
+        if copies[0][1].schema_id not in (0, *found.schemas):
+            raise _mcap.Corrupt(f"channel {copies[0][1].topic!r} refers to unknown schema {copies[0][1].schema_id}",
+                                copies[0][0])
+    return found
 
 
 def _counts(channel_ids: np.ndarray) -> dict[int, int]:
@@ -260,29 +183,31 @@ def _counts(channel_ids: np.ndarray) -> dict[int, int]:
     return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
 
 
-def _check_summary(scan: _Scan, summary: Summary, block: _mcap.MessageBlock) -> None:
+def _check_summary(found: _mcap.Found, summary: Summary, block: _mcap.MessageBlock,
+                   channels: dict[int, Channel], schemas: dict[int, Schema]) -> None:
     """Check that the summary describes the data section exactly."""
     at, stats = summary.summary_start, summary.statistics
-    if scan.data_end_offset + 13 != summary.summary_start:
-        raise _mcap.Corrupt("the data section does not end where the summary starts", at)
     assert stats is not None
     ids = block.channel_id
+    known = np.zeros(65536, dtype=bool)
+    known[list(channels)] = True
+    if not known[ids].all():
+        raise _mcap.Corrupt("message on an unknown channel id", at)
     if stats.message_count != len(ids) or {k: v for k, v in stats.channel_message_counts.items() if v} != _counts(ids):
         raise _mcap.Corrupt(f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at)
-    if stats.chunk_count != len(scan.chunks):
+    if stats.chunk_count != len(found.chunks):
         raise _mcap.Corrupt("statistics chunk count differs from the data section", at)
     if len(ids) and (stats.message_start_time, stats.message_end_time) != (int(block.log_time.min()),
                                                                            int(block.log_time.max())):
         raise _mcap.Corrupt("statistics time range differs from the messages", at)
     # A writer may put a channel (schema) in the data section only once it has a message, but the
     # summary, when it repeats them, must agree with the data.
-    for kind, in_summary, in_data in (("channel", summary.channels, scan.channels),
-                                      ("schema", summary.schemas, scan.schemas)):
+    for kind, in_summary, in_data in (("channel", summary.channels, channels), ("schema", summary.schemas, schemas)):
         if in_summary and any(in_summary.get(k) != v for k, v in in_data.items()):
             raise _mcap.Corrupt(f"summary {kind}s differ from the data section", at)
     indexed = sorted((c.chunk_start_offset, c.chunk_length, c.message_start_time, c.message_end_time,
                       c.compression, c.compressed_size, c.uncompressed_size) for c in summary.chunk_indexes)
-    if indexed and indexed != sorted(scan.chunks):
+    if indexed and indexed != sorted(c.key for c in found.chunks):
         raise _mcap.Corrupt("chunk indexes do not match the chunks of the data section", at)
 
 
@@ -303,9 +228,11 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
                                        dict(stats.channel_message_counts), stats.message_start_time,
                                        stats.message_end_time)
                 with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-                    scan = _scan_data(buf, summary, progress)
-                block = _mcap.concatenate(scan.blocks)
-                _check_summary(scan, summary, block)
+                    found = _scan_data(buf, summary, progress)
+                block = _mcap.concatenate(found.blocks)
+                channels = {k: v[0][1] for k, v in found.channels.items()}
+                schemas = {k: v[0][1] for k, v in found.schemas.items()}
+                _check_summary(found, summary, block, channels, schemas)
             except Truncated as exc:
                 raise BagError(f"{path} is truncated ({exc}); the recording was interrupted — "
                                f"run `fso bag recover {path.parent}`") from None
@@ -318,7 +245,7 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
     logs = block.log_time
-    return McapContent(path, {**scan.channels, **summary.channels}, {**scan.schemas, **summary.schemas}, block,
+    return McapContent(path, {**channels, **summary.channels}, {**schemas, **summary.schemas}, block,
                        _counts(block.channel_id), int(logs.min()) if len(logs) else 0,
                        int(logs.max()) if len(logs) else 0)
 

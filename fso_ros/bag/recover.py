@@ -23,18 +23,15 @@ from __future__ import annotations
 import math
 import mmap
 import os
-import re
-import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.opcode import Opcode
-from mcap.records import Channel, Header, Schema
+from mcap.records import Channel, Schema
 
 from fso_ros.bag import _mcap
+from fso_ros.bag._mcap import Found, Skipped  # noqa: F401 (Skipped: the type of RecoveryReport.skipped)
 from fso_ros.bag._metadata import (FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, METADATA_FILE, ParsedMetadata,
                                    TopicRecord, build_metadata, dump_yaml, metadata_file_text, parse_metadata_text,
                                    write_metadata_file)
@@ -42,15 +39,6 @@ from fso_ros.bag.qos import parse_qos_profiles
 from fso_ros.bag.reader import Summary, bag_directory, read_bag, read_mcap_file, read_summary
 from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, McapFile
 from fso_ros.errors import BagError
-
-
-@dataclass(frozen=True)
-class Skipped:
-    """A byte range ``[offset, end)`` of the original file that recovery could not use, and why."""
-
-    offset: int
-    end: int
-    reason: str
 
 
 @dataclass(frozen=True)
@@ -81,159 +69,6 @@ class RecoveryReport:
     out_dir: Path | None = None
 
 
-_U32 = struct.Struct("<I")
-_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl", "omgidl", "jsonschema", "protobuf", "flatbuffer", "")
-#: A ROS topic (relative or absolute) or message type name: what a damaged record rarely still is.
-_TOPIC = re.compile(r"/?[A-Za-z_~{][A-Za-z0-9_~{}]*(/[A-Za-z_][A-Za-z0-9_{}]*)*")
-_TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)+")
-#: Schema, channel and header records are small; a longer one is a damaged length.
-_MAX_SMALL_RECORD = 1 << 20
-#: Opcodes a resynchronisation tries: chunk, schema, channel, data end.
-_RESYNC_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.DATA_END)
-
-
-@dataclass
-class _Found:
-    """What the scan of the data section found (schemas and channels: every copy, with its offset)."""
-
-    schemas: dict[int, list[tuple[int, Schema]]] = field(default_factory=dict)
-    channels: dict[int, list[tuple[int, Channel]]] = field(default_factory=dict)
-    blocks: list[_mcap.MessageBlock] = field(default_factory=list)
-    chunks: int = 0
-    largest_chunk: int = 0
-    skipped: list[Skipped] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-    good_until: int = 0
-    stop_reason: str | None = None
-    magic_ok: bool = True
-
-
-def _small_record(buf: Any, pos: int, limit: int, kind: Any) -> tuple[int, Any] | str:
-    """A header, schema or channel record at ``pos`` that re-encodes to exactly its bytes, or why not."""
-    length = _mcap.HEAD.unpack_from(buf, pos)[1]
-    end = pos + 9 + length
-    if length > _MAX_SMALL_RECORD or end > limit:
-        return "record length runs past the file" if end > limit else "record length implausible"
-    raw = bytes(buf[pos:end])
-    try:
-        info = _mcap.parse(kind, raw[9:], pos + 9)
-        again = _mcap.record_bytes(info)
-    except (_mcap.Corrupt, UnicodeEncodeError, struct.error) as exc:
-        return f"damaged record ({exc})"
-    if isinstance(info, Schema):
-        plausible = info.id != 0 and bool(_TYPE.fullmatch(info.name)) and info.encoding in _SCHEMA_ENCODINGS
-    elif isinstance(info, Channel):
-        plausible = bool(_TOPIC.fullmatch(info.topic)) and info.message_encoding.isprintable() and bool(
-            info.message_encoding)
-    else:
-        plausible = True
-    if again != raw:
-        return "damaged record (its fields do not add up to its length)"
-    return (end, info) if plausible else "damaged record (implausible name or encoding)"
-
-
-_KINDS: dict[int, Any] = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}
-
-
-def _resync(buf: Any, start: int, limit: int) -> int | None:
-    """Offset of the first record at or after ``start`` that proves itself, or None."""
-    nxt = {op: buf.find(bytes([op]), start, limit) for op in _RESYNC_OPCODES}
-    while True:
-        live = [(at, op) for op, at in nxt.items() if at >= 0]
-        if not live:
-            return None
-        at, op = min(live)
-        if at + 9 <= limit:
-            if op == Opcode.CHUNK:
-                if isinstance(_mcap.chunk_at(buf, at, limit), _mcap.ChunkFound):
-                    return at
-            elif op == Opcode.DATA_END:
-                if _mcap.HEAD.unpack_from(buf, at)[1] == 4 and at + 13 <= limit:
-                    return at
-            elif not isinstance(_small_record(buf, at, limit, _KINDS[op]), str):
-                return at
-        nxt[op] = buf.find(bytes([op]), at + 1, limit)
-
-
-def _loose_message_ok(buf: Any, pos: int, end: int, limit: int, found: _Found) -> bool:
-    """No CRC covers a message outside a chunk: it is kept only if it is exactly a Float64 record on a
-    known channel (a channel record whose opcode flipped to 0x05 is not)."""
-    if end > limit or end - pos != _mcap.FLOAT64_RECORD_SIZE:
-        return False
-    channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
-    return channel_id in found.channels and _mcap.float64_from_cdr(bytes(buf[pos + 31 : end])) is not None
-
-
-def _scan(buf: Any, size: int, limit: int) -> _Found:
-    """Walk the data section of ``buf[:limit]``, resynchronising past damage."""
-    found = _Found(magic_ok=bytes(buf[: len(_mcap.MAGIC)]) == _mcap.MAGIC)
-    pos = len(_mcap.MAGIC)
-    header = _small_record(buf, pos, limit, Header) if pos + 9 <= limit and buf[pos] == Opcode.HEADER else ""
-    pos = found.good_until = pos if isinstance(header, str) else header[0]
-    while pos < limit:
-        if limit - pos < 9:
-            found.stop_reason = f"the file ends inside a record header at byte {pos}"
-            break
-        opcode, length = _mcap.HEAD.unpack_from(buf, pos)
-        end = pos + 9 + length
-        reason: str
-        if opcode == Opcode.DATA_END and length == 4 and end <= limit:
-            found.good_until = end
-            return found
-        if opcode in _KINDS:
-            small = _small_record(buf, pos, limit, _KINDS[opcode])
-            if not isinstance(small, str):
-                (found.schemas if opcode == Opcode.SCHEMA else found.channels).setdefault(  # type: ignore[attr-defined]
-                    small[1].id, []).append((pos, small[1]))
-                pos = found.good_until = small[0]
-                continue
-            reason = small
-        elif opcode == Opcode.HEADER and pos == len(_mcap.MAGIC):
-            # (a cut one, if nothing verifiable follows; a damaged length, if something does)
-            reason = "the Header record runs past the file" if end > limit else "damaged Header record"
-        elif opcode == Opcode.MESSAGE_INDEX and end <= limit and end - pos >= 15 and (
-                pos + 15 + _U32.unpack_from(buf, pos + 11)[0] == end and length % 16 == 6):
-            pos = found.good_until = end
-            continue
-        elif opcode in (Opcode.METADATA, Opcode.ATTACHMENT) and end <= limit:
-            pos = found.good_until = end  # nothing to keep from them: metadata.yaml is rebuilt
-            continue
-        elif opcode == Opcode.MESSAGE and _loose_message_ok(buf, pos, end, limit, found):
-            found.blocks.append(_mcap.decode_chunk_records(bytes(buf[pos:end]), pos)[0])
-            pos = found.good_until = end
-            continue
-        else:
-            # A chunk, or a record whose opcode was damaged: a chunk proves itself by its CRC.
-            chunk = _mcap.chunk_at(buf, pos, limit)
-            if isinstance(chunk, _mcap.ChunkFound):
-                if chunk.header_damaged:
-                    found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
-                                       f"{len(chunk.block.log_time)} messages were kept (their CRC verifies)")
-                found.blocks.append(chunk.block)
-                found.chunks += 1
-                found.largest_chunk = max(found.largest_chunk, chunk.uncompressed_size)
-                for schema in chunk.schemas:
-                    found.schemas.setdefault(schema.id, []).append((pos, schema))
-                for channel in chunk.channels:
-                    found.channels.setdefault(channel.id, []).append((pos, channel))
-                pos = found.good_until = chunk.end
-                continue
-            reason = chunk if opcode == Opcode.CHUNK else f"damaged record (opcode 0x{opcode:02x})"
-        resumed = _resync(buf, pos + 1, limit)
-        if resumed is None:
-            cut = "ends inside" in reason or "runs past the file" in reason
-            if not cut:  # (a cut tail of an unfinished write is reported as the stop reason only)
-                found.skipped.append(Skipped(pos, limit, reason))
-            found.stop_reason = f"{reason} at byte {pos}" + ("" if cut else ", and no verifiable record after it")
-            break
-        found.skipped.append(Skipped(pos, resumed, reason))
-        pos = resumed
-    else:
-        if limit == size:
-            found.stop_reason = "the file ends after its last complete record"
-    return found
-
-
 @dataclass(frozen=True)
 class _Topic:
     channel: Channel
@@ -249,7 +84,7 @@ def _distinct(copies: list[tuple[int, Any]]) -> list[tuple[int, Any]]:
     return out
 
 
-def _resolve(path: Path, found: _Found, summary: Summary | None, meta: ParsedMetadata | None,
+def _resolve(path: Path, found: Found, summary: Summary | None, meta: ParsedMetadata | None,
              counts: dict[int, int]) -> dict[int, _Topic]:
     """The channel table of the rebuilt file; every name checked against a second copy."""
     untouched = f"{path} was left untouched"
@@ -308,7 +143,7 @@ def _resolve(path: Path, found: _Found, summary: Summary | None, meta: ParsedMet
     return out
 
 
-def _verify(channel: Channel, found: _Found) -> tuple[bool | None, Schema | None]:
+def _verify(channel: Channel, found: Found) -> tuple[bool | None, Schema | None]:
     """Check a channel record against its :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`.
 
     ``(True, schema)`` with the schema it verifies with (a schema record found, or the Float64
@@ -326,7 +161,7 @@ def _verify(channel: Channel, found: _Found) -> tuple[bool | None, Schema | None
     return False, None
 
 
-def _schema_of(path: Path, channel: Channel, found: _Found, summary: Summary | None, meta: ParsedMetadata | None,
+def _schema_of(path: Path, channel: Channel, found: Found, summary: Summary | None, meta: ParsedMetadata | None,
                verified: Schema | None) -> tuple[str, bytes]:
     sid = channel.schema_id
     if verified is not None:  # the channel's CRC confirmed this schema
@@ -508,7 +343,7 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
                 except _mcap.Corrupt:
                     summary = None
                 summary = summary if summary is not None and summary.crc else None
-                found = _scan(buf, size, summary.summary_start if summary is not None else size)
+                found = _mcap.scan(buf, summary.summary_start if summary is not None else size, strict=False, size=size)
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
     if not found.blocks and not found.channels and (summary is None or not summary.channels):
@@ -599,15 +434,15 @@ def _dropped(topics: dict[int, _Topic], counts_by_id: dict[int, int], counts_by_
     return None
 
 
-def _note(found: _Found, total: int, size: int) -> str:
-    parts = [f"kept {total} messages of {found.chunks} chunks whose CRC verifies"]
+def _note(found: Found, total: int, size: int) -> str:
+    parts = [f"kept {total} messages of {len(found.chunks)} chunks whose CRC verifies"]
     if found.skipped:
         parts.append("skipped " + "; ".join(f"bytes {s.offset}..{s.end} ({s.reason})" for s in found.skipped))
     lost_tail = size - found.good_until
     if found.stop_reason is not None and lost_tail and not (found.skipped and found.skipped[-1].end == size):
         parts.append(f"the last {lost_tail} bytes were dropped ({found.stop_reason})")
     if found.stop_reason is not None:
-        per_chunk = math.ceil(found.largest_chunk / _mcap.FLOAT64_RECORD_SIZE)
+        per_chunk = math.ceil(max((c.key[6] for c in found.chunks), default=0) / _mcap.FLOAT64_RECORD_SIZE)
         parts.append(f"messages still in the writer's unfinished chunk when it stopped are lost: up to "
                      f"{max(per_chunk - 1, 0)} Float64 messages at this file's chunk size")
     return "; ".join(parts)
