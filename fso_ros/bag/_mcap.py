@@ -368,7 +368,7 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
         elif opcode == Opcode.MESSAGE and end <= limit and (strict or _loose_float64(buf, pos, end, found)):
             # No CRC covers a message outside a chunk: recovery keeps one only if it is exactly a
             # Float64 record on a known channel (a channel record whose opcode flipped to 0x05 is not).
-            found.blocks.append(decode_chunk_records(bytes(buf[pos:end]), pos)[0])
+            found.blocks.append(_known(decode_chunk_records(bytes(buf[pos:end]), pos)[0], found, strict, pos))
             pos = found.good_until = end
             continue
         else:
@@ -382,12 +382,12 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
                 if chunk.header_damaged:
                     found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
                                        f"{len(logs)} messages were kept (their CRC verifies)")
-                found.blocks.append(chunk.block)
-                found.chunks.append(chunk)
                 for schema in chunk.schemas:
                     found.schemas.setdefault(schema.id, []).append((pos, schema))
                 for channel in chunk.channels:
                     found.channels.setdefault(channel.id, []).append((pos, channel))
+                found.blocks.append(_known(chunk.block, found, strict, pos))
+                found.chunks.append(chunk)
                 pos = found.good_until = chunk.end
                 decoded += len(logs)
                 if progress is not None:
@@ -411,6 +411,13 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
     if strict:
         raise Corrupt("record runs past the data section", pos)
     return found
+
+
+def _known(block: MessageBlock, found: Found, strict: bool, pos: int) -> MessageBlock:
+    """``block``, whose channels must be defined before it when reading strictly."""
+    if strict and len(block.channel_id) and not set(np.unique(block.channel_id).tolist()) <= set(found.channels):
+        raise Corrupt("message on an unknown channel id", pos)
+    return block
 
 
 def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:

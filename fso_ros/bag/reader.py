@@ -189,10 +189,6 @@ def _check_summary(found: _mcap.Found, summary: Summary, block: _mcap.MessageBlo
     at, stats = summary.summary_start, summary.statistics
     assert stats is not None
     ids = block.channel_id
-    known = np.zeros(65536, dtype=bool)
-    known[list(channels)] = True
-    if not known[ids].all():
-        raise _mcap.Corrupt("message on an unknown channel id", at)
     if stats.message_count != len(ids) or {k: v for k, v in stats.channel_message_counts.items() if v} != _counts(ids):
         raise _mcap.Corrupt(f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at)
     if stats.chunk_count != len(found.chunks):
