@@ -195,11 +195,12 @@ class ChunkFound:
     key: tuple[int, int, int, int, str, int, int]
 
 
-def chunk_at(buf: Any, pos: int, limit: int) -> ChunkFound | str:
+def chunk_at(buf: Any, pos: int, limit: int, check_crc: bool = True) -> ChunkFound | str:
     """The chunk whose record starts at ``pos`` in ``buf[:limit]``, or why there is none.
 
     Its extent is taken from its data length, not from the record's length, and its records are
     accepted on their CRC alone: a chunk whose opcode, record length or time range was damaged is kept.
+    (``check_crc=False``: a strict reader of a file whose data-section CRC covers the chunk anyway.)
     """
     fixed_at = pos + 9
     if fixed_at + _CHUNK_FIXED.size + 4 > limit:
@@ -224,7 +225,7 @@ def chunk_at(buf: Any, pos: int, limit: int) -> ChunkFound | str:
         raw = decompress(bytes(buf[data_at:end]), compression, size, pos)
         if len(raw) != size and not header_damaged:
             return "chunk size does not match its record"
-        if crc and zlib.crc32(raw) != crc:
+        if check_crc and crc and zlib.crc32(raw) != crc:
             return "chunk CRC mismatch"
         block, schemas, channels = decode_chunk_records(raw, pos)
     except Corrupt as exc:
@@ -316,7 +317,7 @@ def _resync(buf: Any, start: int, limit: int) -> int | None:
         nxt[op] = buf.find(bytes([op]), at + 1, limit)
 
 
-def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
+def scan(buf: Any, limit: int, *, strict: bool, size: int = -1, chunk_crcs: bool = True,
          progress: Callable[[int], None] | None = None) -> Found:
     """Walk the data section ``buf[:limit]`` record by record: the one parser of the data section.
 
@@ -325,7 +326,8 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
     chunk's time range must cover its messages. Otherwise (recovery) the walk resynchronises past
     damage on the next record that proves itself, and records what it skipped and why. ``progress``
     gets the messages decoded so far after each chunk; ``size`` is the file's (a walk that ends
-    there without Data End says so in ``stop_reason``).
+    there without Data End says so in ``stop_reason``); ``chunk_crcs=False`` skips the chunk CRCs (strict
+    only: the file's data-section CRC, checked at Data End, covers them).
     """
     found = Found(magic_ok=bytes(buf[: len(MAGIC)]) == MAGIC)
     pos = len(MAGIC)
@@ -373,7 +375,7 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
             continue
         else:
             # A chunk, or a record whose opcode was damaged: a chunk proves itself by its CRC.
-            chunk = chunk_at(buf, pos, limit)
+            chunk = chunk_at(buf, pos, limit, chunk_crcs or not strict)
             if isinstance(chunk, ChunkFound):
                 logs = chunk.block.log_time
                 if strict and (chunk.header_damaged or len(logs) and (
@@ -415,8 +417,11 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1,
 
 def _known(block: MessageBlock, found: Found, strict: bool, pos: int) -> MessageBlock:
     """``block``, whose channels must be defined before it when reading strictly."""
-    if strict and len(block.channel_id) and not set(np.unique(block.channel_id).tolist()) <= set(found.channels):
-        raise Corrupt("message on an unknown channel id", pos)
+    if strict and len(block.channel_id):
+        known = np.zeros(65536, dtype=bool)
+        known[list(found.channels)] = True
+        if not known[block.channel_id].all():
+            raise Corrupt("message on an unknown channel id", pos)
     return block
 
 

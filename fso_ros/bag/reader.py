@@ -1,7 +1,7 @@
 """Read rosbag2 MCAP bags of ``std_msgs/msg/Float64`` topics into numpy arrays.
 
 :func:`read_bag` checks everything it reads: the magic, header, footer and summary CRC, the
-data-section CRC and every chunk CRC, that the summary (statistics, channels,
+data-section CRC (in a file without one, each chunk's CRC), that the summary (statistics, channels,
 chunk indexes) describes the data section exactly, and that ``metadata.yaml`` agrees with the MCAP
 (topics, types, QoS, counts, start and duration). Any failure is a one-line
 :class:`~fso_ros.errors.BagError`; a bag never closed (no footer, no ``metadata.yaml``) is reported
@@ -166,7 +166,7 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
 
 def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _mcap.Found:
     """The data section ``buf[:summary_start]`` read strictly; each schema and channel defined once, known."""
-    found = _mcap.scan(buf, summary.summary_start, strict=True, progress=progress)
+    found = _mcap.scan(buf, summary.summary_start, strict=True, chunk_crcs=not summary.data_crc, progress=progress)
     for kind, table in (("schema", found.schemas), ("channel", found.channels)):
         for key, copies in table.items():
             if (kind == "schema" and key == 0) or any(c != copies[0][1] for _, c in copies):
