@@ -10,8 +10,9 @@ reaches ``chunk_size`` bytes (64 KiB: 1,525 messages).
 **Why not** ``mcap.writer.Writer``: it puts the schema and channel records into the first chunk,
 so a damaged first chunk of a killed recording (which has no summary) would take every topic
 name with it; here they stand outside the chunks, each with its own CRC
-(:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`). And its per-message ``add_message`` costs several
-times this :meth:`McapFile.write` (``bench/bench_bag.py``; numbers in BENCHMARKS.md).
+(:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`); the recovery tests pin that layout. And its per-message
+``add_message`` costs 4.8-5.9 times this :meth:`McapFile.write` (``bench/bench_bag.py``, 1e6 messages,
+2026-12-16, two runs on a loaded host: 59-64 k vs 285-378 k messages per CPU second).
 
 **Loss window.** A killed process loses only the chunk being filled: at most
 ``loss_window(chunk_size) = ceil(chunk_size / 43) - 1`` messages (1,524 at 64 KiB, 0.19 s of
