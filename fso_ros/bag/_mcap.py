@@ -1,62 +1,50 @@
 """What the writer, reader and recovery share on top of the ``mcap`` library.
 
-The ``mcap`` library (https://mcap.dev/spec) frames and parses the records; this
-module adds only what fso_ros bags need beyond it: the 43-byte Float64 message
-record (as a :mod:`struct` for the writer and a numpy dtype for whole-chunk
-decoding, the fast path), the channel CRC of fso_ros bags, bounded parsing of one
-record body (:func:`parse`: a damaged body raises :class:`Corrupt`, never
-anything else) and the decoding of chunk records into numpy blocks.
+The ``mcap`` library (https://mcap.dev/spec) frames and parses the records; this module adds what
+fso_ros bags need beyond it: the 43-byte Float64 message record (a :mod:`struct` for the writer, a
+numpy dtype for whole-chunk decoding, the fast path), the channel CRC of fso_ros bags, bounded
+parsing of one record body (:func:`parse`: a damaged body raises :class:`Corrupt`, never anything
+else), the decoding of chunk records into numpy blocks, and :func:`chunk_at`, a chunk located by its
+fields and accepted on its CRC alone (the library stops at the first damaged record).
 """
 
 from __future__ import annotations
 
 import io
 import math
+import re
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence, TypeVar
+from typing import Any, Callable, Mapping, Sequence, TypeVar
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Channel, McapRecord, Message, Schema
+from mcap.records import Channel, Header, McapRecord, Message, Schema
 
 from fso_ros import cdr
 
 MAGIC = b"\x89MCAP0\r\n"
-
-#: A Message record holding a ``std_msgs/msg/Float64`` as rclpy serialises it:
-#: opcode, length, channel_id, sequence, log_time, publish_time, then the 12-byte
-#: CDR payload of :mod:`fso_ros.cdr` (4-byte encapsulation header + the double).
+HEAD = struct.Struct("<BQ")  # opcode, length: the framing of every record
+COMPRESSIONS = ("", "zstd", "lz4")
+#: A Message record holding a ``std_msgs/msg/Float64`` as rclpy serialises it: opcode, length,
+#: channel_id, sequence, log_time, publish_time, then the 12-byte CDR payload of :mod:`fso_ros.cdr`.
 FLOAT64_RECORD = struct.Struct("<BQHIqq" + cdr.FLOAT64.format.lstrip("<"))
 FLOAT64_RECORD_SIZE = FLOAT64_RECORD.size  # 43 bytes
 FLOAT64_BODY_LENGTH = FLOAT64_RECORD_SIZE - 9  # 34
-
 #: The same record as a numpy structured type, for whole-chunk decoding.
-FLOAT64_RECORD_DTYPE = np.dtype(
-    [
-        ("opcode", "u1"),
-        ("length", "<u8"),
-        ("channel_id", "<u2"),
-        ("sequence", "<u4"),
-        ("log_time", "<u8"),
-        ("publish_time", "<u8"),
-        ("encapsulation", ">u2"),
-        ("options", ">u2"),
-        ("value", "<f8"),
-    ]
-)
+FLOAT64_RECORD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), ("sequence", "<u4"),
+                                 ("log_time", "<u8"), ("publish_time", "<u8"), ("encapsulation", ">u2"),
+                                 ("options", ">u2"), ("value", "<f8")])
 assert FLOAT64_RECORD_DTYPE.itemsize == FLOAT64_RECORD_SIZE
 #: The ``encapsulation`` field of that record: the representation id of :data:`fso_ros.cdr.CDR_LE_HEADER`.
 CDR_LE_ENCAPSULATION = int.from_bytes(cdr.CDR_LE_HEADER[:2], "big")
-
 #: Channel metadata key of fso_ros bags: CRC-32 of the channel's topic, encodings, schema and other
 #: metadata. MCAP gives records outside chunks no CRC; this lets recovery verify the channel records
 #: of an unfinished file, which has no summary to compare them with. Other readers ignore the key.
 CHANNEL_CRC_KEY = "fso_ros_crc32"
-
-HEAD = struct.Struct("<BQ")  # opcode, length: the framing of every record
+_CHUNK_FIXED = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC of the records
 _I64_MAX = 2**63 - 1
 _R = TypeVar("_R", bound=McapRecord)
 
@@ -85,17 +73,11 @@ def record_bytes(rec: McapRecord) -> bytes:
 
 
 def parse(kind: type[_R], body: bytes, offset: int) -> _R:
-    """Parse one record body with the library; its fields must add up to exactly ``body``.
-
-    Raises
-    ------
-    Corrupt
-        If the body is damaged (the library raises struct, Unicode or its own errors).
-    """
+    """Parse one record body with the library; its fields must add up to exactly ``body`` (else Corrupt)."""
     stream = ReadDataStream(io.BytesIO(body))
     try:
         rec = kind.read(stream, len(body)) if kind is Message else kind.read(stream)  # type: ignore[attr-defined]
-    except Exception as exc:
+    except Exception as exc:  # the library raises struct, Unicode and its own errors
         raise Corrupt(f"{kind.__name__} record unreadable ({type(exc).__name__})", offset) from None
     if stream.count != len(body):
         raise Corrupt(f"{kind.__name__} record fields do not add up to its length", offset)
@@ -134,38 +116,28 @@ class MessageBlock:
 
 
 def float64_from_cdr(payload: bytes) -> float | None:
-    """Value of a CDR-serialised ``std_msgs/msg/Float64``, or None if it is not one."""
-    if len(payload) < 12 or payload[0] != 0:
+    """Value of a CDR-serialised ``std_msgs/msg/Float64`` (any CDR representation), or None if it is not one."""
+    if len(payload) < 12 or payload[0] != 0 or payload[1] not in (0x00, 0x01, 0x06, 0x07):
         return None
-    kind = payload[1]
-    if kind in (0x01, 0x07):  # CDR_LE, PLAIN_CDR2_LE
-        return float(struct.unpack_from("<d", payload, 4)[0])
-    if kind in (0x00, 0x06):  # CDR_BE, PLAIN_CDR2_BE
-        return float(struct.unpack_from(">d", payload, 4)[0])
-    return None
+    return float(struct.unpack_from("<d" if payload[1] in (0x01, 0x07) else ">d", payload, 4)[0])
 
 
 def decode_chunk_records(data: bytes, base: int) -> tuple[MessageBlock, list[Schema], list[Channel]]:
     """Decode the records of an (uncompressed) chunk.
 
-    The fast path views a chunk made only of 43-byte Float64 message records as a
-    numpy structured array; anything else is walked record by record with the
-    library's parsers.
+    The fast path views a chunk made only of 43-byte Float64 message records as a numpy structured
+    array; anything else is walked record by record with the library's parsers.
     """
     n, rest = divmod(len(data), FLOAT64_RECORD_SIZE)
     if n and not rest:
         arr = np.frombuffer(data, FLOAT64_RECORD_DTYPE)
-        if (
-            bool((arr["opcode"] == Opcode.MESSAGE).all())
-            and bool((arr["length"] == FLOAT64_BODY_LENGTH).all())
-            and bool((arr["encapsulation"] == CDR_LE_ENCAPSULATION).all())
-        ):
+        if (bool((arr["opcode"] == Opcode.MESSAGE).all()) and bool((arr["length"] == FLOAT64_BODY_LENGTH).all())
+                and bool((arr["encapsulation"] == CDR_LE_ENCAPSULATION).all())):
             log, pub = arr["log_time"], arr["publish_time"]
             if int(log.max()) > _I64_MAX or int(pub.max()) > _I64_MAX:
                 raise Corrupt("message timestamp does not fit in int64", base)
-            block = MessageBlock(arr["channel_id"].astype(np.uint16), log.astype(np.int64),
-                                 pub.astype(np.int64), arr["value"].astype(np.float64))
-            return block, [], []
+            return MessageBlock(arr["channel_id"].astype(np.uint16), log.astype(np.int64), pub.astype(np.int64),
+                                arr["value"].astype(np.float64)), [], []
     messages: list[Message] = []
     schemas: list[Schema] = []
     channels: list[Channel] = []
@@ -177,13 +149,10 @@ def decode_chunk_records(data: bytes, base: int) -> tuple[MessageBlock, list[Sch
         end = pos + 9 + length
         if end > len(data):
             raise Corrupt("record runs past the end of its chunk", base + pos)
-        body = data[pos + 9 : end]
-        if opcode == Opcode.MESSAGE:
-            messages.append(parse(Message, body, base + pos))
-        elif opcode == Opcode.SCHEMA:
-            schemas.append(parse(Schema, body, base + pos))
-        elif opcode == Opcode.CHANNEL:
-            channels.append(parse(Channel, body, base + pos))
+        kind: Any = {Opcode.MESSAGE: Message, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}.get(opcode)
+        if kind is not None:
+            rec = parse(kind, data[pos + 9 : end], base + pos)
+            (messages if kind is Message else schemas if kind is Schema else channels).append(rec)
         elif opcode < 0x80:
             raise Corrupt(f"record opcode 0x{opcode:02x} is not allowed in a chunk", base + pos)
         pos = end
@@ -195,13 +164,11 @@ def messages_block(messages: Sequence[Message], base: int = 0) -> MessageBlock:
     if any(m.log_time > _I64_MAX or m.publish_time > _I64_MAX for m in messages):
         raise Corrupt("message timestamp does not fit in int64", base)
     values = [float64_from_cdr(m.data) for m in messages]
-    return MessageBlock(
-        np.array([m.channel_id for m in messages], dtype=np.uint16),
-        np.array([m.log_time for m in messages], dtype=np.int64),
-        np.array([m.publish_time for m in messages], dtype=np.int64),
-        np.array([math.nan if v is None else v for v in values], dtype=np.float64),
-        {m.channel_id for m, v in zip(messages, values) if v is None},
-    )
+    return MessageBlock(np.array([m.channel_id for m in messages], dtype=np.uint16),
+                        np.array([m.log_time for m in messages], dtype=np.int64),
+                        np.array([m.publish_time for m in messages], dtype=np.int64),
+                        np.array([math.nan if v is None else v for v in values], dtype=np.float64),
+                        {m.channel_id for m, v in zip(messages, values) if v is None})
 
 
 def concatenate(blocks: Sequence[MessageBlock]) -> MessageBlock:
@@ -210,16 +177,256 @@ def concatenate(blocks: Sequence[MessageBlock]) -> MessageBlock:
         return blocks[0]
     if not blocks:
         return messages_block([])
-    return MessageBlock(
-        np.concatenate([b.channel_id for b in blocks]),
-        np.concatenate([b.log_time for b in blocks]),
-        np.concatenate([b.publish_time for b in blocks]),
-        np.concatenate([b.value for b in blocks]),
-        set().union(*(b.undecodable for b in blocks)),
-    )
+    arrays = [np.concatenate([getattr(b, k) for b in blocks]) for k in ("channel_id", "log_time", "publish_time",
+                                                                         "value")]
+    return MessageBlock(*arrays, set().union(*(b.undecodable for b in blocks)))  # type: ignore[call-arg, arg-type]
 
 
-def channel_of(rec: Any) -> Channel:
-    """A copy of a library Channel record with a plain-dict metadata (comparable with ``==``)."""
-    return Channel(id=rec.id, topic=rec.topic, message_encoding=rec.message_encoding,
-                   metadata=dict(rec.metadata), schema_id=rec.schema_id)
+@dataclass
+class ChunkFound:
+    """A chunk found by :func:`chunk_at`: its records, whether its header was damaged, and ``key``, what
+    its chunk index must say (offset, length, start, end, compression, compressed and uncompressed size)."""
+
+    end: int
+    block: MessageBlock
+    schemas: list[Schema]
+    channels: list[Channel]
+    header_damaged: bool
+    key: tuple[int, int, int, int, str, int, int]
+
+
+def chunk_at(buf: Any, pos: int, limit: int, check_crc: bool = True) -> ChunkFound | str:
+    """The chunk whose record starts at ``pos`` in ``buf[:limit]``, or why there is none.
+
+    Its extent is taken from its data length, not from the record's length, and its records are
+    accepted on their CRC alone: a chunk whose opcode, record length or time range was damaged is kept.
+    (``check_crc=False``: a strict reader of a file whose data-section CRC covers the chunk anyway.)
+    """
+    fixed_at = pos + 9
+    if fixed_at + _CHUNK_FIXED.size + 4 > limit:
+        return "the file ends inside a chunk header"
+    start, stop, size, crc = _CHUNK_FIXED.unpack_from(buf, fixed_at)
+    n = struct.unpack_from("<I", buf, fixed_at + _CHUNK_FIXED.size)[0]
+    name_at = fixed_at + _CHUNK_FIXED.size + 4
+    if n > 8 or name_at + n + 8 > limit:
+        return "not a chunk (bad compression field)"
+    compression = bytes(buf[name_at : name_at + n]).decode("ascii", "replace")
+    if compression not in COMPRESSIONS:
+        return f"not a chunk (compression {compression!r})"
+    data_at = name_at + n + 8
+    end = data_at + struct.unpack_from("<Q", buf, name_at + n)[0]
+    if end > limit:
+        return "the file ends inside a chunk"
+    opcode, length = HEAD.unpack_from(buf, pos)
+    header_damaged = opcode != Opcode.CHUNK or length != end - pos - 9
+    if crc == 0 and header_damaged:
+        return "not a chunk (no CRC to verify it)"
+    try:
+        raw = decompress(bytes(buf[data_at:end]), compression, size, pos)
+        if len(raw) != size and not header_damaged:
+            return "chunk size does not match its record"
+        if check_crc and crc and zlib.crc32(raw) != crc:
+            return "chunk CRC mismatch"
+        block, schemas, channels = decode_chunk_records(raw, pos)
+    except Corrupt as exc:
+        return f"chunk records unreadable ({exc})"
+    return ChunkFound(end, block, schemas, channels, header_damaged,
+                      (pos, end - pos, start, stop, compression, end - data_at, len(raw)))
+
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A byte range ``[offset, end)`` of a file that recovery could not use, and why."""
+
+    offset: int
+    end: int
+    reason: str
+
+
+@dataclass
+class Found:
+    """What :func:`scan` found in a data section (schemas and channels: every copy, with its offset)."""
+
+    schemas: dict[int, list[tuple[int, Schema]]] = field(default_factory=dict)
+    channels: dict[int, list[tuple[int, Channel]]] = field(default_factory=dict)
+    blocks: list[MessageBlock] = field(default_factory=list)
+    chunks: list[ChunkFound] = field(default_factory=list)
+    skipped: list[Skipped] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    good_until: int = 0
+    stop_reason: str | None = None
+    magic_ok: bool = True
+
+
+_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl", "omgidl", "jsonschema", "protobuf", "flatbuffer", "")
+#: A ROS topic (relative or absolute) or message type name: what a damaged record rarely still is.
+_TOPIC = re.compile(r"/?[A-Za-z_~{][A-Za-z0-9_~{}]*(/[A-Za-z_][A-Za-z0-9_{}]*)*")
+_TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)+")
+#: Header, schema and channel records are small; a longer one is a damaged length.
+_MAX_SMALL_RECORD = 1 << 20
+_SMALL: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}
+#: Opcodes a resynchronisation tries: chunk, schema, channel, data end.
+_RESYNC_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.DATA_END)
+
+
+def _small_record(buf: Any, pos: int, limit: int, strict: bool = False) -> tuple[int, Any] | str:
+    """A header, schema or channel record at ``pos`` (or why not): it must fit, parse to its last byte
+    and, when resynchronising (not ``strict``), re-encode to exactly its bytes and look like a ROS name."""
+    opcode, length = HEAD.unpack_from(buf, pos)
+    end = pos + 9 + length
+    if length > _MAX_SMALL_RECORD or end > limit:
+        return "record length runs past the file" if end > limit else "record length implausible"
+    raw = bytes(buf[pos:end])
+    try:
+        info = parse(_SMALL[opcode], raw[9:], pos + 9)
+        if strict:
+            return end, info
+        again = record_bytes(info)
+    except (Corrupt, UnicodeEncodeError, struct.error) as exc:
+        return f"damaged record ({exc})"
+    if again != raw:
+        return "damaged record (its fields do not add up to its length)"
+    if isinstance(info, Schema):
+        plausible = info.id != 0 and bool(_TYPE.fullmatch(info.name)) and info.encoding in _SCHEMA_ENCODINGS
+    elif isinstance(info, Channel):
+        plausible = bool(_TOPIC.fullmatch(info.topic)) and info.message_encoding.isprintable() and bool(
+            info.message_encoding)
+    else:
+        plausible = True
+    return (end, info) if plausible else "damaged record (implausible name or encoding)"
+
+
+def _resync(buf: Any, start: int, limit: int) -> int | None:
+    """Offset of the first record at or after ``start`` that proves itself, or None."""
+    nxt = {op: buf.find(bytes([op]), start, limit) for op in _RESYNC_OPCODES}
+    while True:
+        live = [(at, op) for op, at in nxt.items() if at >= 0]
+        if not live:
+            return None
+        at, op = min(live)
+        if at + 9 <= limit:
+            if op == Opcode.CHUNK:
+                if isinstance(chunk_at(buf, at, limit), ChunkFound):
+                    return at
+            elif op == Opcode.DATA_END:
+                if HEAD.unpack_from(buf, at)[1] == 4 and at + 13 <= limit:
+                    return at
+            elif not isinstance(_small_record(buf, at, limit), str):
+                return at
+        nxt[op] = buf.find(bytes([op]), at + 1, limit)
+
+
+def scan(buf: Any, limit: int, *, strict: bool, size: int = -1, chunk_crcs: bool = True,
+         progress: Callable[[int], None] | None = None) -> Found:
+    """Walk the data section ``buf[:limit]`` record by record: the one parser of the data section.
+
+    ``strict`` (the reader): the first damage raises :class:`Corrupt`, the file must hold one Header
+    first and end with a Data End whose CRC (if any) verifies, right at ``limit``, and every
+    chunk's time range must cover its messages. Otherwise (recovery) the walk resynchronises past
+    damage on the next record that proves itself, and records what it skipped and why. ``progress``
+    gets the messages decoded so far after each chunk; ``size`` is the file's (a walk that ends
+    there without Data End says so in ``stop_reason``); ``chunk_crcs=False`` skips the chunk CRCs (strict
+    only: the file's data-section CRC, checked at Data End, covers them).
+    """
+    found = Found(magic_ok=bytes(buf[: len(MAGIC)]) == MAGIC)
+    pos = len(MAGIC)
+    header = _small_record(buf, pos, limit, strict) if pos + 9 <= limit and buf[pos] == Opcode.HEADER else ""
+    if strict and (not found.magic_ok or isinstance(header, str)):
+        raise Corrupt("not an MCAP file (bad magic)" if not found.magic_ok else
+                      "the file does not start with one Header record", 0 if not found.magic_ok else pos)
+    pos = found.good_until = pos if isinstance(header, str) else header[0]
+    decoded = 0
+    while pos < limit:
+        if limit - pos < 9:
+            found.stop_reason = f"the file ends inside a record header at byte {pos}"
+            break
+        opcode, length = HEAD.unpack_from(buf, pos)
+        end = pos + 9 + length
+        reason: str
+        if opcode == Opcode.DATA_END and length == 4 and end <= limit:
+            crc = int.from_bytes(buf[pos + 9 : end], "little")
+            if strict and (end != limit or (crc and crc != zlib.crc32(memoryview(buf)[:pos]))):
+                raise Corrupt("Data End record is bad, the data section CRC mismatches or the summary does not "
+                              "follow", pos)
+            found.good_until = end
+            return found
+        if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            small = _small_record(buf, pos, limit, strict)
+            if not isinstance(small, str):
+                table: Any = found.schemas if opcode == Opcode.SCHEMA else found.channels
+                table.setdefault(small[1].id, []).append((pos, small[1]))
+                pos = found.good_until = small[0]
+                continue
+            reason = small
+        elif opcode == Opcode.HEADER and pos == len(MAGIC) and not strict:
+            # (a cut one, if nothing verifiable follows; a damaged length, if something does)
+            reason = "the Header record runs past the file" if end > limit else "damaged Header record"
+        elif end <= limit and (opcode in (Opcode.METADATA, Opcode.ATTACHMENT) or (opcode >= 0x80 and strict) or (
+                opcode == Opcode.MESSAGE_INDEX and length >= 6 and length == 6 + struct.unpack_from(
+                    "<I", buf, pos + 11)[0] and length % 16 == 6)):
+            pos = found.good_until = end  # nothing to keep: indexes and metadata.yaml are rebuilt
+            continue
+        elif opcode == Opcode.MESSAGE and end <= limit and (strict or _loose_float64(buf, pos, end, found)):
+            # No CRC covers a message outside a chunk: recovery keeps one only if it is exactly a
+            # Float64 record on a known channel (a channel record whose opcode flipped to 0x05 is not).
+            found.blocks.append(_known(decode_chunk_records(bytes(buf[pos:end]), pos)[0], found, strict, pos))
+            pos = found.good_until = end
+            continue
+        else:
+            # A chunk, or a record whose opcode was damaged: a chunk proves itself by its CRC.
+            chunk = chunk_at(buf, pos, limit, chunk_crcs or not strict)
+            if isinstance(chunk, ChunkFound):
+                logs = chunk.block.log_time
+                if strict and (chunk.header_damaged or len(logs) and (
+                        int(logs.min()) < chunk.key[2] or int(logs.max()) > chunk.key[3])):
+                    raise Corrupt("chunk record header damaged or its time range does not cover its messages", pos)
+                if chunk.header_damaged:
+                    found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
+                                       f"{len(logs)} messages were kept (their CRC verifies)")
+                for schema in chunk.schemas:
+                    found.schemas.setdefault(schema.id, []).append((pos, schema))
+                for channel in chunk.channels:
+                    found.channels.setdefault(channel.id, []).append((pos, channel))
+                found.blocks.append(_known(chunk.block, found, strict, pos))
+                found.chunks.append(chunk)
+                pos = found.good_until = chunk.end
+                decoded += len(logs)
+                if progress is not None:
+                    progress(decoded)
+                continue
+            reason = chunk if opcode == Opcode.CHUNK else f"damaged record (opcode 0x{opcode:02x})"
+        if strict:
+            raise Corrupt(reason, pos)
+        resumed = _resync(buf, pos + 1, limit)
+        if resumed is None:
+            cut = "ends inside" in reason or "runs past the file" in reason
+            if not cut:  # (a cut tail of an unfinished write is reported as the stop reason only)
+                found.skipped.append(Skipped(pos, limit, reason))
+            found.stop_reason = f"{reason} at byte {pos}" + ("" if cut else ", and no verifiable record after it")
+            break
+        found.skipped.append(Skipped(pos, resumed, reason))
+        pos = resumed
+    else:
+        if limit == size:
+            found.stop_reason = "the file ends after its last complete record"
+    if strict:
+        raise Corrupt("record runs past the data section", pos)
+    return found
+
+
+def _known(block: MessageBlock, found: Found, strict: bool, pos: int) -> MessageBlock:
+    """``block``, whose channels must be defined before it when reading strictly."""
+    if strict and len(block.channel_id):
+        known = np.zeros(65536, dtype=bool)
+        known[list(found.channels)] = True
+        if not known[block.channel_id].all():
+            raise Corrupt("message on an unknown channel id", pos)
+    return block
+
+
+def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:
+    if end - pos != FLOAT64_RECORD_SIZE:
+        return False
+    channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
+    return channel_id in found.channels and float64_from_cdr(bytes(buf[pos + 31 : end])) is not None
