@@ -5,8 +5,8 @@ At start-up it designs the law of ``control.gain_source`` for the link latency
 certificate; ``min_epsilon``: Theorem 1's optimum on the delay-augmented plant) or takes
 ``control.fixed_gain`` (``fixed``), and logs epsilon and K. It subscribes the relayed measurements
 ``fso/feedback/beam_position`` and ``fso/feedback/aperture_position`` and publishes
-``fso/control`` through :class:`fso_ros.control_law.ControlLaw`, the implementation the
-simulator uses: when a measurement is lost or late it predicts forward with the controls it sent.
+``fso/control`` through :class:`fso_ros.control_law.ScalarControlLaw`, whose
+:func:`~fso_ros.control_law.law_step` the simulator compiles: when a measurement is lost or late it predicts forward with the controls it sent.
 
 Lockstep learns which samples were delivered from ``fso/feedback/delivered`` (non-ideal links).
 Real time learns the age of a measurement from ``fso/feedback/sample_slot`` (the slot it was
