@@ -4,17 +4,30 @@ The design cache (fso_ros.design_cache) of every test, and of every process a te
 temporary directory, never the user's: one per session for fixtures of wider scope, and one per
 test (``tmp_path``) for the test itself, so no test sees another's designs. A test that wants the
 cache sets ``FSO_ROS_DESIGN_CACHE`` itself.
+
+``./test.sh`` runs the suite with pytest-xdist (several worker processes; ``-n 0`` runs it in one).
+Two rules keep that equivalent to a serial run:
+
+* the tests of a module that defines a module- or session-scoped fixture run on one worker, so such
+  a fixture (a colcon build, a Dask cluster, a design) is built once, as in a serial run; the other
+  tests are spread one by one (``pytest_xdist_make_scheduler``, for ``--dist loadgroup``);
+* a test marked ``exclusive`` (real-time timing assertions: replay timing, how fast a dead node is
+  noticed, a real-time run's start margin) runs while no other test of the session runs: the
+  workers share a readers-writer lock, a file lock per session (``_exclusive_when_parallel``).
 """
 
 from __future__ import annotations
 
 import atexit
+import fcntl
+import functools
 import os
+import re
 import shutil
 import sys
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 import pytest
 
@@ -33,3 +46,80 @@ def _private_design_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> It
     directory = tmp_path / "design-cache"
     monkeypatch.setenv("FSO_ROS_DESIGN_CACHE", str(directory))
     yield directory
+
+
+EXCLUSIVE_MARKER = "exclusive"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", f"{EXCLUSIVE_MARKER}: real-time timing assertions; under pytest-xdist the test runs while no "
+        "other test of the session runs")
+
+
+_WIDE_FIXTURE = re.compile(r"""scope\s*=\s*["'](module|package|session)["']""")
+
+
+@functools.lru_cache(maxsize=None)
+def _has_wide_fixture(path: Path) -> bool:
+    """Whether the test module ``path`` defines a module-, package- or session-scoped fixture."""
+    try:
+        return _WIDE_FIXTURE.search(path.read_text(encoding="utf-8")) is not None
+    except OSError:
+        return False
+
+
+def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
+    """``--dist loadgroup``'s schedule, made to work with this pytest and told about wide fixtures.
+
+    pytest-xdist 3.8's loadgroup marks a grouped test by rewriting ``item._nodeid``, which pytest 9.2
+    no longer reads (node ids live in ``item._id``), so its groups fall apart silently. This scheduler
+    forms the work units on the controller from node ids alone: a test module that defines a module-
+    or session-scoped fixture is one unit (its fixtures are built once), an explicit ``@group`` suffix
+    (should a later pytest-xdist deliver it) is honoured, and every other test is a unit of its own.
+    """
+    if config.getvalue("dist") != "loadgroup":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    root = Path(str(config.rootpath))
+
+    class ModuleFixtureScheduling(LoadScopeScheduling):  # type: ignore[misc]
+        def _split_scope(self, nodeid: str) -> str:
+            if "@" in nodeid:
+                return nodeid.rsplit("@", 1)[-1]
+            module = nodeid.split("::", 1)[0]
+            return module if _has_wide_fixture(root / module) else nodeid
+
+    return ModuleFixtureScheduling(config, log)
+
+
+def _lock(path: Path, mode: int) -> int:
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+    fcntl.flock(fd, mode)
+    return fd
+
+
+@pytest.fixture(autouse=True)
+def _exclusive_when_parallel(request: pytest.FixtureRequest,
+                             tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Under pytest-xdist: an ``exclusive`` test holds the session's run lock exclusively, every other
+    test holds it shared. A waiting exclusive test first takes the gate, which every test passes on its
+    way in, so tests that start later wait behind it (no starvation)."""
+    run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if os.environ.get("PYTEST_XDIST_WORKER") is None or not run_id:
+        yield
+        return
+    # the session's base temporary directory, shared by its workers (each has popen-gwN in it)
+    folder = tmp_path_factory.getbasetemp().parent / f"fso-locks-{run_id}"
+    folder.mkdir(exist_ok=True)
+    exclusive = request.node.get_closest_marker(EXCLUSIVE_MARKER) is not None
+    gate = _lock(folder / "gate", fcntl.LOCK_EX)
+    try:
+        run = _lock(folder / "run", fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+    finally:
+        os.close(gate)  # closing the descriptor releases its lock
+    try:
+        yield
+    finally:
+        os.close(run)

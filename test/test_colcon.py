@@ -91,6 +91,7 @@ def _installed(colcon_install: Path) -> tuple[Path, Path, dict[str, str]]:
     return lib, params, _env(colcon_install)
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_nodes_started_one_by_one_in_real_time_share_one_sample_clock(colcon_install: Path, tmp_path: Path) -> None:
     from node_by_node import LOOP_NODES, Listener, NodeByNodeGraph
 

@@ -85,6 +85,7 @@ def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool
         assert summary["held_measurements"] == STEPS - delivered
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
     run_dir = no_leftovers / "run"
     bag = no_leftovers / "bag"
@@ -212,6 +213,7 @@ def test_bad_parameters_fail_before_any_process_starts(no_leftovers: Path) -> No
     assert not fso_processes(str(no_leftovers))
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
     code, summary, stderr = run_launch(no_leftovers, "--mode", "realtime", "--duration", "1.5")
     assert code == 0, stderr

@@ -77,6 +77,7 @@ def _rosbags_counts_and_values(bag: Path, topic: str) -> tuple[dict[str, int], l
 # 1. SIGKILL of the recorder in a running graph, then recovery
 # ----------------------------------------------------------------------------------------------
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_recorder_sigkill_stops_the_graph_and_the_bag_is_recovered(no_leftovers: Path) -> None:
     run_dir = no_leftovers / "run"
     bag = no_leftovers / "bag"
@@ -229,6 +230,7 @@ def _published_counts(replay_stderr: str) -> dict[str, int]:
     return {k: int(v) for k, v in re.findall(r"'([^']+)': (\d+)", match.group(1))}
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_replay_rate_2_reproduces_values_order_and_timing(no_leftovers: Path, domain: dict[str, str]) -> None:
     n = 300
     period_ns = 10_000_000  # 10 ms: 2.99 s of recording, 1.495 s of replay at rate 2

@@ -50,6 +50,7 @@ def test_a_node_reporting_rarely_gets_its_own_periods() -> None:
     assert [s.limit_s for s in stalls({"r": (slow, now - 4.1, 1)}, now, 1.0)] == [MIN_PERIODS_STILL * 2.0]
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 @pytest.mark.parametrize("mode,victim", [("realtime", "hinf_controller"), ("lockstep", "photodetector_feedback")])
 def test_a_stopped_node_is_named_within_2_s(no_leftovers: Path, mode: str, victim: str) -> None:
     run_dir, bag = no_leftovers / "run", no_leftovers / "bag"
