@@ -69,27 +69,64 @@ def _has_wide_fixture(path: Path) -> bool:
         return False
 
 
+def _work_unit(nodeid: str, root: Path) -> str:
+    """The scheduling unit of a test: its module if that defines a module- or session-scoped fixture
+    (or its explicit ``@group`` suffix), else the test itself."""
+    if "@" in nodeid:
+        return nodeid.rsplit("@", 1)[-1]
+    module = nodeid.split("::", 1)[0]
+    return module if _has_wide_fixture(root / module) else nodeid
+
+
+# Single tests known to take a core for half a minute or more: started first, so that none of them is
+# the last test still running while the other workers idle.
+_LONG_SINGLE_MODULES = ("test/test_reproduce.py", "test/test_typing.py")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist, the order in which work units are handed out (every worker sorts alike;
+    a unit's tests keep their order): exclusive tests first, while no other test runs and none has
+    to be waited for; then the long single tests; the modules run as one unit, most tests first; the
+    other tests in collection order."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:  # a serial run keeps pytest's order
+        return
+    root = Path(str(config.rootpath))
+    units: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        units.setdefault(_work_unit(item.nodeid, root), []).append(item)
+
+    def rank(entry: tuple[int, tuple[str, list[pytest.Item]]]) -> tuple[int, int, int]:
+        index, (unit, members) = entry
+        if len(members) == 1 and members[0].get_closest_marker(EXCLUSIVE_MARKER) is not None:
+            return (0, 0, index)
+        if len(members) == 1 and members[0].nodeid.split("::", 1)[0] in _LONG_SINGLE_MODULES:
+            return (1, 0, index)
+        if len(members) > 1:
+            return (2, -len(members), index)
+        return (3, 0, index)
+
+    ordered = sorted(enumerate(units.items()), key=rank)
+    items[:] = [item for _, (_, members) in ordered for item in members]
+
+
 def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
     """``--dist loadgroup``'s schedule, made to work with this pytest and told about wide fixtures.
 
     pytest-xdist 3.8's loadgroup marks a grouped test by rewriting ``item._nodeid``, which pytest 9.2
     no longer reads (node ids live in ``item._id``), so its groups fall apart silently. This scheduler
-    forms the work units on the controller from node ids alone: a test module that defines a module-
-    or session-scoped fixture is one unit (its fixtures are built once), an explicit ``@group`` suffix
-    (should a later pytest-xdist deliver it) is honoured, and every other test is a unit of its own.
+    forms the work units on the controller from node ids alone (``_work_unit``) and hands them out in
+    the workers' collection order (``pytest_collection_modifyitems``).
     """
     if config.getvalue("dist") != "loadgroup":
         return None
     from xdist.scheduler import LoadScopeScheduling
 
     root = Path(str(config.rootpath))
+    config.option.loadscopereorder = False  # the order is pytest_collection_modifyitems'
 
     class ModuleFixtureScheduling(LoadScopeScheduling):  # type: ignore[misc]
         def _split_scope(self, nodeid: str) -> str:
-            if "@" in nodeid:
-                return nodeid.rsplit("@", 1)[-1]
-            module = nodeid.split("::", 1)[0]
-            return module if _has_wide_fixture(root / module) else nodeid
+            return _work_unit(nodeid, root)
 
     return ModuleFixtureScheduling(config, log)
 

@@ -151,6 +151,7 @@ def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path, stop: si
         assert "not in it" not in err, err
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_ctrl_c_stops_a_real_time_run_cleanly(no_leftovers: Path) -> None:
     # The real-time loops run in the nodes' main threads, outside any executor: a stop must still end
     # them within a slot, write every node's final report and finalise the bag.
