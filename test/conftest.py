@@ -13,7 +13,7 @@ Two rules keep that equivalent to a serial run:
   tests are spread one by one (``pytest_xdist_make_scheduler``, for ``--dist loadgroup``);
 * a test marked ``exclusive`` (real-time timing assertions: replay timing, how fast a dead node is
   noticed, a real-time run's start margin) runs while no other test of the session runs: the
-  workers share a readers-writer lock, a file lock per session (``_exclusive_when_parallel``).
+  workers share a readers-writer lock, a file lock per session (``pytest_runtest_protocol``).
 """
 
 from __future__ import annotations
@@ -137,26 +137,26 @@ def _lock(path: Path, mode: int) -> int:
     return fd
 
 
-@pytest.fixture(autouse=True)
-def _exclusive_when_parallel(request: pytest.FixtureRequest,
-                             tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[Any]:
     """Under pytest-xdist: an ``exclusive`` test holds the session's run lock exclusively, every other
-    test holds it shared. A waiting exclusive test first takes the gate, which every test passes on its
-    way in, so tests that start later wait behind it (no starvation)."""
+    test holds it shared, for its whole protocol (so also while a module fixture is set up or torn down
+    in it). A waiting exclusive test first takes the gate, which every test passes on its way in, so
+    tests that start later wait behind it (no starvation)."""
     run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if os.environ.get("PYTEST_XDIST_WORKER") is None or not run_id:
-        yield
-        return
-    # the session's base temporary directory, shared by its workers (each has popen-gwN in it)
-    folder = tmp_path_factory.getbasetemp().parent / f"fso-locks-{run_id}"
-    folder.mkdir(exist_ok=True)
-    exclusive = request.node.get_closest_marker(EXCLUSIVE_MARKER) is not None
+    basetemp = getattr(item.config.option, "basetemp", None)
+    if os.environ.get("PYTEST_XDIST_WORKER") is None or not run_id or not basetemp:
+        return (yield)
+    # the session's base temporary directory, shared by its workers (theirs are popen-gwN in it)
+    folder = Path(basetemp).parent / f"fso-locks-{run_id}"
+    folder.mkdir(parents=True, exist_ok=True)
+    exclusive = item.get_closest_marker(EXCLUSIVE_MARKER) is not None
     gate = _lock(folder / "gate", fcntl.LOCK_EX)
     try:
         run = _lock(folder / "run", fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
     finally:
         os.close(gate)  # closing the descriptor releases its lock
     try:
-        yield
+        return (yield)
     finally:
         os.close(run)
