@@ -12,7 +12,8 @@ Two rules keep that equivalent to a serial run:
   a fixture (a colcon build, a Dask cluster, a design) is built once, as in a serial run; the other
   tests are spread one by one (``pytest_xdist_make_scheduler``, for ``--dist loadgroup``);
 * a test marked ``exclusive`` (real-time timing assertions: replay timing, how fast a dead node is
-  noticed, a real-time run's start margin) runs while no other test of the session runs: the
+  noticed, a real-time run's start margin, a 1 s watchdog, a 2 s limit on a check) runs while no other
+  test of the session runs: the
   workers share a readers-writer lock, a file lock per session (``pytest_runtest_protocol``).
 """
 

@@ -419,6 +419,7 @@ HOSTILE_FILES: dict[str, tuple[bytes, str]] = {
 
 
 @pytest.mark.parametrize("name", sorted(HOSTILE_FILES))
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_hostile_parameter_files(tmp_path: Path, name: str) -> None:
     """design, simulate and launch: exit 2, one line naming the file and the problem, within a second."""
     data, fragment = HOSTILE_FILES[name]

@@ -146,6 +146,7 @@ def _stop(proc: subprocess.Popen[str]) -> None:
     proc.wait(timeout=30)
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 @pytest.mark.parametrize("mode,topic", [("lockstep", "/fso/control"), ("realtime", "/fso/pointing_error")])
 def test_a_hostile_publisher_ends_the_run_with_exit_6_naming_it(no_leftovers: Path, mode: str, topic: str) -> None:
     run_dir = no_leftovers / "run"
@@ -230,6 +231,7 @@ def _exit_6_or_the_reference(code: int, summary: Any, stderr: str, bag: Path, st
     assert_allclose(y, ref["pointing_error"][:, 0], rtol=0, atol=1e-9)
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_leftovers: Path) -> None:
     """The issue's scenario (it saw exit 0 with a pointing-error mean of 51 mm after 6,023 controls for
     5,000 steps). A second launch on the domain of a running graph is refused; with --force-domain it
