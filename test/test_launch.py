@@ -85,6 +85,7 @@ def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool
         assert summary["held_measurements"] == STEPS - delivered
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_sigkill_of_a_node_stops_the_graph(no_leftovers: Path) -> None:
     run_dir = no_leftovers / "run"
     bag = no_leftovers / "bag"
@@ -150,6 +151,7 @@ def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path, stop: si
         assert "not in it" not in err, err
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_ctrl_c_stops_a_real_time_run_cleanly(no_leftovers: Path) -> None:
     # The real-time loops run in the nodes' main threads, outside any executor: a stop must still end
     # them within a slot, write every node's final report and finalise the bag.
@@ -212,6 +214,7 @@ def test_bad_parameters_fail_before_any_process_starts(no_leftovers: Path) -> No
     assert not fso_processes(str(no_leftovers))
 
 
+@pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
     code, summary, stderr = run_launch(no_leftovers, "--mode", "realtime", "--duration", "1.5")
     assert code == 0, stderr
