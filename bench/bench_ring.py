@@ -52,7 +52,7 @@ QOS_KINDS = ("package", "volatile")
 TOPIC = "/fso_bench/ring_{}"
 
 # Durability of each QoS kind; depth is a separate parameter (package default 1000; the
-# comparison runs "volatile" with depth 100, the setting of the notes' measurements).
+# comparison runs "volatile" with depth 100, the setting of the first executor measurements).
 _DURABILITY = {"package": "transient_local", "volatile": "volatile"}
 
 

@@ -62,22 +62,22 @@ FLOAT64_TYPE = "std_msgs/msg/Float64"
 
 PAPER_ROUTE_NOTE = (
     "paper route: sigma^2 := the pointing-error variance var(y) (mm^2), fed into the lognormal "
-    "eq-aa as if it were the log-irradiance variance, as the paper does (Sec. 5.2: 0.0380 open loop, "
+    "eq. (1) as if it were the log-irradiance variance, as the paper does (Sec. 5.2: 0.0380 open loop, "
     "0.0231 closed loop); it is not a log-irradiance variance, only the paper's convention"
 )
 IRRADIANCE_OUTAGE_NOTE = (
-    "irradiance route: sigma^2 = var(ln I) of the recorded irradiance (lognormal fit of eq-aa); an outage "
+    "irradiance route: sigma^2 = var(ln I) of the recorded irradiance (lognormal fit of eq. (1)); an outage "
     "of p_outage cannot be resolved empirically from a finite record, so the margins use the fitted tail"
 )
 IRRADIANCE_BER_NOTE = (
     "irradiance route: SNR solved against the empirical BER mean_k Q(sqrt(SNR/2) I_k / mean(I)) over the "
-    "recorded irradiance samples (no distribution assumed); snr_db_lognormal_fit_at_ber uses eq-ber1 with "
+    "recorded irradiance samples (no distribution assumed); snr_db_lognormal_fit_at_ber uses eq. (24) with "
     "the fitted sigma^2 = var(ln I)"
 )
 SNR_DEFINITION = "SNR = (eta E[I])^2 / N0; BER without fading Q(sqrt(SNR/2)); Q(x) = erfc(x/sqrt(2))/2"
 MARGIN_NOTE = (
-    "margin m is a power ratio: exact = exp(sigma^2/2 - sigma Phi^-1(P_o)) (eq-outage1), chernoff = "
-    "eq-outage2 as printed (an upper bound of the exact margin); dbm_paper = dB + 30, the unit convention "
+    "margin m is a power ratio: exact = exp(sigma^2/2 - sigma Phi^-1(P_o)) (eq. (22)), chernoff = "
+    "eq. (23) as printed (an upper bound of the exact margin); dbm_paper = dB + 30, the unit convention "
     "of the paper's 'dBm' figures"
 )
 
@@ -162,7 +162,7 @@ class Margin:
 
 @dataclass(frozen=True)
 class OutageRoute:
-    """Outage margins of one route (``sigma2`` the variance used in eq-aa)."""
+    """Outage margins of one route (``sigma2`` the variance used in eq. (1))."""
 
     sigma2: float | None
     margin_exact: Margin
@@ -461,7 +461,7 @@ def analyze_data(
         why = "the pointing-error variance is 0 (constant record): sigma^2 must be > 0"
         exact, chernoff, snr_paper = Margin(), Margin(), list(none)
     outage_paper = OutageRoute(sigma2_paper, exact, chernoff, PAPER_ROUTE_NOTE, why)
-    ber_paper = BerRoute(sigma2_paper, "eq-ber1 with the lognormal eq-aa, Gauss-Hermite (30 nodes)",
+    ber_paper = BerRoute(sigma2_paper, "eq. (24) with the lognormal eq. (1), Gauss-Hermite (30 nodes)",
                          _snr_dict(targets, snr_paper), PAPER_ROUTE_NOTE, unavailable=why)
 
     # ---- irradiance route: sigma^2 = var(ln I), empirical BER

@@ -92,7 +92,7 @@ PARAMETERS: dict[str, ParameterSpec] = {
            low=-10.0, high=10.0),
         _p("channel.c_p", "float", 1.0, "beam position output coefficient c^p (eq. (2)), non-zero", "paper, Sec. 2.2",
            low=-10.0, high=10.0),
-        _p("channel.drift", "str", "paper", "channel drift: 'paper' as printed in eq. (2)/2, or 'lognormal' "
+        _p("channel.drift", "str", "paper", "channel drift: 'paper' as printed in eqs. (2)-(3), or 'lognormal' "
            "(stationary law exactly eq. (1))", "paper (eq. (2), eq. (3)); docs/model.md Sec. 1",
            choices=("paper", "lognormal")),
         _p("channel.scheme", "str", "implicit", "discretisation: 'explicit' Milstein (= Euler-Maruyama, additive "

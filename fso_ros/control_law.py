@@ -46,7 +46,7 @@ class LawSpec:
     """What defines a control law: gain, design latency, prediction, and the plant it predicts with.
 
     ``K`` has ``2 + L`` entries for a latency-aware law (``predict``) and 2 for the ``fixed`` law.
-    ``A`` (2x2) and ``B`` (2x1) are the deviation plant of eq-proof1; ``x_star``, ``u_star`` the
+    ``A`` (2x2) and ``B`` (2x1) are the deviation plant of eq. (7); ``x_star``, ``u_star`` the
     operating point; ``c_p``, ``c_l`` recover the state from the measured positions.
     """
 

@@ -2,33 +2,33 @@ r"""Communication performance metrics of the FSO link (paper Section 5.2).
 
 Pure numpy/scipy functions that turn either a variance ``sigma^2`` or a record of
 received irradiance into the link metrics of the paper: pointing-error statistics,
-outage probability and power margin (eq-outage1, eq-outage2) and the bit error rate
-of OOK in lognormal fading (eq-ber1 with the PDF eq-aa).
+outage probability and power margin (eq. (22), eq. (23)) and the bit error rate
+of OOK in lognormal fading (eq. (24) with the PDF eq. (1)).
 
 Two routes are offered, and a user can compute both:
 
 1. **The paper's route.** The pointing-error variance is fed into ``sigma^2`` of the
-   lognormal PDF eq-aa as if it were the log-irradiance variance
+   lognormal PDF eq. (1) as if it were the log-irradiance variance
    (:func:`link_metrics`).
 2. **From the simulated irradiance.** The received irradiance (turbulence fading times
    the geometric pointing loss, see :mod:`fso_ros.models.photodetector`) is used
    directly: ``sigma^2 = var(ln I)`` for the outage formulas and the empirical average
    of the conditional BER over the samples (:func:`link_metrics_from_irradiance`).
 
-The corrections to the paper (exact eq-outage1, eq-outage2 as printed and an upper bound of
+The corrections to the paper (exact eq. (22), eq. (23) as printed and an upper bound of
 the exact margin, ``m`` a power ratio whose paper "dBm" is ``10 log10(m) + 30``
 (:func:`db_to_dbm_paper`), the standard :math:`Q(x) = \tfrac12 \operatorname{erfc}(x/\sqrt2)`
-where eq-ber1 drops :math:`1/\sqrt{2\pi}`) are derived in ``docs/model.md`` section 5.
+where eq. (24) drops :math:`1/\sqrt{2\pi}`) are derived in ``docs/model.md`` section 5.
 
 SNR convention (all BER functions): the electrical SNR is referred to the *mean*
 received irradiance,
 
 .. math:: \mathrm{SNR} = \frac{(\eta\, \mathrm{E}[I])^2}{N_0},
 
-so that the conditional BER of eq-ber1, :math:`Q(\eta I / \sqrt{2 N_0})`, becomes
+so that the conditional BER of eq. (24), :math:`Q(\eta I / \sqrt{2 N_0})`, becomes
 :math:`Q\big(\sqrt{\mathrm{SNR}/2}\; I/\mathrm{E}[I]\big)` and the BER without fading is
 :math:`Q(\sqrt{\mathrm{SNR}/2})`. The conditional BER :math:`Q(\eta I/\sqrt{2N_0})` is
-eq-ber1's own (the paper's reference YCT:14; the same IM/DD OOK form is used in the
+eq. (24)'s own (the paper's reference YCT:14; the same IM/DD OOK form is used in the
 lognormal-fading analyses of Zhu & Kahn, IEEE Trans. Commun. 50(8), 2002, and of
 Popoola & Ghassemlooy), and referring the SNR to the mean irradiance is the usual choice
 there. Definitions based on the peak power or on :math:`Q(\sqrt{\mathrm{SNR}})` shift every
@@ -135,7 +135,7 @@ def pointing_error_stats(y: ArrayLike) -> PointingStats:
     .. math:: \sigma^2 = \frac{1}{n} \sum_{k=1}^{n} (y_k - \bar y)^2,
 
     which is the quantity the paper calls the "output-error variance" (Section 5.1,
-    0.0380 open loop, 0.0231 closed loop) and feeds into eq-outage1 / eq-ber1.
+    0.0380 open loop, 0.0231 closed loop) and feeds into eq. (22) / eq. (24).
 
     Parameters
     ----------
@@ -167,9 +167,9 @@ def pointing_error_stats(y: ArrayLike) -> PointingStats:
 # Lognormal PDF and outage probability
 # --------------------------------------------------------------------------------------
 def outage_probability(margin: ArrayLike, sigma2: float) -> FloatArray:
-    r"""Exact outage probability for a power margin ``m`` (closed form of eq-outage1).
+    r"""Exact outage probability for a power margin ``m`` (closed form of eq. (22)).
 
-    eq-outage1 integrates the lognormal PDF eq-aa over :math:`[0, I_0/m]`. With
+    eq. (22) integrates the lognormal PDF eq. (1) over :math:`[0, I_0/m]`. With
     :math:`\ln(I/I_0) \sim \mathcal N(-\sigma^2/2, \sigma^2)` this is
 
     .. math::
@@ -204,7 +204,7 @@ def outage_probability(margin: ArrayLike, sigma2: float) -> FloatArray:
 
 
 def outage_margin_exact(p_outage: float, sigma2: float) -> float:
-    r"""Exact power margin for a target outage probability (inverse of eq-outage1).
+    r"""Exact power margin for a target outage probability (inverse of eq. (22)).
 
     Inverting :func:`outage_probability` in closed form,
 
@@ -230,7 +230,7 @@ def outage_margin_exact(p_outage: float, sigma2: float) -> float:
 
 
 def outage_margin_chernoff(p_outage: float, sigma2: float) -> float:
-    r"""Approximate power margin of eq-outage2, implemented as printed in the paper.
+    r"""Approximate power margin of eq. (23), implemented as printed in the paper.
 
     .. math:: m \approx \exp\left(\sqrt{-2\sigma^2 \ln(2 P_o)} + \frac{\sigma^2}{2}\right)
 
@@ -285,7 +285,7 @@ def db_to_dbm_paper(db: ArrayLike) -> FloatArray:
 
     .. math:: m_{\text{paper dBm}} = m_{\mathrm{dB}} + 30
 
-    The margin ``m`` of eq-outage1/eq-outage2 is a dimensionless power ratio, so dB is
+    The margin ``m`` of eqs. (22)/(23) is a dimensionless power ratio, so dB is
     its proper unit; the paper's "dBm" figures (e.g. 34.3 and 33.2 "dBm" at
     :math:`P_o = 10^{-6}`) match ``10 log10(m) + 30``, i.e. the margin read as a power
     relative to 1 W expressed in dBm. This function only reproduces that convention for
@@ -349,7 +349,7 @@ def _log_ber_samples(amp: FloatArray, h: FloatArray) -> FloatArray:
 
 
 def ber_ook_awgn(snr_db: ArrayLike) -> FloatArray:
-    r"""BER of OOK without fading (the limit :math:`\sigma^2 \to 0` of eq-ber1).
+    r"""BER of OOK without fading (the limit :math:`\sigma^2 \to 0` of eq. (24)).
 
     .. math:: \mathrm{BER} = Q\left(\sqrt{\mathrm{SNR}/2}\right),
               \qquad \mathrm{SNR} = (\eta I_0)^2 / N_0 .
@@ -368,7 +368,7 @@ def ber_ook_awgn(snr_db: ArrayLike) -> FloatArray:
 
 
 def ber_ook_lognormal(snr_db: ArrayLike, sigma2: float, n_nodes: int = 30) -> FloatArray:
-    r"""Average BER of OOK in lognormal fading (eq-ber1 with eq-aa), Gauss–Hermite.
+    r"""Average BER of OOK in lognormal fading (eq. (24) with eq. (1)), Gauss–Hermite.
 
     .. math::
         \mathrm{BER} = \int_0^\infty p(I)\, Q\left(\frac{\eta I}{\sqrt{2 N_0}}\right) dI
@@ -392,7 +392,7 @@ def ber_ook_lognormal(snr_db: ArrayLike, sigma2: float, n_nodes: int = 30) -> Fl
     snr_db : array_like
         Electrical SNR in dB.
     sigma2 : float
-        Log-irradiance variance :math:`\sigma^2 > 0` of eq-aa.
+        Log-irradiance variance :math:`\sigma^2 > 0` of eq. (1).
     n_nodes : int, optional
         Number of Gauss–Hermite nodes, in [1, 500]. Default 30.
 
@@ -407,7 +407,7 @@ def ber_ook_lognormal(snr_db: ArrayLike, sigma2: float, n_nodes: int = 30) -> Fl
 
 
 def ber_ook_from_samples(snr_db: ArrayLike, irradiance_samples: ArrayLike) -> FloatArray:
-    r"""Average OOK BER over measured/simulated irradiance samples (eq-ber1, empirical).
+    r"""Average OOK BER over measured/simulated irradiance samples (eq. (24), empirical).
 
     The samples are normalised by their own mean, so the SNR keeps its definition
     :math:`\mathrm{SNR} = (\eta\,\mathrm E[I])^2/N_0` with :math:`\mathrm E[I] = \bar I`:
@@ -453,7 +453,7 @@ def snr_for_ber(
 
     * neither ``sigma2`` nor ``samples``: no fading, :func:`ber_ook_awgn`, closed form
       :math:`\mathrm{SNR} = 2\,[Q^{-1}(\mathrm{BER})]^2`;
-    * ``sigma2``: lognormal fading, :func:`ber_ook_lognormal` (eq-ber1);
+    * ``sigma2``: lognormal fading, :func:`ber_ook_lognormal` (eq. (24));
     * ``samples``: empirical, :func:`ber_ook_from_samples`.
 
     Parameters
@@ -531,7 +531,7 @@ def scintillation_index(irradiance: ArrayLike) -> float:
 
     .. math:: \sigma_I^2 = \frac{\operatorname{var}(I)}{\mathrm E[I]^2}
 
-    with the population variance (``ddof=0``). For the lognormal eq-aa,
+    with the population variance (``ddof=0``). For the lognormal eq. (1),
     :math:`\sigma_I^2 = e^{\sigma^2} - 1`.
 
     Parameters
@@ -549,7 +549,7 @@ def scintillation_index(irradiance: ArrayLike) -> float:
 
 
 def log_irradiance_variance(irradiance: ArrayLike) -> float:
-    r"""Variance of the log-irradiance: the :math:`\sigma^2` of a lognormal fit (eq-aa).
+    r"""Variance of the log-irradiance: the :math:`\sigma^2` of a lognormal fit (eq. (1)).
 
     .. math:: \hat\sigma^2 = \operatorname{var}(\ln I)
 
@@ -579,14 +579,14 @@ class LinkMetrics:
     Attributes
     ----------
     sigma2 : float
-        Variance used in eq-aa.
+        Variance used in eq. (1).
     p_outage : float
         Target outage probability of the margins.
     margin_exact_ratio, margin_exact_db, margin_exact_dbm_paper : float
         Exact margin (:func:`outage_margin_exact`) as ratio, dB, and dB + 30 (the
         paper's "dBm").
     margin_chernoff_ratio, margin_chernoff_db, margin_chernoff_dbm_paper : float
-        Same for eq-outage2 as printed (:func:`outage_margin_chernoff`).
+        Same for eq. (23) as printed (:func:`outage_margin_chernoff`).
     ber_targets : tuple of float
         BER targets.
     snr_db : tuple of float
@@ -658,8 +658,8 @@ def link_metrics(
     r"""Link metrics for a variance :math:`\sigma^2` (the paper's route).
 
     The paper feeds the pointing-error variance (0.0380 open loop, 0.0231 closed loop)
-    into :math:`\sigma^2` of eq-aa and reads off the outage margin (eq-outage1,
-    eq-outage2) and the SNR needed for a BER (eq-ber1). Both margins are returned:
+    into :math:`\sigma^2` of eq. (1) and reads off the outage margin (eq. (22),
+    eq. (23)) and the SNR needed for a BER (eq. (24)). Both margins are returned:
 
     .. math::
         m_{exact} = e^{\sigma^2/2 - \sigma \Phi^{-1}(P_o)}, \qquad

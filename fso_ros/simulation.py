@@ -7,7 +7,7 @@ One sample ``k`` of the loop, in the order the ROS nodes run it:
    irradiance, and sends :math:`(\theta_k, \alpha_k)` over the feedback link;
 3. the controller holds the last delivered measurement and sets
    :math:`u_k = u^* - \mathbb{K}\tilde x` (or :math:`u_k = 0` open loop);
-4. :math:`x^p_{k+1}` (eq-1, the configured scheme) and :math:`x^l_{k+1}` (RAperture-eq2).
+4. :math:`x^p_{k+1}` (eq. (2), the configured scheme) and :math:`x^l_{k+1}` (eq. (6)).
 
 Each chunk of runs advances block by block through the compiled loop of :mod:`fso_ros.loop_kernel`,
 which performs, run by run, the nodes' own scalar arithmetic (:func:`~fso_ros.models.channel.step_scalar`,

@@ -22,7 +22,7 @@ Everything is checked before the cluster gets a task: the grid (names, values, r
 cross-parameter rules of every point), the output directory, the scheduler (reachable, has workers
 running the same simulator), and every point's design. The outage-margin column is the paper's
 route of :mod:`fso_ros.metrics`: the pointing-error variance fed into :math:`\sigma^2` of the
-lognormal eq-aa, exact margin (inverse of eq-outage1) at :math:`P_o = 10^{-6}`, in dB.
+lognormal eq. (1), exact margin (inverse of eq. (22)) at :math:`P_o = 10^{-6}`, in dB.
 """
 
 from __future__ import annotations
@@ -500,8 +500,8 @@ def write_outputs(outcome: SweepOutcome, axes: Sequence[tuple[str, Sequence[Any]
         "scheduler": outcome.scheduler, "time_s": outcome.time_s, "design_s": outcome.design_s,
         "sample_steps_per_s": outcome.sample_steps_per_s,
         "outage_margin": {"column": MARGIN_COLUMN, "p_outage": P_OUTAGE, "unit": "dB",
-                          "route": "paper: the pointing-error variance as sigma^2 of the lognormal eq-aa",
-                          "model": "exact inverse of eq-outage1 (fso_ros.metrics.outage_margin_exact)"},
+                          "route": "paper: the pointing-error variance as sigma^2 of the lognormal eq. (1)",
+                          "model": "exact inverse of eq. (22) (fso_ros.metrics.outage_margin_exact)"},
         "points": points_json,
     }
     from fso_ros.cliutil import dumps

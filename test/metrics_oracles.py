@@ -1,7 +1,7 @@
 """Independent reference implementations (oracles) that the tests check fso_ros.metrics against.
 
 They were part of :mod:`fso_ros.metrics` but nothing in the package uses them: a direct
-quadrature of eq-outage1, the lognormal PDF eq-aa, the normalised Q function, a Monte Carlo
+quadrature of eq. (22), the lognormal PDF eq. (1), the normalised Q function, a Monte Carlo
 BER, the moment-matched sigma^2 of a scintillation index and the gains of two
 :class:`~fso_ros.metrics.LinkMetrics`. They reuse the package's input checks, so a bad
 argument is the same one-line :class:`~fso_ros.errors.ParameterError`.
@@ -24,7 +24,7 @@ from fso_ros.validation import check_interval as _as_float
 
 
 def lognormal_pdf(irradiance: ArrayLike, sigma2: float, i0: float = 1.0) -> FloatArray:
-    r"""Lognormal PDF of the received irradiance (paper eq-aa).
+    r"""Lognormal PDF of the received irradiance (paper eq. (1)).
 
     .. math::
         p(I) = \frac{1}{\sqrt{2\pi\sigma^2}} \frac{1}{I}
@@ -61,7 +61,7 @@ def lognormal_pdf(irradiance: ArrayLike, sigma2: float, i0: float = 1.0) -> Floa
 
 
 def outage_probability_quadrature(margin: ArrayLike, sigma2: float) -> FloatArray:
-    r"""Outage probability by direct numerical integration of eq-outage1.
+    r"""Outage probability by direct numerical integration of eq. (22).
 
     .. math::
         P_o(m) = \int_0^{I_0/m} \frac{1}{\sqrt{2\pi\sigma^2}} \frac{1}{I}
@@ -94,7 +94,7 @@ def outage_probability_quadrature(margin: ArrayLike, sigma2: float) -> FloatArra
             return 0.0
         return norm / i * math.exp(-((math.log(i) + s2 / 2.0) ** 2) / (2.0 * s2))
 
-    # Mode of eq-aa, I_mode = I0 exp(-3 sigma^2/2): a breakpoint helps quad if it lies inside.
+    # Mode of eq. (1), I_mode = I0 exp(-3 sigma^2/2): a breakpoint helps quad if it lies inside.
     mode = math.exp(-1.5 * s2)
     out = np.empty_like(m)
     for idx, mk in np.ndenumerate(m):
@@ -111,7 +111,7 @@ def q_function(x: ArrayLike) -> FloatArray:
     .. math:: Q(x) = \frac{1}{\sqrt{2\pi}} \int_x^\infty e^{-t^2/2} dt
                    = \tfrac12 \operatorname{erfc}(x/\sqrt2)
 
-    eq-ber1 of the paper prints the integral without :math:`1/\sqrt{2\pi}`; this is the
+    eq. (24) of the paper prints the integral without :math:`1/\sqrt{2\pi}`; this is the
     standard, normalised definition.
     """
     return np.asarray(special.ndtr(-as_float_array("x", x, finite=False)), dtype=np.float64)
@@ -150,10 +150,10 @@ def ber_ook_lognormal_mc(
     n_samples: int,
     rng: np.random.Generator | int | None = None,
 ) -> MonteCarloBer:
-    r"""Average BER of OOK in lognormal fading by Monte Carlo (independent check of eq-ber1).
+    r"""Average BER of OOK in lognormal fading by Monte Carlo (independent check of eq. (24)).
 
     Draws :math:`I/I_0 = \exp(\sigma Z - \sigma^2/2)`, :math:`Z \sim \mathcal N(0,1)`
-    (eq-aa) and averages the conditional BER,
+    (eq. (1)) and averages the conditional BER,
 
     .. math::
         \widehat{\mathrm{BER}} = \frac1n \sum_{k=1}^{n}
@@ -194,7 +194,7 @@ def ber_ook_lognormal_mc(
 
 
 def sigma2_from_scintillation_index(si: float) -> float:
-    r"""Log-irradiance variance that gives a scintillation index under eq-aa.
+    r"""Log-irradiance variance that gives a scintillation index under eq. (1).
 
     .. math:: \sigma^2 = \ln(1 + \sigma_I^2)
 

@@ -116,7 +116,7 @@ def test_paper_route_equals_link_metrics(sim: dict[str, Any], loop: str) -> None
     assert "as the paper does" in out["note"]
     assert r["ber"]["paper_route"]["snr_db_at_ber"] == {"0.1": lm.snr_db[0], "0.001": lm.snr_db[1]}
     assert r["outage"]["p_outage"] == 1e-6 and r["ber"]["targets"] == list(TARGETS)
-    # The Chernoff margin of eq-outage2 bounds the exact one from above.
+    # The Chernoff margin of eq. (23) bounds the exact one from above.
     assert out["margin_chernoff"]["db"] > out["margin_exact"]["db"] > 0.0
 
 

@@ -93,7 +93,7 @@ def test_simulate_json_and_csv(tmp_path: Path) -> None:
     assert set(out["channel_log_state"]) == {"mean", "var"}
     assert {"mean", "var"} <= set(out["theory"])
     assert (out["loop"], out["steps"], out["runs"], out["seed"], out["dt"]) == ("closed", 1500, 1, 3, 0.001)
-    # Theory of the paper drift: ln(x/I0) ~ N(+sigma^2, sigma^2) (notes Sec. 1), sigma^2 = 0.038.
+    # Theory of the paper drift: ln(x/I0) ~ N(+sigma^2, sigma^2) (docs/model.md Sec. 1), sigma^2 = 0.038.
     assert_allclose([out["theory"]["mean"], out["theory"]["var"]], [0.038, 0.038], rtol=1e-15)
     assert 0.0 <= out["left_region_fraction"] <= 1.0
     assert_allclose(out["sample_steps_per_s"], out["steps"] * out["runs"] / out["time_s"], rtol=1e-9)

@@ -4,7 +4,7 @@ References: the schema defaults in ``fso_ros.config.PARAMETERS`` and the YAML te
 ``config/paper.yaml`` are two independent statements of the paper scenario (one is Python, the
 other a hand-written parameter file), so comparing them can fail. Each invalid case names the
 parameter and, where the schema defines it, the allowed range (``ParameterSpec.range_text()``);
-the cross-parameter rule region_p < x* comes from the notes, Sec. 3 (H is infinite where x^p <= 0).
+the cross-parameter rule region_p < x* comes from docs/model.md Sec. 3 (H is infinite where x^p <= 0).
 """
 
 from __future__ import annotations
@@ -130,7 +130,7 @@ INVALID = [
     ("region-empty", _one("synthesis", "region_p", "0.0"), "synthesis.region_p", [_range("synthesis.region_p")]),
     ("region-negative", _one("synthesis", "region_p", "-1.0"), "synthesis.region_p",
      [_range("synthesis.region_p")]),
-    # x* = I0 = 4 mm for the paper drift: a half-width of 4 mm reaches x^p = 0 (notes Sec. 3).
+    # x* = I0 = 4 mm for the paper drift: a half-width of 4 mm reaches x^p = 0 (docs/model.md Sec. 3).
     ("region-reaches-zero", _one("synthesis", "region_p", "4.0"), "synthesis.region_p",
      ["x^p > 0", "x* = 4 mm"]),
     ("region-beyond-zero", _one("synthesis", "region_p", "6.5"), "synthesis.region_p", ["x* = 4 mm"]),
@@ -202,7 +202,7 @@ def test_valid_edge_values_are_accepted(tmp_path: Path) -> None:
 
 
 def test_region_limit_follows_the_operating_point(tmp_path: Path) -> None:
-    """With the 'lognormal' drift x* = I0 exp(-3 sigma^2 / 2) (notes Sec. 1), so 3.9 mm reaches x^p <= 0."""
+    """With the 'lognormal' drift x* = I0 exp(-3 sigma^2 / 2) (docs/model.md Sec. 1), so 3.9 mm reaches x^p <= 0."""
     x_star = 4.0 * math.exp(-1.5 * 0.038)  # 3.77838 mm
     ok = _one("synthesis", "region_p", f"{x_star * 0.999:.6f}").replace(
         "    synthesis:", "    channel:\n      drift: lognormal\n    synthesis:")

@@ -267,7 +267,7 @@ def test_reproduce_row_equals_analyze_gains() -> None:
 @pytest.mark.parametrize("sigma2", [0.01, 0.1, 0.5])
 def test_ber_without_pointing_error_equals_metrics_lognormal(sigma2: float) -> None:
     # jitter of 1e-4 mm: h_p = A0 (1 - 5e-9), so the A0-referred SNR is the mean-referred SNR of fso_ros.metrics;
-    # our integration by parts against the outage CDF vs its Gauss-Hermite eq-ber1 (two independent methods)
+    # our integration by parts against the outage CDF vs its Gauss-Hermite eq. (24) (two independent methods)
     from fso_ros import metrics
 
     snr = np.array([0.0, 10.0, 20.0, 30.0])

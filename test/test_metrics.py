@@ -1,4 +1,4 @@
-"""Tests of fso_ros.metrics: pointing statistics, outage (eq-outage1/2), OOK BER (eq-ber1).
+"""Tests of fso_ros.metrics: pointing statistics, outage (eqs. (22)-(23)), OOK BER (eq. (24)).
 
 Every reference value states where it comes from: an independent numerical method
 (scipy quadrature, Monte Carlo), a closed form evaluated by hand in the test, or a
@@ -59,7 +59,7 @@ def test_pointing_error_stats_rejects_bad(bad: list[float]) -> None:
 # --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("sigma2", PAPER_SIGMA2)
 def test_outage_closed_form_matches_quadrature(sigma2: float) -> None:
-    """Reference: scipy.integrate.quad of the eq-outage1 integral in the variable I.
+    """Reference: scipy.integrate.quad of the eq. (22) integral in the variable I.
 
     Margins from below 1 (P_o > 0.5) out to 3 (P_o ~ 4e-13 at sigma2 = 0.0231).
     Tolerance rtol 1e-8 (quad is asked for 1e-13; observed agreement ~1e-14).
@@ -95,7 +95,7 @@ def test_outage_margin_exact_hand_reference() -> None:
 
 
 def test_outage_margin_chernoff_hand_reference() -> None:
-    r"""eq-outage2 as printed for sigma2 = 0.038, P_o = 1e-6, by hand.
+    r"""eq. (23) as printed for sigma2 = 0.038, P_o = 1e-6, by hand.
 
     -2 sigma^2 ln(2e-6) = -0.076 * (-13.122363377404328) = 0.9972996166827289
     sqrt(...) = 0.998649, + 0.019 -> ln m = 1.0176493..., m = exp(ln m).
@@ -128,7 +128,7 @@ def test_margin_exact_roundtrip_property(p: float, sigma2: float) -> None:
 
 @pytest.mark.parametrize("sigma2", PAPER_SIGMA2)
 def test_chernoff_margin_is_upper_bound(sigma2: float) -> None:
-    """eq-outage2 comes from Q(x) <= exp(-x^2/2)/2, so its margin is >= the exact one
+    """eq. (23) comes from Q(x) <= exp(-x^2/2)/2, so its margin is >= the exact one
     and its true outage is <= the target, for P_o in [1e-9, 1e-2]."""
     ps = np.logspace(-9, -2, 50)
     exact = np.array([M.outage_margin_exact(p, sigma2) for p in ps])
@@ -146,7 +146,7 @@ def test_db_helpers() -> None:
 
 
 def test_lognormal_pdf_normalised_with_unit_mean() -> None:
-    """eq-aa integrates to 1 and has mean I0 (quad, rtol 1e-10)."""
+    """eq. (1) integrates to 1 and has mean I0 (quad, rtol 1e-10)."""
     from scipy import integrate
 
     def pdf(i: float) -> float:
@@ -226,7 +226,7 @@ def test_ber_gauss_hermite_converged(sigma2: float) -> None:
 
 
 def test_ber_tiny_sigma_recovers_awgn() -> None:
-    """sigma2 -> 0: eq-ber1 -> Q(sqrt(SNR/2)); the difference is O(sigma^2) (~1.3e-10 here)."""
+    """sigma2 -> 0: eq. (24) -> Q(sqrt(SNR/2)); the difference is O(sigma^2) (~1.3e-10 here)."""
     snr = np.array([0.0, 5.0, 10.0, 15.0])
     assert_allclose(M.ber_ook_lognormal(snr, 1e-12), M.ber_ook_awgn(snr), rtol=1e-9)
 
@@ -238,7 +238,7 @@ def test_ber_fading_penalty() -> None:
 
 
 def test_ber_from_samples_matches_gauss_hermite() -> None:
-    """Lognormal samples (eq-aa, sigma2=0.038, 1e6 draws, seed 99) through the empirical
+    """Lognormal samples (eq. (1), sigma2=0.038, 1e6 draws, seed 99) through the empirical
     route agree with the GH value within 3 standard errors of the sample mean of Q."""
     sigma2 = 0.038
     rng = np.random.default_rng(99)
@@ -295,7 +295,7 @@ def test_irradiance_statistics_hand_values() -> None:
 
 
 def test_irradiance_statistics_of_lognormal_samples() -> None:
-    """eq-aa samples: var(ln I) ~ sigma2 and SI ~ exp(sigma2) - 1 (2e5 draws; rtol 2 %,
+    """eq. (1) samples: var(ln I) ~ sigma2 and SI ~ exp(sigma2) - 1 (2e5 draws; rtol 2 %,
     the sampling error of a variance being sqrt(2/n) ~ 0.3 %)."""
     sigma2 = 0.038
     x = np.exp(math.sqrt(sigma2) * np.random.default_rng(5).standard_normal(200_000) - sigma2 / 2.0)
@@ -337,7 +337,7 @@ def test_compare_link_metrics_paper_variances() -> None:
 
 
 def test_link_metrics_from_irradiance_route() -> None:
-    """Route 2 on eq-aa samples reproduces route 1 (sigma2=0.038) to sampling accuracy:
+    """Route 2 on eq. (1) samples reproduces route 1 (sigma2=0.038) to sampling accuracy:
     fitted sigma2 within 2 %, SNRs within 0.05 dB (2e5 draws)."""
     sigma2 = 0.038
     x = np.exp(math.sqrt(sigma2) * np.random.default_rng(11).standard_normal(200_000) - sigma2 / 2.0)

@@ -1,11 +1,11 @@
-r"""Tests of fso_ros.synthesis: Theorem 1 (corrected, notes Sec. 4) and its independent verification.
+r"""Tests of fso_ros.synthesis: Theorem 1 (corrected, docs/model.md Sec. 4) and its independent verification.
 
 References
 ----------
 * H = 0, analytic optimum (derivation in ``test_h_zero_analytic_optimum``): epsilon* = |d| ||[c^p r^p, -c^l r^l]||.
 * The joint convex SDP and the paper's six-block LMI with a line search over delta describe the
-  same condition (notes Sec. 4), so their optima must agree.
-* eq-proof16 with its typos fixed (block (3,4) = E'P, multiplier blocks -delta I and -I/delta),
+  same condition (docs/model.md Sec. 4), so their optima must agree.
+* eq. (20) with its typos fixed (block (3,4) = E'P, multiplier blocks -delta I and -I/delta),
   assembled here from K, P = Y^-1, epsilon, delta: the S-procedure form of
   V(x+) - V(x) + y'y - eps^2 w'w < 0 for all phi with phi'phi <= x'H'Hx.
 * H-infinity norms: brute force, sigma_max(G(e^{j theta})) = numpy.linalg.norm(G, 2) on 1e5

@@ -1,4 +1,4 @@
-r"""Receiving-aperture motion, RAperture-eq2.
+r"""Receiving-aperture motion, eq. (6).
 
 .. math:: x^l_{k+1} = a^l x^l_k + r^l w^l_k, \qquad \alpha_k = c^l x^l_k
 
@@ -23,7 +23,7 @@ FloatArray = NDArray[np.float64]
 
 
 def aperture_step(x: FloatArray | float, w: FloatArray | float, params: ApertureParams) -> FloatArray:
-    r"""One step of RAperture-eq2, :math:`x^l_{k+1} = a^l x^l_k + r^l w^l_k`."""
+    r"""One step of eq. (6), :math:`x^l_{k+1} = a^l x^l_k + r^l w^l_k`."""
     return params.a_l * np.asarray(x, dtype=float) + params.r_l * np.asarray(w, dtype=float)
 
 
@@ -40,7 +40,7 @@ def stationary_variance(params: ApertureParams) -> float:
 
 
 def coefficients_from_physics(k1: float, gamma1: float, kB_T: float, dT: float) -> tuple[float, float]:
-    r"""(a^l, r^l) from the overdamped Brownian model RAperture-eq1.
+    r"""(a^l, r^l) from the overdamped Brownian model eq. (5).
 
     .. math:: a^l = 1 - \frac{k_1 \Delta T}{\gamma_1}, \qquad
               r^l = \frac{\sqrt{2 k_B T \gamma_1}\sqrt{\Delta T}}{\gamma_1}

@@ -1,4 +1,4 @@
-r"""Lognormal weak-turbulence channel state, eq-1 with autocorrelation-eq-2/3.
+r"""Lognormal weak-turbulence channel state, eq. (2) with eqs. (3)-(4).
 
 The channel state obeys the discretised Langevin equation
 
@@ -7,11 +7,11 @@ The channel state obeys the discretised Langevin equation
     x^p_{k+1} = a^p x^p_k + \varphi(x^p_k)\,\Delta t + b^p u_k + r^p w^p_k,
     \qquad \varphi(x) = -\frac{K}{2\sigma^2 x}\left(\ln x - m\right),
 
-with :math:`r^p = \sqrt{K\Delta t}` and :math:`K` of autocorrelation-eq-3. The
+with :math:`r^p = \sqrt{K\Delta t}` and :math:`K` of eq. (4). The
 paper prints the drift without :math:`\Delta t` (a typo, docs/model.md Sec. 1) and with
 :math:`m = \ln I_0`, whose stationary law is :math:`\ln(x/I_0) \sim N(\sigma^2,
 \sigma^2)`; the ``lognormal`` drift uses :math:`m = \ln I_0 - 3\sigma^2/2`, whose
-stationary law is eq-aa, :math:`\ln(x/I_0) \sim N(-\sigma^2/2, \sigma^2)`.
+stationary law is eq. (1), :math:`\ln(x/I_0) \sim N(-\sigma^2/2, \sigma^2)`.
 
 The noise is additive, so the Milstein correction
 :math:`\tfrac12 g g' ((\Delta W)^2 - \Delta t)` vanishes: explicit Milstein is
@@ -37,7 +37,7 @@ from fso_ros.models.newton import NEWTON_MAX_ITERATIONS as _NEWTON_MAX_ITERATION
 
 
 def drift_increment(x: FloatArray | float, params: ChannelParams) -> FloatArray:
-    r"""The drift over one step, :math:`\varphi(x)\,\Delta t = -c(\ln x - m)/x` (eq-1, eq-2)."""
+    r"""The drift over one step, :math:`\varphi(x)\,\Delta t = -c(\ln x - m)/x` (eq. (2), eq. (3))."""
     x = np.asarray(x, dtype=float)
     return -params.drift_gain * (np.log(x) - params.log_center) / x
 
@@ -45,7 +45,7 @@ def drift_increment(x: FloatArray | float, params: ChannelParams) -> FloatArray:
 def stationary_log_moments(params: ChannelParams) -> tuple[float, float]:
     r"""Mean and variance of :math:`\ln(x^p/I_0)` under the stationary law of the drift in use.
 
-    ``paper``: :math:`N(\sigma^2, \sigma^2)`; ``lognormal``: :math:`N(-\sigma^2/2, \sigma^2)` (eq-aa).
+    ``paper``: :math:`N(\sigma^2, \sigma^2)`; ``lognormal``: :math:`N(-\sigma^2/2, \sigma^2)` (eq. (1)).
     Both hold for the continuous-time SDE with :math:`a^p = 1`, :math:`u = 0`.
     """
     mean = params.sigma2 if params.drift == "paper" else -0.5 * params.sigma2
@@ -67,7 +67,7 @@ def _compiled_steps(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
 
 def step_explicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
                   params: ChannelParams) -> FloatArray:
-    r"""Explicit Milstein (= Euler--Maruyama) step of eq-1.
+    r"""Explicit Milstein (= Euler--Maruyama) step of eq. (2).
 
     .. math:: x_{k+1} = a^p x_k + \varphi(x_k)\Delta t + b^p u_k + r^p w_k
 
@@ -79,7 +79,7 @@ def step_explicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
 
 def step_implicit(x: FloatArray, u: FloatArray | float, w: FloatArray | float,
                   params: ChannelParams) -> FloatArray:
-    r"""Drift-implicit Milstein step of eq-1.
+    r"""Drift-implicit Milstein step of eq. (2).
 
     Solves :math:`z - \varphi(z)\Delta t = a^p x_k + b^p u_k + r^p w_k` for
     :math:`z = x_{k+1} > 0` by Newton's method (:func:`step_scalar` describes the iteration).
@@ -187,6 +187,6 @@ def lag_autocorrelation(x: FloatArray, lag: int) -> float:
 
 
 def expected_lag_autocorrelation(params: ChannelParams) -> float:
-    """The predefined autocorrelation at lag tau_c, ``exp(-1)``, that eq-3's K aims at."""
+    """The predefined autocorrelation at lag tau_c, ``exp(-1)``, that eq. (4)'s K aims at."""
     del params
     return math.exp(-1.0)

@@ -1,4 +1,4 @@
-r"""The channel steps of eq-1 for one run in plain floats: the one writing of the explicit and the
+r"""The channel steps of eq. (2) for one run in plain floats: the one writing of the explicit and the
 drift-implicit step.
 
 :func:`fso_ros.models.channel.step_scalar` (the transmitter/channel node) calls them, and the
@@ -17,7 +17,7 @@ from fso_ros.models.newton import NEWTON_TOLERANCE as _NEWTON_TOLERANCE
 
 def explicit_step(x: float, u: float, w: float, a_p: float, b_p: float, r_p: float, c: float,
                   m: float) -> float:
-    r"""Explicit Milstein (Euler--Maruyama) step of eq-1 for one run, in plain floats.
+    r"""Explicit Milstein (Euler--Maruyama) step of eq. (2) for one run, in plain floats.
 
     .. math:: x_{k+1} = a^p x_k - c(\ln x_k - m)/x_k + b^p u_k + r^p w_k
 
@@ -31,7 +31,7 @@ def explicit_step(x: float, u: float, w: float, a_p: float, b_p: float, r_p: flo
 
 def implicit_step(x: float, u: float, w: float, a_p: float, b_p: float, r_p: float, c: float,
                   m: float) -> float:
-    r"""Drift-implicit Milstein step of eq-1 for one run, in plain floats; NaN if the solve failed.
+    r"""Drift-implicit Milstein step of eq. (2) for one run, in plain floats; NaN if the solve failed.
 
     The one writing of the solve (see :func:`fso_ros.models.channel.step_scalar` for the iteration and its
     stopping rules): ``step_scalar`` calls it and raises on NaN, and :mod:`fso_ros.loop_kernel`

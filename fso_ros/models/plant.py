@@ -1,4 +1,4 @@
-r"""Augmented plant of eq-proof1 in deviation coordinates, and the Lipschitz bound of its nonlinearity.
+r"""Augmented plant of eq. (7) in deviation coordinates, and the Lipschitz bound of its nonlinearity.
 
 With :math:`\tilde x = (x^p - x^*, x^l)` around the operating point
 :math:`x^* = (x^*_p, 0)` where the drift vanishes,
@@ -17,7 +17,7 @@ so :math:`\tilde\varphi(0) = 0`. The absolute input is
 :math:`u = u^* + \tilde u`, :math:`u^* = (1 - a^p) x^*_p / b^p` (zero for the paper's
 :math:`a^p = 1`).
 
-The bound of condition1aa, :math:`\tilde\varphi^T\tilde\varphi \le \tilde x^T
+The bound of eq. (8), :math:`\tilde\varphi^T\tilde\varphi \le \tilde x^T
 \mathbb{H}^T\mathbb{H}\tilde x`, holds on the stated region
 :math:`|\tilde x_p| \le \rho_p` with :math:`\mathbb{H} = [h, 0]`,
 :math:`h = \sup_{0 < |\tilde x_p| \le \rho_p} |\tilde\varphi(\tilde x_p)/\tilde x_p|`.
@@ -51,7 +51,7 @@ class Region:
 
 @dataclass(frozen=True)
 class AugmentedPlant:
-    """Matrices of eq-proof1 (deviation coordinates) and the operating point they refer to."""
+    """Matrices of eq. (7) (deviation coordinates) and the operating point they refer to."""
 
     A: FloatArray
     B: FloatArray
@@ -82,7 +82,7 @@ def _ratio(x_dev: FloatArray, params: ChannelParams) -> FloatArray:
 
 
 def lipschitz_bound(params: ChannelParams, region_p: float, grid_points: int = 4001) -> float:
-    r"""The sector gain :math:`h` of condition1aa over :math:`|\tilde x_p| \le \rho_p`.
+    r"""The sector gain :math:`h` of eq. (8) over :math:`|\tilde x_p| \le \rho_p`.
 
     A dense grid locates the maximum of :math:`|\tilde\varphi(x)/x|`; a bracketed
     search refines it around the best grid point (numpy only: :func:`fso_ros.numerics.refine_maxima`).
@@ -108,7 +108,7 @@ def lipschitz_bound(params: ChannelParams, region_p: float, grid_points: int = 4
 
 
 def augmented_plant(scenario: Scenario, H: FloatArray | None = None) -> AugmentedPlant:
-    """Assemble (A, B, E, R, C, H) of eq-proof1 for a scenario; ``H`` may be given to override the bound."""
+    """Assemble (A, B, E, R, C, H) of eq. (7) for a scenario; ``H`` may be given to override the bound."""
     ch, ap = scenario.channel, scenario.aperture
     if H is None:
         h = lipschitz_bound(ch, scenario.region_p)

@@ -1,4 +1,4 @@
-"""``receiving_aperture``: the Brownian receiving-aperture motion of RAperture-eq2.
+"""``receiving_aperture``: the Brownian receiving-aperture motion of eq. (6).
 
 Publishes ``fso/aperture_position`` (alpha_k = c^l x^l_k). In lockstep it uses
 ``fso/control`` only as the step clock (sample k is complete when u_k exists); in real

@@ -1,4 +1,4 @@
-"""``transmitter_channel``: the lognormal channel state of eq-1 and the transmitted beam position.
+"""``transmitter_channel``: the lognormal channel state of eq. (2) and the transmitted beam position.
 
 Subscribes ``fso/control`` (u_k), publishes ``fso/beam_position`` (theta_k = c^p x^p_k).
 Lockstep: theta_0 at start, then theta_{k+1} after u_k arrives. Real time: slot 0

@@ -1,4 +1,4 @@
-r"""Tests of fso_ros.models.aperture: the AR(1) receiving-aperture motion of RAperture-eq2.
+r"""Tests of fso_ros.models.aperture: the AR(1) receiving-aperture motion of eq. (6).
 
 References
 ----------
@@ -8,9 +8,9 @@ References
   relative standard error sqrt(2 tau / (R N)) with tau = (1 + a^2)/(1 - a^2) (integrated
   autocorrelation time of x^2); the lag-1 estimate has standard error sqrt((1 - a^2)/(R N)).
   The tests allow 4 standard errors.
-* coefficients_from_physics: a^l = 1 - k1 dT / gamma1 (paper, RAperture-eq2) and the noise gain of
+* coefficients_from_physics: a^l = 1 - k1 dT / gamma1 (paper, eq. (6)) and the noise gain of
   the Euler step of gamma1 dx = -k1 x dt + sqrt(2 kB T gamma1) dW, i.e. sqrt(2 kB T dT / gamma1)
-  (notes Sec. 2); as dT -> 0 its stationary variance must tend to equipartition, kB T / k1.
+  (docs/model.md Sec. 2); as dT -> 0 its stationary variance must tend to equipartition, kB T / k1.
 """
 
 from __future__ import annotations

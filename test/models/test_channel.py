@@ -1,12 +1,12 @@
-r"""Tests of fso_ros.models.channel: eq-1 with autocorrelation-eq-2/3, both drifts, both schemes.
+r"""Tests of fso_ros.models.channel: eq. (2) with eqs. (3)-(4), both drifts, both schemes.
 
 References
 ----------
-* K and r^p: the closed forms of autocorrelation-eq-3 / -eq-2 of the paper, typed in here again.
+* K and r^p: the closed forms of eqs. (4) / (3) of the paper, typed in here again.
 * Stationary law: for the Langevin SDE dx = (K/2) (ln p)'(x) dt + sqrt(K) dW the stationary density
   is p. With ln(x/I0) ~ N(mu, s2), (ln p)'(x) = -(ln(x/I0) - mu + s2) / (s2 x); the paper's drift
-  -(K/(2 s2 x)) ln(x/I0) is this with mu = +s2, the drift that targets eq-aa (mu = -s2/2) has
-  ln(x/I0) + 3 s2/2 (notes Sec. 1). ``test_drift_is_the_langevin_drift_of_the_target_law`` checks
+  -(K/(2 s2 x)) ln(x/I0) is this with mu = +s2, the drift that targets eq. (1) (mu = -s2/2) has
+  ln(x/I0) + 3 s2/2 (docs/model.md Sec. 1). ``test_drift_is_the_langevin_drift_of_the_target_law`` checks
   the code's drift against scipy.stats.lognorm's log-density by finite differences.
 * Statistical tolerances come from an effective sample size: linearising the drift at its zero
   x* gives the per-step AR(1) coefficient rho = 1 - c / x*^2 (c = dt K / (2 sigma^2)), i.e. an
@@ -50,9 +50,9 @@ def _scenario(**overrides: object):
 def test_K_and_r_p_closed_forms(sigma2: float, tau_c: float, I0: float, dt: float) -> None:
     params = _scenario(**{"channel.sigma2": sigma2, "channel.tau_c": tau_c, "channel.I0": I0,
                           "sampling.dt": dt, "synthesis.region_p": 0.5 * I0}).channel
-    K = 2.0 * I0**2 * math.exp(sigma2) * (math.exp(sigma2) - 1.0) / tau_c   # autocorrelation-eq-3
+    K = 2.0 * I0**2 * math.exp(sigma2) * (math.exp(sigma2) - 1.0) / tau_c   # eq. (4)
     assert_allclose(params.K, K, rtol=1e-13)
-    assert_allclose(params.r_p, math.sqrt(K * dt), rtol=1e-13)               # autocorrelation-eq-2
+    assert_allclose(params.r_p, math.sqrt(K * dt), rtol=1e-13)               # eq. (3)
     assert_allclose(params.drift_gain, dt * K / (2.0 * sigma2), rtol=1e-13)
     assert_allclose(params.operating_point, I0, rtol=1e-15)
 
@@ -69,7 +69,7 @@ def test_paper_K_by_hand() -> None:
 
 @pytest.mark.parametrize("drift", ["paper", "lognormal"])
 def test_drift_formula_and_zero(drift: str) -> None:
-    """drift_increment = phi(x) dt with phi of autocorrelation-eq-2 (times dt, notes Sec. 1)."""
+    """drift_increment = phi(x) dt with phi of eq. (3) (times dt, docs/model.md Sec. 1)."""
     params = _scenario(**{"channel.drift": drift}).channel
     s2, I0, K, dt = params.sigma2, params.I0, params.K, params.dt
     shift = 0.0 if drift == "paper" else 1.5 * s2
@@ -95,7 +95,7 @@ def test_drift_is_the_langevin_drift_of_the_target_law(drift: str, mu: float) ->
 
 
 def test_explicit_step_formula() -> None:
-    """x_{k+1} = a^p x + phi(x) dt + b^p u + r^p w (eq-1 with the dt of notes Sec. 1)."""
+    """x_{k+1} = a^p x + phi(x) dt + b^p u + r^p w (eq. (2) with the dt of docs/model.md Sec. 1)."""
     params = _scenario(**{"channel.a_p": 0.97, "channel.b_p": 1.5, "channel.scheme": "explicit"}).channel
     rng = np.random.default_rng(11)
     x, u, w = rng.uniform(1.0, 8.0, 50), rng.normal(0, 0.1, 50), rng.standard_normal(50)
@@ -177,7 +177,7 @@ def test_check_positive_names_the_step() -> None:
 
 
 def test_explicit_scheme_at_large_dt_is_refused_at_the_right_step() -> None:
-    """dt = 0.05 s (notes Sec. 1): the explicit scheme reaches x <= 0; the error names the first such step.
+    """dt = 0.05 s (docs/model.md Sec. 1): the explicit scheme reaches x <= 0; the error names the first such step.
 
     The step k reported must be the first bad one: simulating k - 1 steps (same seed) succeeds.
     The drift-implicit scheme driven by the same noise stays positive through step k.
@@ -237,7 +237,7 @@ def test_stationary_log_moments(drift: str, scheme: str) -> None:
 
 @pytest.mark.parametrize("drift", ["paper", "lognormal"])
 def test_lag_autocorrelation_at_tau_c(drift: str) -> None:
-    """The lag-tau_c autocorrelation of open-loop x^p is near e^-1, but not exactly (notes Sec. 1).
+    """The lag-tau_c autocorrelation of open-loop x^p is near e^-1, but not exactly (docs/model.md Sec. 1).
 
     Also: ``lag_autocorrelation`` equals a direct numpy computation, and the lag-1 autocorrelation
     of ln x equals the linearised rho = 1 - c/x*^2 used for the effective sample sizes above

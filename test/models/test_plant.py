@@ -1,11 +1,11 @@
-r"""Tests of fso_ros.models.plant: eq-proof1 in deviation coordinates and the sector bound H.
+r"""Tests of fso_ros.models.plant: eq. (7) in deviation coordinates and the sector bound H.
 
 References
 ----------
-* Matrices: eq-proof1 as corrected in the notes, Sec. 3: A = diag(a^p, a^l), B = [b^p; 0],
+* Matrices: eq. (7) as corrected in docs/model.md Sec. 3: A = diag(a^p, a^l), B = [b^p; 0],
   E = [1; 0], R = diag(r^p, r^l) (w is 2-D), C = d [c^p, -c^l], H = [h, 0].
 * phi~(x) = phi(x* + x) dt with x* the zero of the drift, so phi~(0) = 0; phi itself -> +inf as
-  x -> 0+ (notes Sec. 1). With c = dt K / (2 sigma^2) and phi~(x) = -c (ln(x* + x) - m)/(x* + x),
+  x -> 0+ (docs/model.md Sec. 1). With c = dt K / (2 sigma^2) and phi~(x) = -c (ln(x* + x) - m)/(x* + x),
   phi~'(0) = -c / x*^2, a lower bound of h = sup |phi~(x)/x| (the ratio tends to |phi~'(0)| at 0).
 * h is checked against an independent brute-force grid of 1e6 points of the same ratio, written
   out again here from the formula above (not through the package's functions).
@@ -31,7 +31,7 @@ OTHER = {"channel.a_p": 0.98, "channel.b_p": 2.0, "channel.c_p": 0.5, "aperture.
 
 
 def _ratio_by_hand(x: np.ndarray, params) -> np.ndarray:
-    """|phi~(x)/x| from the closed form of autocorrelation-eq-2/3 (with the dt of notes Sec. 1)."""
+    """|phi~(x)/x| from the closed form of eqs. (3)-(4) (with the dt of docs/model.md Sec. 1)."""
     K = 2 * params.I0**2 * math.exp(params.sigma2) * (math.exp(params.sigma2) - 1) / params.tau_c
     c = params.dt * K / (2 * params.sigma2)
     m = math.log(params.I0) - (0.0 if params.drift == "paper" else 1.5 * params.sigma2)
@@ -83,7 +83,7 @@ def test_pointing_error_is_C_times_deviation_state() -> None:
 def test_nonlinearity_vanishes_at_the_operating_point(drift: str) -> None:
     params = PAPER.with_values(**{"channel.drift": drift}).channel
     assert_allclose(P.deviation_nonlinearity(0.0, params), 0.0, atol=1e-16)
-    # In absolute coordinates phi(0) = 0 is false: phi -> +inf as x -> 0+ (notes Sec. 1).
+    # In absolute coordinates phi(0) = 0 is false: phi -> +inf as x -> 0+ (docs/model.md Sec. 1).
     assert float(drift_increment(1e-9, params)) > 1e6
     assert float(drift_increment(params.operating_point * 0.5, params)) > 0.0
     assert float(drift_increment(params.operating_point * 1.5, params)) < 0.0
