@@ -218,17 +218,25 @@ RESTORE_CHILD = """
     spin_until_shutdown(node, "events", should_stop=lambda: time.monotonic() - t > 0.2)
     ex = make_executor("single")
     ex.add_node(node)
+    from rclpy.executors import ExternalShutdownException
+    interrupted = False
     try:
         print(json.dumps({"ready": True}), flush=True)
         while True:
             ex.spin_once(timeout_sec=0.05)
     except KeyboardInterrupt:
-        # rclpy's own handler is back: it shut the context down and chained to Python's. The shutdown
-        # runs on rclpy's signal-handling thread, so it may land just after the KeyboardInterrupt.
-        deadline = time.monotonic() + 2.0
-        while rclpy.ok() and time.monotonic() < deadline:
+        interrupted = True
+    except ExternalShutdownException:
+        pass  # rclpy's handler shut the context down before Python's raised in this thread
+    # rclpy's own handler is back: it shuts the context down (on its signal-handling thread, so either
+    # order is possible) and chains to Python's, whose KeyboardInterrupt must arrive too.
+    deadline = time.monotonic() + 2.0
+    while (rclpy.ok() or not interrupted) and time.monotonic() < deadline:
+        try:
             time.sleep(0.01)
-        print(json.dumps({"interrupted": True, "ctx_ok": rclpy.ok()}), flush=True)
+        except KeyboardInterrupt:
+            interrupted = True
+    print(json.dumps({"interrupted": interrupted, "ctx_ok": rclpy.ok()}), flush=True)
 """
 
 
@@ -237,7 +245,8 @@ def test_spin_until_shutdown_reinstates_rclpy_signal_handlers(children):
     read_json(proc, "ready")
     os.kill(proc.pid, signal.SIGINT)
     msg = read_json(proc, "interrupted", timeout_s=5.0)
-    assert msg["ctx_ok"] is False
+    assert msg["interrupted"] is True  # Python's handler was chained
+    assert msg["ctx_ok"] is False      # and rclpy's shut the context down
     assert proc.wait(timeout=5.0) == 0
 
 
