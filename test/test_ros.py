@@ -219,6 +219,7 @@ RESTORE_CHILD = """
     ex = make_executor("single")
     ex.add_node(node)
     from rclpy.executors import ExternalShutdownException
+    from rclpy._rclpy_pybind11 import RCLError
     interrupted = False
     try:
         print(json.dumps({"ready": True}), flush=True)
@@ -228,6 +229,10 @@ RESTORE_CHILD = """
         interrupted = True
     except ExternalShutdownException:
         pass  # rclpy's handler shut the context down before Python's raised in this thread
+    except RCLError:
+        if rclpy.ok():
+            raise
+        # the same, caught while the executor was building its wait set on the shut-down context
     # rclpy's own handler is back: it shuts the context down (on its signal-handling thread, so either
     # order is possible) and chains to Python's, whose KeyboardInterrupt must arrive too.
     deadline = time.monotonic() + 2.0

@@ -196,11 +196,17 @@ def test_unreachable_scheduler_exits_2(tmp_path: Path, capsys: pytest.CaptureFix
     assert "expected tcp://HOST:PORT" in capsys.readouterr().err
 
 
+def _terminal_sigint() -> None:
+    """The child's SIGINT as a terminal gives it (default action). An ignored SIGINT survives exec, and the
+    test process may have one ignored (seen in CI: the sweep then ran on after Ctrl-C, as POSIX wants)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_cancels_and_exits_130(tmp_path: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "fso_ros.cli", "sweep", "--grid", "channel.sigma2=0.02,0.03,0.04",
                              "--controller", "fixed", "--runs", "500", "--steps", "200000", "--workers", "1",
                              "--out", str(tmp_path / "o")], cwd=REPO, env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_terminal_sigint)
     assert proc.stderr is not None
     lines = []
     while not any("[sweep] 3 point(s)" in line for line in lines):   # the cluster is up, tasks about to go out
