@@ -161,3 +161,16 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
         return (yield)
     finally:
         os.close(run)
+
+
+@pytest.fixture(autouse=True)
+def _sigint_left_as_found(request: pytest.FixtureRequest) -> Iterator[None]:
+    """A test that leaves SIGINT ignored in this process would hand the ignored SIGINT to every child process
+    of every later test (it survives exec), and their Ctrl-C tests would fail for a reason of their own (seen
+    in CI). Put Python's handler back after such a test and name the test on stderr."""
+    import signal
+
+    yield
+    if os.environ.get("PYTEST_XDIST_WORKER") is None and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        print(f"\nconftest: {request.node.nodeid} left SIGINT ignored; restored", file=sys.stderr)
