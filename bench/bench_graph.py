@@ -115,7 +115,8 @@ def realtime(duration: float, tmp: Path, priority: int = 0) -> dict[str, object]
             "worst_on_time_fraction": summary["worst_on_time_fraction"],
             "worst_lateness_p99_ms": summary["worst_lateness_p99_ms"], "nodes": nodes,
             # freshness: periods in which the detector's or the controller's input had not arrived yet
-            "detector_stale_fraction": detector.get("stale_inputs", 0) / max(detector["periods_served"], 1),
+            "detector_late_fraction": detector.get("late_inputs", 0) / max(detector["periods_served"], 1),
+            "detector_unpaired_samples": detector.get("unpaired_samples"),
             "controller_held_fraction": controller["held_measurements"] / max(controller["periods_served"], 1),
             "pointing_error_var": summary["pointing_error"]["var"],
             "steal_jiffies": steal, "recorder_lost": lost, "goal_on_time": 0.995, "goal_p99_ms": 0.5}
@@ -130,7 +131,7 @@ def _log_realtime(result: dict[str, object], floor: dict[str, object]) -> None:
     import time
 
     keys = ("realtime_priority", "middleware_niceness", "duration_s", "worst_on_time_fraction", "worst_lateness_p99_ms",
-            "detector_stale_fraction", "controller_held_fraction", "steal_jiffies", "pointing_error_var")
+            "detector_late_fraction", "controller_held_fraction", "steal_jiffies", "pointing_error_var")
     row = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), **{k: result[k] for k in keys},
            "floor_on_time_fraction": floor["on_time_fraction"], "floor_steal_jiffies": floor["steal_jiffies"]}
     with REALTIME_LOG.open("a", encoding="utf-8") as handle:

@@ -6,7 +6,7 @@
 2. The designs for L = 0..5: delay_margin_steps of delay_aware (goal >= 1) and of min_epsilon, certified epsilons.
 3. Real time at 1 kHz for --duration s (``fso launch --mode realtime``, default law, with the recorder), next to a
    lockstep run of the same length and seed: pointing-error std ratio (goal <= 2) with the freshness figures
-   (stale detector inputs, held / predicted controller measurements) and the host's steal time.
+   (late detector samples, held / predicted controller measurements) and the host's steal time.
 
     .venv/bin/python bench/bench_latency.py [--runs 20 --steps 20000] [--realtime-repeats 3] [--json]
 
@@ -89,13 +89,14 @@ def realtime_vs_lockstep(duration: float, tmp: Path, index: int) -> dict[str, An
     row = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "duration_s": duration, "gain_source": scenario.gain_source,
            "std_realtime_mm": std_real, "std_lockstep_mm": std_lock, "std_ratio": std_real / std_lock,
            "worst_on_time_fraction": real["worst_on_time_fraction"],
-           "detector_stale_fraction": detector.get("stale_inputs", 0) / max(detector["periods_served"], 1),
+           "detector_late_fraction": detector.get("late_inputs", 0) / max(detector["periods_served"], 1),
+            "detector_unpaired_samples": detector.get("unpaired_samples"),
            "controller_held_fraction": controller["held_measurements"] / served,
            "controller_predicted_from_older": controller.get("predicted_from_older"),
            "controller_unpaired": controller.get("unpaired_measurements"),
            "steal_jiffies": steal, "goal_std_ratio": 2.0}
     print(f"[realtime] std {std_real:.4g} mm vs lockstep {std_lock:.4g} mm = {row['std_ratio']:.2f} x; "
-          f"stale detector inputs {100 * row['detector_stale_fraction']:.1f} %, held controller measurements "
+          f"late detector samples {100 * row['detector_late_fraction']:.1f} %, held controller measurements "
           f"{100 * row['controller_held_fraction']:.1f} %, worst node on time "
           f"{100 * (row['worst_on_time_fraction'] or 0):.2f} %, steal {steal} jiffies")
     with REALTIME_LOG.open("a", encoding="utf-8") as log:

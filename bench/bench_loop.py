@@ -5,7 +5,7 @@
    times, each next to one lockstep run of the same length and seed: pointing-error std ratio (issue 10's
    goal: <= 2), worst node's on-time fraction against the floor (issue 16: >= floor - 0.5 points), worst
    p99 lateness (<= 0.5 ms), CPU of the graph's processes in cores (<= 0.6), and the freshness figures
-   (stale detector inputs, controller periods without a new measurement, waits that hit their deadline).
+   (detector periods whose sample came late, controller periods without a new measurement, waits that hit their deadline).
 3. Lockstep steps/s of the graph for each ``run.lockstep_inputs`` (executor, wait, yield), without and with
    the recorder, against the bare 4-process Float64 ring with the EventsExecutor (issue 16's goal: >= 2x).
 
@@ -50,7 +50,8 @@ def realtime_row(duration: float, tmp: Path, index: int, lockstep_std: float) ->
         "worst_lateness_p99_ms": real["worst_lateness_p99_ms"],
         "on_time": {n: nodes[n]["on_time_fraction"] for n in NODES},
         "cpu_cores": real["cpu_cores"], "run_cpu_s": real["run_cpu_s"],
-        "detector_stale_fraction": detector.get("stale_inputs", 0) / max(detector["periods_served"], 1),
+        "detector_late_fraction": detector.get("late_inputs", 0) / max(detector["periods_served"], 1),
+            "detector_unpaired_samples": detector.get("unpaired_samples"),
         "detector_wait_timeouts": detector.get("input_timeouts"),
         "controller_held_fraction": controller["held_measurements"] / served,
         "controller_wait_timeouts": controller.get("input_timeouts"),
@@ -94,7 +95,7 @@ def main() -> None:
                 print(f"[realtime {i}] std {row['std_realtime_mm']:.4g} mm = {row['std_ratio']:.2f} x lockstep; "
                       f"worst on time {100 * row['worst_on_time_fraction']:.2f} % (floor "
                       f"{100 * result['floor']['on_time_fraction']:.2f} %), p99 {row['worst_lateness_p99_ms']:.3f} ms, "
-                      f"CPU {row['cpu_cores']:.2f} cores; stale detector {100 * row['detector_stale_fraction']:.1f} %, "
+                      f"CPU {row['cpu_cores']:.2f} cores; late detector {100 * row['detector_late_fraction']:.1f} %, "
                       f"held controller {100 * row['controller_held_fraction']:.1f} %, steal {row['steal_jiffies']}",
                       flush=True)
         if not args.skip_lockstep:

@@ -91,7 +91,7 @@ def run(seconds: float = 10.0, seed: int = 3, installed: Path | None = None) -> 
         "steal_jiffies_per_s": round(steal, 1),
         "same_epoch": len({r.get("epoch") for r in reports.values()}) == 1,
         "nodes": {n: {k: r.get(k) for k in ("first_slot", "periods_served", "missed_periods", "late_periods",
-                                             "on_time_fraction", "lateness_p99_ms", "stale_inputs",
+                                             "on_time_fraction", "lateness_p99_ms", "late_inputs", "unpaired_samples",
                                              "held_measurements")} for n, r in reports.items()},
     }
 

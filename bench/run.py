@@ -114,8 +114,10 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, str, str]]:
             continue
         rows.append((label + ": worst node on time", pct(rt.get("worst_on_time_fraction")), ">= 99.5 %"))
         rows.append(("  worst p99 lateness", f"{fmt(rt.get('worst_lateness_p99_ms'))} ms", "<= 0.5 ms"))
-        rows.append(("  stale detector inputs / held controller measurements",
-                     f"{pct(rt.get('detector_stale_fraction'))} / {pct(rt.get('controller_held_fraction'))}", ""))
+        # runs before the detector paired positions by slot counted held (stale) positions instead
+        late = rt.get("detector_late_fraction", rt.get("detector_stale_fraction"))
+        rows.append(("  late (before pairing: stale) detector samples / held controller measurements",
+                     f"{pct(late)} / {pct(rt.get('controller_held_fraction'))}", ""))
         rows.append(("  hypervisor steal during the run", f"{rt.get('steal_jiffies')} jiffies", ""))
     rows.append(("bag write (1e6 Float64, 64 KiB chunks)", f"{fmt(get('bag', 'write_msgs_per_s'), '.3g')} msgs/s", ""))
     rows.append(("  bag write / the recorder's 8 topics x 1 kHz",
@@ -187,13 +189,13 @@ def write_markdown(path: Path, results: dict[str, Any]) -> None:
                   "real-time figures follow the host's load, which the hypervisor's steal time during the run and "
                   "the bare sleep loop measured just before (floor, no ROS) show.", "",
                   "| date | loop scheduling | other threads' niceness | worst node on time | worst p99 lateness (ms) "
-                  "| stale / held | steal (jiffies) | floor on time |", "|---|---|---|---|---|---|---|---|"]
+                  "| late (earlier rows: stale) / held | steal (jiffies) | floor on time |", "|---|---|---|---|---|---|---|---|"]
         for line in history.read_text(encoding="utf-8").splitlines():
             r = json.loads(line)
             sched = f"SCHED_FIFO {r['realtime_priority']}" if r.get("realtime_priority") else "normal"
             nice = r.get("middleware_niceness", 0)  # rows before the option existed ran without it
             lines.append(f"| {r['date']} | {sched} | {nice} | {100 * r['worst_on_time_fraction']:.2f} % | "
-                         f"{r['worst_lateness_p99_ms']:.3f} | {100 * r['detector_stale_fraction']:.1f} % / "
+                         f"{r['worst_lateness_p99_ms']:.3f} | {100 * r.get('detector_late_fraction', r.get('detector_stale_fraction', 0.0)):.1f} % / "
                          f"{100 * r['controller_held_fraction']:.1f} % | {r['steal_jiffies']} | "
                          f"{100 * r['floor_on_time_fraction']:.2f} % |")
     sweep = REPO / "bench" / "sweep_results.json"

@@ -637,10 +637,11 @@ def _summary(graph: Graph) -> dict[str, Any]:
     }
 
 
-#: Real time: below this on-time fraction of the worst node, or above this stale fraction of the detector's
-#: inputs, the summary warns that the run measured the machine's timing as much as the control law.
+#: Real time: below this on-time fraction of the worst node, or above this fraction of the detector's
+#: periods whose own sample came late, the summary warns that the run measured the machine's timing as
+#: much as the control law.
 TIMING_WARNING_ON_TIME = 0.5
-TIMING_WARNING_STALE = 0.5
+TIMING_WARNING_LATE = 0.5
 
 
 def _freshness(reports: dict[str, dict[str, Any]]) -> dict[str, float | None]:
@@ -651,8 +652,11 @@ def _freshness(reports: dict[str, dict[str, Any]]) -> dict[str, float | None]:
         return None if count is None or not total else int(count) / int(total)
 
     return {
-        # the detector's slot ended before the beam or aperture sample of its sample arrived
-        "detector_stale_inputs": fraction("photodetector_feedback", "stale_inputs"),
+        # the detector's slot ended before the beam and aperture samples of its sample had both arrived
+        # (the pair is processed late, in a later period)
+        "detector_late_inputs": fraction("photodetector_feedback", "late_inputs"),
+        # slots the detector skipped: their beam or aperture sample never arrived
+        "detector_unpaired_samples": fraction("photodetector_feedback", "unpaired_samples"),
         # the controller's slot had no new complete measurement (it predicted from an older one)
         "controller_held_measurements": fraction("hinf_controller", "held_measurements"),
         # channel steps that had no control of their own sample (u* applied) / controls applied a step late
@@ -664,12 +668,12 @@ def _freshness(reports: dict[str, dict[str, Any]]) -> dict[str, float | None]:
 def timing_warning(summary: dict[str, Any]) -> str | None:
     """A real-time run whose schedule the machine did not keep: the sentence that says so, else None."""
     on_time, fresh = summary.get("worst_on_time_fraction"), summary.get("freshness") or {}
-    stale = fresh.get("detector_stale_inputs")
-    if on_time is None or (on_time >= TIMING_WARNING_ON_TIME and (stale is None or stale <= TIMING_WARNING_STALE)):
+    late = fresh.get("detector_late_inputs")
+    if on_time is None or (on_time >= TIMING_WARNING_ON_TIME and (late is None or late <= TIMING_WARNING_LATE)):
         return None
     rate = summary.get("rate_hz")
     return (f"the machine did not keep the {f'{rate:g} Hz ' if rate else ''}schedule: worst node "
-            f"{100 * on_time:.0f} % of periods on time, {100 * (stale or 0.0):.0f} % of the detector's inputs stale; "
+            f"{100 * on_time:.0f} % of periods on time, {100 * (late or 0.0):.0f} % of the detector's samples late; "
             f"the pointing-error statistics of this run describe this machine's timing as much as the control law "
             f"(compare with --mode lockstep)")
 

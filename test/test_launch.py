@@ -216,7 +216,8 @@ def test_bad_parameters_fail_before_any_process_starts(no_leftovers: Path) -> No
 
 @pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
-    code, summary, stderr = run_launch(no_leftovers, "--mode", "realtime", "--duration", "1.5")
+    bag = no_leftovers / "bag"
+    code, summary, stderr = run_launch(no_leftovers, "--mode", "realtime", "--duration", "1.5", "--bag", str(bag))
     assert code == 0, stderr
     assert summary["mode"] == "realtime"
     for name in ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller"):
@@ -233,9 +234,40 @@ def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
         assert report["ready"] and report["start_margin_ms"] > 0.0, report
     # real time has no lockstep clock: the aperture does not listen to the control
     assert summary["nodes"]["receiving_aperture"]["received"] == {}
-    assert summary["nodes"]["photodetector_feedback"]["stale_inputs"] >= 0
+    detector = summary["nodes"]["photodetector_feedback"]
+    assert 0 <= detector["late_inputs"] <= detector["periods_served"]
     assert summary["steps"] > 0
     assert np.isfinite(summary["pointing_error"]["var"])
+    _assert_positions_paired_by_slot(read_bag(bag), detector)
+
+
+def _assert_positions_paired_by_slot(data, detector: dict) -> None:
+    """Real time: every pointing error and relayed measurement is computed from the beam and aperture
+    positions of one sample slot, the slot its tag names (ideal link: every pair is relayed at once)."""
+    scenario = load_scenario(PAPER)
+    topics = data.topics
+    y = topics["/fso/pointing_error"].values
+    theta_fb, alpha_fb = topics["/fso/feedback/beam_position"].values, topics["/fso/feedback/aperture_position"].values
+    tags = topics["/fso/feedback/sample_slot"].values
+    assert y.size == theta_fb.size == alpha_fb.size == tags.size == detector["published"]["pointing_error"] > 1000
+    assert np.all(np.diff(tags) >= 1)  # one pair a slot, in slot order
+    theta_star = scenario.channel.c_p * scenario.channel.operating_point
+    assert_allclose(y, scenario.d * (theta_fb - alpha_fb - theta_star), rtol=0, atol=1e-15)
+    # Each relayed position is a recorded source message; one epoch must put both positions of every
+    # pair into the slot of its tag: t_publish in [epoch + j dt, epoch + (j + 1) dt) (50 us of slack for
+    # the system-to-monotonic clock offset, which the detector reads anew at each message).
+    dt_ns = scenario.dt * 1e9
+    lower, upper = -np.inf, np.inf
+    for source, relayed in (("/fso/beam_position", theta_fb), ("/fso/aperture_position", alpha_fb)):
+        recorded = topics[source]
+        assert np.unique(recorded.values).size == recorded.values.size  # a value names its message
+        order = np.argsort(recorded.values)
+        found = order[np.searchsorted(recorded.values, relayed, sorter=order)]
+        assert_allclose(recorded.values[found], relayed, rtol=0, atol=0)
+        published = recorded.publish_time_ns[found].astype(float)
+        lower = max(lower, float(np.max(published - (tags + 1) * dt_ns)))
+        upper = min(upper, float(np.min(published - tags * dt_ns)))
+    assert lower < upper + 50e3, (lower, upper)
 
 
 def test_every_child_must_exit_0_with_a_final_report(tmp_path: Path) -> None:

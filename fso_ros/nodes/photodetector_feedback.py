@@ -9,9 +9,14 @@ seeded losses ``feedback.drop_probability``) as ``fso/feedback/beam_position`` a
 ``fso/feedback/delivered``, the running count of delivered samples, after each
 sample, so the controller in lockstep knows what to wait for (lockstep only).
 
-In real time every relayed measurement also carries ``fso/feedback/sample_slot``: the slot in
-which the older of its two positions was published (from the source timestamps of the beam and
-aperture messages), so that the controller knows the age of what it holds. The three feedback
+In real time the detector pairs the beam and aperture positions of one sample: each position is
+labelled with the slot it was published in (its DDS source timestamp), and the pointing error,
+the irradiance and the relayed measurement of sample j are computed from theta_j and alpha_j
+only, never from positions of two different samples. A pair that completes after its slot's
+deadline is processed late, in a later period; a slot whose beam or aperture sample can no longer
+arrive (a later one of the same source has, and DDS delivers one writer's samples in order) is
+skipped (``unpaired_samples``). Every relayed measurement carries ``fso/feedback/sample_slot``,
+the slot j of its pair, so that the controller knows the age of what it holds. The three feedback
 messages of one delivery are published together and paired by the controller by their
 publication sequence numbers.
 """
@@ -33,10 +38,12 @@ from fso_ros.ros.run import run_node
 
 class PhotodetectorFeedback(FsoNode):
     # Real time: the slot opens soon after the sources publish (phase 0) and waits, woken by each
-    # arrival, for the beam and aperture samples of the sample in progress until mid-sample; what
-    # has not arrived by then is held (a stale input).
+    # arrival, for the beam and aperture samples of the sample in progress until late in the sample;
+    # the pair is processed the moment it is complete. Waiting costs no CPU and nothing stale is ever
+    # used (a pair that misses the deadline is processed in a later period), so the deadline only
+    # bounds how long a slot may block before the next one opens.
     period_phase = 0.1
-    input_deadline_phase = 0.55
+    input_deadline_phase = 0.95
 
     def __init__(self) -> None:
         super().__init__("photodetector_feedback")
@@ -50,10 +57,6 @@ class PhotodetectorFeedback(FsoNode):
         self.k = 0
         self.thetas: deque[float] = deque()
         self.alphas: deque[float] = deque()
-        self.theta_latest = self.theta_star
-        self.alpha_latest = 0.0
-        self.fresh_theta = self.fresh_alpha = False
-        self.stale_inputs = 0
         for key in ("pointing_error", "irradiance", "feedback_beam_position", "feedback_aperture_position"):
             self.publisher(key)
         # The delivered-count clock serves lockstep only: in real time the controller sees lost
@@ -62,8 +65,16 @@ class PhotodetectorFeedback(FsoNode):
         if self.ticks:
             self.publisher("feedback_delivered")
         self.realtime = sc.mode == "realtime"
-        #: real time: the slot of the newest beam / aperture sample, and the slot tags in the link
-        self.theta_slot = self.alpha_slot = 0
+        #: real time: the positions not yet paired, by the slot they were published in
+        self.theta_at: dict[int, float] = {}
+        self.alpha_at: dict[int, float] = {}
+        self.newest_theta_slot = self.newest_alpha_slot = -1
+        #: real time: the oldest slot neither paired nor skipped yet (None: before the first pair)
+        self.next_pair: int | None = None
+        self.late_inputs = 0  # periods whose own sample's pair was not complete by the deadline
+        self.unpaired_samples = 0  # slots skipped: the beam or the aperture sample can no longer arrive
+        self.periods = 0
+        #: real time: the slot tags travelling through the link with the positions
         self.slot_tags: deque[int] = deque()
         if self.realtime:
             self.publisher("feedback_sample_slot")
@@ -83,28 +94,57 @@ class PhotodetectorFeedback(FsoNode):
         return "the photodetector's parameters are fixed for a run; restart the node to change them"
 
     def on_theta(self, theta: float) -> None:
-        self.theta_latest = theta
-        self.fresh_theta = True
-        if self.scenario.mode == "lockstep":
-            self.thetas.append(theta)
-            self.drain()
+        self.thetas.append(theta)
+        self.drain()
 
     def on_alpha(self, alpha: float) -> None:
-        self.alpha_latest = alpha
-        self.fresh_alpha = True
-        if self.scenario.mode == "lockstep":
-            self.alphas.append(alpha)
-            self.drain()
+        self.alphas.append(alpha)
+        self.drain()
 
     def on_theta_info(self, theta: float, info: dict[str, Any] | None) -> None:
-        slot = self.sample_slot(info)
-        self.theta_slot = self.slot_index if slot is None else slot
-        self.on_theta(theta)
+        slot = self.position_slot(info)
+        if self.next_pair is None or slot >= self.next_pair:
+            self.theta_at[slot] = theta
+            self.newest_theta_slot = max(self.newest_theta_slot, slot)
 
     def on_alpha_info(self, alpha: float, info: dict[str, Any] | None) -> None:
+        slot = self.position_slot(info)
+        if self.next_pair is None or slot >= self.next_pair:
+            self.alpha_at[slot] = alpha
+            self.newest_alpha_slot = max(self.newest_alpha_slot, slot)
+
+    def position_slot(self, info: dict[str, Any] | None) -> int:
+        """Real time: the slot a position was published in (without a source timestamp: this node's)."""
         slot = self.sample_slot(info)
-        self.alpha_slot = self.slot_index if slot is None else slot
-        self.on_alpha(alpha)
+        return self.slot_index if slot is None else slot
+
+    def take_pairs(self) -> list[tuple[int, float, float]]:
+        """Real time: the complete (slot, theta, alpha) pairs not yet processed, oldest first.
+
+        Slot j is decided once both sources have published a sample of slot j or later: DDS delivers
+        one writer's samples in order, so a position of slot j that has not arrived by then never
+        will (its source skipped the slot after missing it, or a newer sample overwrote it in the
+        reader's history). Such a slot is skipped and counted in ``unpaired_samples``.
+        """
+        decided = min(self.newest_theta_slot, self.newest_alpha_slot)
+        if decided < 0:
+            return []
+        if self.next_pair is None:
+            # the first pair: slots before both sources' first samples are not samples of this run
+            self.next_pair = max(min(self.theta_at), min(self.alpha_at))
+        pairs = []
+        while self.next_pair <= decided:
+            j = self.next_pair
+            theta, alpha = self.theta_at.pop(j, None), self.alpha_at.pop(j, None)
+            if theta is None or alpha is None:
+                self.unpaired_samples += 1
+            else:
+                pairs.append((j, theta, alpha))
+            self.next_pair = j + 1
+        for positions in (self.theta_at, self.alpha_at):
+            for slot in [s for s in positions if s < self.next_pair]:
+                del positions[slot]
+        return pairs
 
     @property
     def slot_index(self) -> int:
@@ -115,7 +155,7 @@ class PhotodetectorFeedback(FsoNode):
         while self.thetas and self.alphas and not self.done:
             self.process(self.thetas.popleft(), self.alphas.popleft())
 
-    def process(self, theta: float, alpha: float) -> None:
+    def process(self, theta: float, alpha: float, slot: int = 0) -> None:
         sc = self.scenario
         # The feedback goes first: it is the only output on the loop's critical path.
         uniform = float(self.link_rng.random()) if sc.feedback.drop_probability > 0.0 else None
@@ -123,7 +163,7 @@ class PhotodetectorFeedback(FsoNode):
         slot_out = 0
         if self.realtime:
             # the tags travel with the link's queue: same latency, same losses
-            self.slot_tags.append(min(self.theta_slot, self.alpha_slot))
+            self.slot_tags.append(slot)
             if len(self.slot_tags) > sc.feedback.latency_steps:
                 slot_out = self.slot_tags.popleft()
         if delivered:
@@ -141,26 +181,32 @@ class PhotodetectorFeedback(FsoNode):
         self.publish("irradiance", irradiance)
         self.y_stats.add(y)
         self.k += 1
-        if self.k >= sc.steps:
+        if self.k >= sc.steps and not self.realtime:
             self.finish()
 
     def report_extras(self) -> dict[str, Any]:
         extras: dict[str, Any] = {"feedback_sent": self.link.sent, "feedback_lost": self.link.lost,
                                   "feedback_delivered": self.delivered, "pointing_error": self.y_stats.as_dict()}
-        if self.scenario.mode == "realtime":
-            extras["stale_inputs"] = self.stale_inputs
+        if self.realtime:
+            extras["late_inputs"] = self.late_inputs
+            extras["unpaired_samples"] = self.unpaired_samples
         return extras
 
     def inputs_complete(self, sample: int) -> bool:
-        return (self.fresh_theta and self.fresh_alpha and self.theta_slot >= sample
-                and self.alpha_slot >= sample)
+        # slot `sample` is decided: both its positions are here, or one of them can no longer come
+        return min(self.newest_theta_slot, self.newest_alpha_slot) >= sample
 
     def on_period(self) -> None:
-        # Real time: a period whose beam or aperture sample had not arrived uses the held one.
+        # Real time: every pair completed since the last period, in slot order (none when the pair of
+        # the sample in progress is late: it is processed in a later period, never replaced by a held
+        # position of another sample).
         if not self.inputs_complete(self.sample_in_progress(self.period_now)):
-            self.stale_inputs += 1
-        self.fresh_theta = self.fresh_alpha = False
-        self.process(self.theta_latest, self.alpha_latest)
+            self.late_inputs += 1
+        for slot, theta, alpha in self.take_pairs():
+            self.process(theta, alpha, slot)
+        self.periods += 1
+        if self.periods >= self.scenario.steps:
+            self.finish()
 
 
 def main(args: list[str] | None = None) -> None:
