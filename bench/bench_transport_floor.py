@@ -116,7 +116,18 @@ def measure(variant: str, rate: float, duration: float, warmup: float, batch: in
         cpu0 = {role: _process_cpu_s(p.pid) for role, p in procs.items() if p.poll() is None}
         time.sleep(max(start + warmup + duration - time.monotonic(), 0.0) - 0.05)
         cpu1 = {role: _process_cpu_s(p.pid) for role, p in procs.items() if role in cpu0 and p.poll() is None}
-        outputs = {role: p.communicate(timeout=30)[0] for role, p in procs.items()}
+        # a worker that does not end (seen once: a hung DDS shutdown) is killed and named in the row, so
+        # the other rows of the run are still reported
+        outputs: dict[str, str] = {}
+        hung: list[str] = []
+        deadline = time.monotonic() + 30.0
+        for role, p in procs.items():
+            try:
+                outputs[role] = p.communicate(timeout=max(deadline - time.monotonic(), 0.1))[0]
+            except subprocess.TimeoutExpired:
+                hung.append(role)
+                p.kill()
+                outputs[role] = p.communicate()[0] or ""
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -126,8 +137,12 @@ def measure(variant: str, rate: float, duration: float, warmup: float, batch: in
     taken = {}
     for role, text in outputs.items():
         for line in text.splitlines():
-            taken[role] = json.loads(line)["taken"]
-    return {"variant": variant, "cores": sum(per_role.values()), "cores_per_process": per_role, "taken": taken}
+            try:
+                taken[role] = json.loads(line)["taken"]
+            except (ValueError, KeyError, TypeError):
+                continue  # a killed worker's partial line
+    return {"variant": variant, "cores": sum(per_role.values()), "cores_per_process": per_role, "taken": taken,
+            "hung_workers": hung, "valid": not hung and len(per_role) == len(procs)}
 
 
 def main() -> None:
@@ -156,7 +171,9 @@ def main() -> None:
         print(f"load {result['load'][0]:.2f}; {args.rate:g} Hz, {args.duration:g} s window")
         for row in rows:
             parts = ", ".join(f"{r} {c:.3f}" for r, c in row["cores_per_process"].items())
-            print(f"{row['variant']:>15}: {row['cores']:.3f} cores ({parts}); taken {row['taken']}")
+            flag = "" if row["valid"] else (f"  INVALID: worker(s) {', '.join(row['hung_workers']) or '?'} did not "
+                                            f"finish in 30 s and were killed, or ended before the window closed")
+            print(f"{row['variant']:>15}: {row['cores']:.3f} cores ({parts}); taken {row['taken']}{flag}")
 
 
 if __name__ == "__main__":
