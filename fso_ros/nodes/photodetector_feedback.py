@@ -36,6 +36,66 @@ from fso_ros.ros.node import FsoNode
 from fso_ros.ros.run import run_node
 
 
+#: Real time: positions kept waiting for their partner, per source. A source whose partner has stopped
+#: publishing would otherwise grow its table by one entry a sample; beyond this the oldest are dropped
+#: (their slots count as unpaired when they are decided).
+MAX_PENDING_SLOTS = 1024
+
+
+class SlotPairs:
+    """Real time: beam (source 0) and aperture (source 1) positions paired by the slot they were published in.
+
+    Slot j is decided once both sources have published a sample of slot j or later: DDS delivers one
+    writer's samples in order, so a position of slot j that has not arrived by then never will (its
+    source skipped the slot after missing it, or a newer sample overwrote it in the reader's history).
+    A decided slot with both positions is a pair; one without is skipped and counted in ``unpaired``.
+    Slots before both sources' first samples are not samples of the run and are not counted.
+    """
+
+    def __init__(self) -> None:
+        self.positions: tuple[dict[int, float], dict[int, float]] = ({}, {})
+        self.newest = [-1, -1]
+        #: the oldest slot neither paired nor skipped yet (None: before the first pair)
+        self.next_pair: int | None = None
+        self.unpaired = 0
+
+    def add(self, source: int, slot: int, value: float) -> None:
+        """A position of ``source`` published in ``slot`` (one already decided is ignored)."""
+        if self.next_pair is None or slot >= self.next_pair:
+            self.positions[source][slot] = value
+            self.newest[source] = max(self.newest[source], slot)
+
+    @property
+    def decided(self) -> int:
+        """The newest decided slot (-1: none yet)."""
+        return min(self.newest)
+
+    def take(self) -> list[tuple[int, float, float]]:
+        """The decided (slot, theta, alpha) pairs not taken yet, oldest first."""
+        decided = self.decided
+        thetas, alphas = self.positions
+        if decided < 0:
+            return []
+        if self.next_pair is None:
+            self.next_pair = max(min(thetas), min(alphas))
+        pairs = []
+        while self.next_pair <= decided:
+            j = self.next_pair
+            theta, alpha = thetas.pop(j, None), alphas.pop(j, None)
+            if theta is None or alpha is None:
+                self.unpaired += 1
+            else:
+                pairs.append((j, theta, alpha))
+            self.next_pair = j + 1
+        for positions in self.positions:
+            for slot in [s for s in positions if s < self.next_pair]:
+                del positions[slot]
+            if len(positions) > MAX_PENDING_SLOTS:
+                for slot in sorted(positions)[:len(positions) - MAX_PENDING_SLOTS]:
+                    del positions[slot]
+        return pairs
+
+
 class PhotodetectorFeedback(FsoNode):
     # Real time: the slot opens soon after the sources publish (phase 0) and waits, woken by each
     # arrival, for the beam and aperture samples of the sample in progress until late in the sample;
@@ -65,14 +125,8 @@ class PhotodetectorFeedback(FsoNode):
         if self.ticks:
             self.publisher("feedback_delivered")
         self.realtime = sc.mode == "realtime"
-        #: real time: the positions not yet paired, by the slot they were published in
-        self.theta_at: dict[int, float] = {}
-        self.alpha_at: dict[int, float] = {}
-        self.newest_theta_slot = self.newest_alpha_slot = -1
-        #: real time: the oldest slot neither paired nor skipped yet (None: before the first pair)
-        self.next_pair: int | None = None
+        self.pairs = SlotPairs()  # real time
         self.late_inputs = 0  # periods whose own sample's pair was not complete by the deadline
-        self.unpaired_samples = 0  # slots skipped: the beam or the aperture sample can no longer arrive
         self.periods = 0
         #: real time: the slot tags travelling through the link with the positions
         self.slot_tags: deque[int] = deque()
@@ -102,49 +156,15 @@ class PhotodetectorFeedback(FsoNode):
         self.drain()
 
     def on_theta_info(self, theta: float, info: dict[str, Any] | None) -> None:
-        slot = self.position_slot(info)
-        if self.next_pair is None or slot >= self.next_pair:
-            self.theta_at[slot] = theta
-            self.newest_theta_slot = max(self.newest_theta_slot, slot)
+        self.pairs.add(0, self.position_slot(info), theta)
 
     def on_alpha_info(self, alpha: float, info: dict[str, Any] | None) -> None:
-        slot = self.position_slot(info)
-        if self.next_pair is None or slot >= self.next_pair:
-            self.alpha_at[slot] = alpha
-            self.newest_alpha_slot = max(self.newest_alpha_slot, slot)
+        self.pairs.add(1, self.position_slot(info), alpha)
 
     def position_slot(self, info: dict[str, Any] | None) -> int:
         """Real time: the slot a position was published in (without a source timestamp: this node's)."""
         slot = self.sample_slot(info)
         return self.slot_index if slot is None else slot
-
-    def take_pairs(self) -> list[tuple[int, float, float]]:
-        """Real time: the complete (slot, theta, alpha) pairs not yet processed, oldest first.
-
-        Slot j is decided once both sources have published a sample of slot j or later: DDS delivers
-        one writer's samples in order, so a position of slot j that has not arrived by then never
-        will (its source skipped the slot after missing it, or a newer sample overwrote it in the
-        reader's history). Such a slot is skipped and counted in ``unpaired_samples``.
-        """
-        decided = min(self.newest_theta_slot, self.newest_alpha_slot)
-        if decided < 0:
-            return []
-        if self.next_pair is None:
-            # the first pair: slots before both sources' first samples are not samples of this run
-            self.next_pair = max(min(self.theta_at), min(self.alpha_at))
-        pairs = []
-        while self.next_pair <= decided:
-            j = self.next_pair
-            theta, alpha = self.theta_at.pop(j, None), self.alpha_at.pop(j, None)
-            if theta is None or alpha is None:
-                self.unpaired_samples += 1
-            else:
-                pairs.append((j, theta, alpha))
-            self.next_pair = j + 1
-        for positions in (self.theta_at, self.alpha_at):
-            for slot in [s for s in positions if s < self.next_pair]:
-                del positions[slot]
-        return pairs
 
     @property
     def slot_index(self) -> int:
@@ -189,12 +209,12 @@ class PhotodetectorFeedback(FsoNode):
                                   "feedback_delivered": self.delivered, "pointing_error": self.y_stats.as_dict()}
         if self.realtime:
             extras["late_inputs"] = self.late_inputs
-            extras["unpaired_samples"] = self.unpaired_samples
+            extras["unpaired_samples"] = self.pairs.unpaired
         return extras
 
     def inputs_complete(self, sample: int) -> bool:
         # slot `sample` is decided: both its positions are here, or one of them can no longer come
-        return min(self.newest_theta_slot, self.newest_alpha_slot) >= sample
+        return self.pairs.decided >= sample
 
     def on_period(self) -> None:
         # Real time: every pair completed since the last period, in slot order (none when the pair of
@@ -202,7 +222,7 @@ class PhotodetectorFeedback(FsoNode):
         # position of another sample).
         if not self.inputs_complete(self.sample_in_progress(self.period_now)):
             self.late_inputs += 1
-        for slot, theta, alpha in self.take_pairs():
+        for slot, theta, alpha in self.pairs.take():
             self.process(theta, alpha, slot)
         self.periods += 1
         if self.periods >= self.scenario.steps:
