@@ -1,11 +1,10 @@
-"""What the writer, reader and recovery share on top of the ``mcap`` library.
+"""What the writer, reader and recovery share on top of the ``mcap`` library (https://mcap.dev/spec).
 
-The ``mcap`` library (https://mcap.dev/spec) frames and parses the records; this module adds what
-fso_ros bags need beyond it: the 43-byte Float64 message record (a :mod:`struct` for the writer, a
-numpy dtype for whole-chunk decoding, the fast path), the channel CRC of fso_ros bags, bounded
-parsing of one record body (:func:`parse`: a damaged body raises :class:`Corrupt`, never anything
-else), the decoding of chunk records into numpy blocks, and :func:`chunk_at`, a chunk located by its
-fields and accepted on its CRC alone (the library stops at the first damaged record).
+The library frames and parses the records; this module adds the 43-byte Float64 message record (a
+:mod:`struct` for the writer, a numpy dtype that decodes a whole chunk at once), the channel CRC of
+fso_ros bags, and :func:`scan`, the one walk of a data section: :func:`chunk_at` accepts a chunk on
+its CRC alone and :func:`_resync` finds the next record that proves itself past damage (the
+library stops at the first damaged record).
 """
 
 from __future__ import annotations
@@ -21,13 +20,13 @@ from typing import Any, Callable, Mapping, Sequence, TypeVar
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Channel, Header, McapRecord, Message, Schema
+from mcap.records import Channel, Chunk, Header, McapRecord, Message, Schema
+from mcap.stream_reader import CRCValidationError, breakup_chunk
 
 from fso_ros import cdr
 
 MAGIC = b"\x89MCAP0\r\n"
 HEAD = struct.Struct("<BQ")  # opcode, length: the framing of every record
-COMPRESSIONS = ("", "zstd", "lz4")
 #: A Message record holding a ``std_msgs/msg/Float64`` as rclpy serialises it: opcode, length,
 #: channel_id, sequence, log_time, publish_time, then the 12-byte CDR payload of :mod:`fso_ros.cdr`.
 FLOAT64_RECORD = struct.Struct("<BQHIqq" + cdr.FLOAT64.format.lstrip("<"))
@@ -76,32 +75,12 @@ def parse(kind: type[_R], body: bytes, offset: int) -> _R:
     """Parse one record body with the library; its fields must add up to exactly ``body`` (else Corrupt)."""
     stream = ReadDataStream(io.BytesIO(body))
     try:
-        rec = kind.read(stream, len(body)) if kind is Message else kind.read(stream)  # type: ignore[attr-defined]
+        rec = kind.read(stream)  # type: ignore[attr-defined]
     except Exception as exc:  # the library raises struct, Unicode and its own errors
         raise Corrupt(f"{kind.__name__} record unreadable ({type(exc).__name__})", offset) from None
     if stream.count != len(body):
         raise Corrupt(f"{kind.__name__} record fields do not add up to its length", offset)
     return rec  # type: ignore[no-any-return]
-
-
-def decompress(data: bytes, compression: str, size: int, offset: int) -> bytes:
-    """The records of a chunk (``""``, ``"zstd"`` or ``"lz4"``)."""
-    if compression == "":
-        return data
-    try:
-        if compression == "zstd":
-            import zstandard
-
-            return bytes(zstandard.ZstdDecompressor().decompress(data, max_output_size=size))
-        if compression == "lz4":
-            import lz4.frame
-
-            return bytes(lz4.frame.decompress(data))
-    except ImportError:
-        raise Corrupt(f"chunk compression {compression!r} needs a module that is not installed", offset) from None
-    except Exception as exc:  # the decompressors raise their own error types
-        raise Corrupt(f"chunk does not decompress ({compression}: {exc})", offset) from None
-    raise Corrupt(f"unsupported chunk compression {compression!r}", offset)
 
 
 @dataclass
@@ -122,43 +101,6 @@ def float64_from_cdr(payload: bytes) -> float | None:
     return float(struct.unpack_from("<d" if payload[1] in (0x01, 0x07) else ">d", payload, 4)[0])
 
 
-def decode_chunk_records(data: bytes, base: int) -> tuple[MessageBlock, list[Schema], list[Channel]]:
-    """Decode the records of an (uncompressed) chunk.
-
-    The fast path views a chunk made only of 43-byte Float64 message records as a numpy structured
-    array; anything else is walked record by record with the library's parsers.
-    """
-    n, rest = divmod(len(data), FLOAT64_RECORD_SIZE)
-    if n and not rest:
-        arr = np.frombuffer(data, FLOAT64_RECORD_DTYPE)
-        if (bool((arr["opcode"] == Opcode.MESSAGE).all()) and bool((arr["length"] == FLOAT64_BODY_LENGTH).all())
-                and bool((arr["encapsulation"] == CDR_LE_ENCAPSULATION).all())):
-            log, pub = arr["log_time"], arr["publish_time"]
-            if int(log.max()) > _I64_MAX or int(pub.max()) > _I64_MAX:
-                raise Corrupt("message timestamp does not fit in int64", base)
-            return MessageBlock(arr["channel_id"].astype(np.uint16), log.astype(np.int64), pub.astype(np.int64),
-                                arr["value"].astype(np.float64)), [], []
-    messages: list[Message] = []
-    schemas: list[Schema] = []
-    channels: list[Channel] = []
-    pos = 0
-    while pos < len(data):
-        if len(data) - pos < 9:
-            raise Corrupt("chunk ends inside a record header", base + pos)
-        opcode, length = HEAD.unpack_from(data, pos)
-        end = pos + 9 + length
-        if end > len(data):
-            raise Corrupt("record runs past the end of its chunk", base + pos)
-        kind: Any = {Opcode.MESSAGE: Message, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}.get(opcode)
-        if kind is not None:
-            rec = parse(kind, data[pos + 9 : end], base + pos)
-            (messages if kind is Message else schemas if kind is Schema else channels).append(rec)
-        elif opcode < 0x80:
-            raise Corrupt(f"record opcode 0x{opcode:02x} is not allowed in a chunk", base + pos)
-        pos = end
-    return messages_block(messages, base), schemas, channels
-
-
 def messages_block(messages: Sequence[Message], base: int = 0) -> MessageBlock:
     """The block of messages parsed by the ``mcap`` library (outside the numpy fast path)."""
     if any(m.log_time > _I64_MAX or m.publish_time > _I64_MAX for m in messages):
@@ -169,6 +111,34 @@ def messages_block(messages: Sequence[Message], base: int = 0) -> MessageBlock:
                         np.array([m.publish_time for m in messages], dtype=np.int64),
                         np.array([math.nan if v is None else v for v in values], dtype=np.float64),
                         {m.channel_id for m, v in zip(messages, values) if v is None})
+
+
+def decode_chunk(chunk: Chunk, base: int) -> tuple[MessageBlock, list[Schema], list[Channel]]:
+    """The messages, schemas and channels of a chunk (``uncompressed_crc``, if not 0, is checked).
+
+    The fast path views an uncompressed chunk made only of 43-byte Float64 message records as a
+    numpy structured array; anything else is broken up by the library.
+    """
+    n, rest = divmod(len(chunk.data), FLOAT64_RECORD_SIZE)
+    if chunk.compression == "" and n and not rest:
+        arr = np.frombuffer(chunk.data, FLOAT64_RECORD_DTYPE)
+        if (bool((arr["opcode"] == Opcode.MESSAGE).all()) and bool((arr["length"] == FLOAT64_BODY_LENGTH).all())
+                and bool((arr["encapsulation"] == CDR_LE_ENCAPSULATION).all())):
+            log, pub = arr["log_time"], arr["publish_time"]
+            if int(log.max()) > _I64_MAX or int(pub.max()) > _I64_MAX:
+                raise Corrupt("message timestamp does not fit in int64", base)
+            if chunk.uncompressed_crc and zlib.crc32(chunk.data) != chunk.uncompressed_crc:
+                raise Corrupt("chunk CRC mismatch", base)
+            return MessageBlock(arr["channel_id"].astype(np.uint16), log.astype(np.int64), pub.astype(np.int64),
+                                arr["value"].astype(np.float64)), [], []
+    try:
+        records = breakup_chunk(chunk, validate_crc=True)
+    except CRCValidationError:
+        raise Corrupt("chunk CRC mismatch", base) from None
+    except Exception as exc:  # the library raises struct, Unicode, decompression and its own errors
+        raise Corrupt(f"chunk records unreadable ({type(exc).__name__}: {exc})".splitlines()[0], base) from None
+    return (messages_block([r for r in records if isinstance(r, Message)], base),
+            [r for r in records if isinstance(r, Schema)], [r for r in records if isinstance(r, Channel)])
 
 
 def concatenate(blocks: Sequence[MessageBlock]) -> MessageBlock:
@@ -200,7 +170,7 @@ def chunk_at(buf: Any, pos: int, limit: int, check_crc: bool = True) -> ChunkFou
 
     Its extent is taken from its data length, not from the record's length, and its records are
     accepted on their CRC alone: a chunk whose opcode, record length or time range was damaged is kept.
-    (``check_crc=False``: a strict reader of a file whose data-section CRC covers the chunk anyway.)
+    (``check_crc=False``: a reader of a file whose data-section CRC, already checked, covers the chunk.)
     """
     fixed_at = pos + 9
     if fixed_at + _CHUNK_FIXED.size + 4 > limit:
@@ -211,7 +181,7 @@ def chunk_at(buf: Any, pos: int, limit: int, check_crc: bool = True) -> ChunkFou
     if n > 8 or name_at + n + 8 > limit:
         return "not a chunk (bad compression field)"
     compression = bytes(buf[name_at : name_at + n]).decode("ascii", "replace")
-    if compression not in COMPRESSIONS:
+    if compression not in ("", "zstd", "lz4"):
         return f"not a chunk (compression {compression!r})"
     data_at = name_at + n + 8
     end = data_at + struct.unpack_from("<Q", buf, name_at + n)[0]
@@ -221,18 +191,16 @@ def chunk_at(buf: Any, pos: int, limit: int, check_crc: bool = True) -> ChunkFou
     header_damaged = opcode != Opcode.CHUNK or length != end - pos - 9
     if crc == 0 and header_damaged:
         return "not a chunk (no CRC to verify it)"
+    if compression == "" and size != end - data_at and not header_damaged:
+        return "chunk size does not match its record"
     try:
-        raw = decompress(bytes(buf[data_at:end]), compression, size, pos)
-        if len(raw) != size and not header_damaged:
-            return "chunk size does not match its record"
-        if check_crc and crc and zlib.crc32(raw) != crc:
-            return "chunk CRC mismatch"
-        block, schemas, channels = decode_chunk_records(raw, pos)
+        chunk = Chunk(message_start_time=start, message_end_time=stop, uncompressed_size=size, compression=compression,
+                      uncompressed_crc=crc if check_crc else 0, data=bytes(buf[data_at:end]))
+        block, schemas, channels = decode_chunk(chunk, pos)
     except Corrupt as exc:
-        return f"chunk records unreadable ({exc})"
+        return str(exc) if str(exc) == "chunk CRC mismatch" else f"chunk records unreadable ({exc})"
     return ChunkFound(end, block, schemas, channels, header_damaged,
-                      (pos, end - pos, start, stop, compression, end - data_at, len(raw)))
-
+                      (pos, end - pos, start, stop, compression, end - data_at, size))
 
 
 @dataclass(frozen=True)
@@ -246,7 +214,8 @@ class Skipped:
 
 @dataclass
 class Found:
-    """What :func:`scan` found in a data section (schemas and channels: every copy, with its offset)."""
+    """What :func:`scan` found in a data section (schemas and channels: every copy, with its offset);
+    ``data_end``: the offset of its Data End record (None: not reached)."""
 
     schemas: dict[int, list[tuple[int, Schema]]] = field(default_factory=dict)
     channels: dict[int, list[tuple[int, Channel]]] = field(default_factory=dict)
@@ -257,6 +226,8 @@ class Found:
     good_until: int = 0
     stop_reason: str | None = None
     magic_ok: bool = True
+    header_ok: bool = True
+    data_end: int | None = None
 
 
 _SCHEMA_ENCODINGS = ("ros2msg", "ros2idl", "omgidl", "jsonschema", "protobuf", "flatbuffer", "")
@@ -266,13 +237,11 @@ _TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)+")
 #: Header, schema and channel records are small; a longer one is a damaged length.
 _MAX_SMALL_RECORD = 1 << 20
 _SMALL: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel}
-#: Opcodes a resynchronisation tries: chunk, schema, channel, data end.
-_RESYNC_OPCODES = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.DATA_END)
 
 
-def _small_record(buf: Any, pos: int, limit: int, strict: bool = False) -> tuple[int, Any] | str:
-    """A header, schema or channel record at ``pos`` (or why not): it must fit, parse to its last byte
-    and, when resynchronising (not ``strict``), re-encode to exactly its bytes and look like a ROS name."""
+def _small_record(buf: Any, pos: int, limit: int) -> tuple[int, Any] | str:
+    """A header, schema or channel record at ``pos`` (or why not): it must fit, parse to its last byte,
+    re-encode to exactly its bytes and look like a ROS name."""
     opcode, length = HEAD.unpack_from(buf, pos)
     end = pos + 9 + length
     if length > _MAX_SMALL_RECORD or end > limit:
@@ -280,8 +249,6 @@ def _small_record(buf: Any, pos: int, limit: int, strict: bool = False) -> tuple
     raw = bytes(buf[pos:end])
     try:
         info = parse(_SMALL[opcode], raw[9:], pos + 9)
-        if strict:
-            return end, info
         again = record_bytes(info)
     except (Corrupt, UnicodeEncodeError, struct.error) as exc:
         return f"damaged record ({exc})"
@@ -298,8 +265,9 @@ def _small_record(buf: Any, pos: int, limit: int, strict: bool = False) -> tuple
 
 
 def _resync(buf: Any, start: int, limit: int) -> int | None:
-    """Offset of the first record at or after ``start`` that proves itself, or None."""
-    nxt = {op: buf.find(bytes([op]), start, limit) for op in _RESYNC_OPCODES}
+    """Offset of the first chunk, schema, channel or Data End record at or after ``start`` that proves itself."""
+    nxt = {op: buf.find(bytes([op]), start, limit) for op in (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL,
+                                                               Opcode.DATA_END)}
     while True:
         live = [(at, op) for op, at in nxt.items() if at >= 0]
         if not live:
@@ -317,24 +285,34 @@ def _resync(buf: Any, start: int, limit: int) -> int | None:
         nxt[op] = buf.find(bytes([op]), at + 1, limit)
 
 
-def scan(buf: Any, limit: int, *, strict: bool, size: int = -1, chunk_crcs: bool = True,
-         progress: Callable[[int], None] | None = None) -> Found:
-    """Walk the data section ``buf[:limit]`` record by record: the one parser of the data section.
+def _loose(record: bytes) -> Chunk:
+    """A record outside any chunk, as an uncompressed chunk without CRC (to decode it as one)."""
+    return Chunk(message_start_time=0, message_end_time=0, uncompressed_size=len(record), uncompressed_crc=0,
+                 compression="", data=record)
 
-    ``strict`` (the reader): the first damage raises :class:`Corrupt`, the file must hold one Header
-    first and end with a Data End whose CRC (if any) verifies, right at ``limit``, and every
-    chunk's time range must cover its messages. Otherwise (recovery) the walk resynchronises past
-    damage on the next record that proves itself, and records what it skipped and why. ``progress``
-    gets the messages decoded so far after each chunk; ``size`` is the file's (a walk that ends
-    there without Data End says so in ``stop_reason``); ``chunk_crcs=False`` skips the chunk CRCs (strict
-    only: the file's data-section CRC, checked at Data End, covers them).
+
+def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:
+    """No CRC covers a message outside a chunk: recovery keeps one only if it is exactly a Float64
+    record on a known channel (a channel record whose opcode flipped to 0x05 is not)."""
+    channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
+    return (end - pos == FLOAT64_RECORD_SIZE and channel_id in found.channels
+            and float64_from_cdr(bytes(buf[pos + 31 : end])) is not None)
+
+
+def scan(buf: Any, limit: int, *, reader: bool = False, chunk_crcs: bool = True,
+         progress: Callable[[int], None] | None = None) -> Found:
+    """Walk the data section ``buf[:limit]`` record by record, up to its Data End.
+
+    Past a record it cannot read, the walk resynchronises on the next record that proves itself
+    and records what it skipped and why; a cut file gives ``stop_reason``. ``reader`` (read_bag):
+    the first damage ends the walk, and private records (opcode >= 0x80) and messages outside
+    chunks of any type are accepted. ``progress`` gets the messages decoded so far after each
+    chunk; ``chunk_crcs=False`` skips the chunk CRCs (a data-section CRC already checked covers them).
     """
     found = Found(magic_ok=bytes(buf[: len(MAGIC)]) == MAGIC)
     pos = len(MAGIC)
-    header = _small_record(buf, pos, limit, strict) if pos + 9 <= limit and buf[pos] == Opcode.HEADER else ""
-    if strict and (not found.magic_ok or isinstance(header, str)):
-        raise Corrupt("not an MCAP file (bad magic)" if not found.magic_ok else
-                      "the file does not start with one Header record", 0 if not found.magic_ok else pos)
+    header = _small_record(buf, pos, limit) if pos + 9 <= limit and buf[pos] == Opcode.HEADER else ""
+    found.header_ok = not isinstance(header, str)
     pos = found.good_until = pos if isinstance(header, str) else header[0]
     decoded = 0
     while pos < limit:
@@ -345,60 +323,51 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1, chunk_crcs: bool
         end = pos + 9 + length
         reason: str
         if opcode == Opcode.DATA_END and length == 4 and end <= limit:
-            crc = int.from_bytes(buf[pos + 9 : end], "little")
-            if strict and (end != limit or (crc and crc != zlib.crc32(memoryview(buf)[:pos]))):
-                raise Corrupt("Data End record is bad, the data section CRC mismatches or the summary does not "
-                              "follow", pos)
-            found.good_until = end
+            found.data_end, found.good_until = pos, end
             return found
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-            small = _small_record(buf, pos, limit, strict)
+            small = _small_record(buf, pos, limit)
             if not isinstance(small, str):
                 table: Any = found.schemas if opcode == Opcode.SCHEMA else found.channels
                 table.setdefault(small[1].id, []).append((pos, small[1]))
                 pos = found.good_until = small[0]
                 continue
             reason = small
-        elif opcode == Opcode.HEADER and pos == len(MAGIC) and not strict:
+        elif opcode == Opcode.HEADER and pos == len(MAGIC):
             # (a cut one, if nothing verifiable follows; a damaged length, if something does)
             reason = "the Header record runs past the file" if end > limit else "damaged Header record"
-        elif end <= limit and (opcode in (Opcode.METADATA, Opcode.ATTACHMENT) or (opcode >= 0x80 and strict) or (
+        elif end <= limit and (opcode in (Opcode.METADATA, Opcode.ATTACHMENT) or (opcode >= 0x80 and reader) or (
                 opcode == Opcode.MESSAGE_INDEX and length >= 6 and length == 6 + struct.unpack_from(
                     "<I", buf, pos + 11)[0] and length % 16 == 6)):
             pos = found.good_until = end  # nothing to keep: indexes and metadata.yaml are rebuilt
             continue
-        elif opcode == Opcode.MESSAGE and end <= limit and (strict or _loose_float64(buf, pos, end, found)):
-            # No CRC covers a message outside a chunk: recovery keeps one only if it is exactly a
-            # Float64 record on a known channel (a channel record whose opcode flipped to 0x05 is not).
-            found.blocks.append(_known(decode_chunk_records(bytes(buf[pos:end]), pos)[0], found, strict, pos))
+        elif opcode == Opcode.MESSAGE and end <= limit and (reader or _loose_float64(buf, pos, end, found)):
+            try:
+                found.blocks.append(decode_chunk(_loose(bytes(buf[pos:end])), pos)[0])
+            except Corrupt as exc:
+                found.skipped.append(Skipped(pos, end, str(exc)))
+                break
             pos = found.good_until = end
             continue
         else:
             # A chunk, or a record whose opcode was damaged: a chunk proves itself by its CRC.
-            chunk = chunk_at(buf, pos, limit, chunk_crcs or not strict)
+            chunk = chunk_at(buf, pos, limit, chunk_crcs)
             if isinstance(chunk, ChunkFound):
-                logs = chunk.block.log_time
-                if strict and (chunk.header_damaged or len(logs) and (
-                        int(logs.min()) < chunk.key[2] or int(logs.max()) > chunk.key[3])):
-                    raise Corrupt("chunk record header damaged or its time range does not cover its messages", pos)
                 if chunk.header_damaged:
                     found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
-                                       f"{len(logs)} messages were kept (their CRC verifies)")
-                for schema in chunk.schemas:
-                    found.schemas.setdefault(schema.id, []).append((pos, schema))
-                for channel in chunk.channels:
-                    found.channels.setdefault(channel.id, []).append((pos, channel))
-                found.blocks.append(_known(chunk.block, found, strict, pos))
+                                       f"{len(chunk.block.log_time)} messages were kept (their CRC verifies)")
+                for rec in [*chunk.schemas, *chunk.channels]:
+                    table = found.schemas if isinstance(rec, Schema) else found.channels
+                    table.setdefault(rec.id, []).append((pos, rec))
+                found.blocks.append(chunk.block)
                 found.chunks.append(chunk)
                 pos = found.good_until = chunk.end
-                decoded += len(logs)
+                decoded += len(chunk.block.log_time)
                 if progress is not None:
                     progress(decoded)
                 continue
             reason = chunk if opcode == Opcode.CHUNK else f"damaged record (opcode 0x{opcode:02x})"
-        if strict:
-            raise Corrupt(reason, pos)
-        resumed = _resync(buf, pos + 1, limit)
+        resumed = None if reader else _resync(buf, pos + 1, limit)
         if resumed is None:
             cut = "ends inside" in reason or "runs past the file" in reason
             if not cut:  # (a cut tail of an unfinished write is reported as the stop reason only)
@@ -408,25 +377,6 @@ def scan(buf: Any, limit: int, *, strict: bool, size: int = -1, chunk_crcs: bool
         found.skipped.append(Skipped(pos, resumed, reason))
         pos = resumed
     else:
-        if limit == size:
+        if limit == len(buf):
             found.stop_reason = "the file ends after its last complete record"
-    if strict:
-        raise Corrupt("record runs past the data section", pos)
     return found
-
-
-def _known(block: MessageBlock, found: Found, strict: bool, pos: int) -> MessageBlock:
-    """``block``, whose channels must be defined before it when reading strictly."""
-    if strict and len(block.channel_id):
-        known = np.zeros(65536, dtype=bool)
-        known[list(found.channels)] = True
-        if not known[block.channel_id].all():
-            raise Corrupt("message on an unknown channel id", pos)
-    return block
-
-
-def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:
-    if end - pos != FLOAT64_RECORD_SIZE:
-        return False
-    channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
-    return channel_id in found.channels and float64_from_cdr(bytes(buf[pos + 31 : end])) is not None

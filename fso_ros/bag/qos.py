@@ -1,16 +1,14 @@
 """QoS profiles as rosbag2 (Jazzy) records them in ``offered_qos_profiles``.
 
-rosbag2 stores the offered QoS of each topic twice: in the MCAP channel metadata as a YAML
-*string* (``YAML::Dump`` of a sequence of mappings) and in ``metadata.yaml`` (version 9) as the
-same sequence written as a YAML *node*. From version 9 on the policies are the strings of
-``rmw_qos_*_policy_to_str`` (``keep_last``, ``reliable``, ...); version 8 and older wrote the rmw
-integer enums; both are parsed. Durations are ``{sec, nsec}``; Fast DDS reports unset ones as
-``RMW_DURATION_INFINITE`` (``sec: 9223372036, nsec: 854775807``), what a Jazzy recording shows.
+rosbag2 stores the offered QoS of a topic as a YAML *string* in the MCAP channel metadata and as the
+same sequence as a YAML *node* in ``metadata.yaml``. Version 9 writes the policies as the strings of
+``rmw_qos_*_policy_to_str``, version 8 and older as rmw integer enums; both are parsed. Unset
+durations are ``RMW_DURATION_INFINITE`` (``sec: 9223372036, nsec: 854775807``), as Fast DDS reports them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Mapping, Sequence
 
 import yaml
@@ -30,34 +28,30 @@ _POLICIES: dict[str, dict[int, str]] = {
                    5: "best_available"},
 }
 _DURATIONS = ("deadline", "lifespan", "liveliness_lease_duration")
-#: Key order of one profile, as rosbag2's ``convert<rclcpp::QoS>::encode`` inserts them.
-_KEYS = ("history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
-         "liveliness_lease_duration", "avoid_ros_namespace_conventions")
 
 
-def _policy(value: Any, field: str) -> str:
-    """A policy given as rmw integer or string, as its string (``unknown`` if it is neither known)."""
-    table = _POLICIES[field]
-    if isinstance(value, int) and not isinstance(value, bool):
-        return table.get(value, "unknown")
-    if isinstance(value, str):
-        return value.strip().lower() if value.strip().lower() in table.values() else "unknown"
-    raise BagError(f"offered_qos_profiles: {field} must be a string or integer, got {value!r}")
+class _Rosbag2Dumper(yaml.SafeDumper):
+    """yaml-cpp's block style, as rosbag2 writes: indented sequences, ``~`` for null."""
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        super().increase_indent(flow, False)
 
 
-def _duration(value: Any, field: str) -> tuple[int, int]:
-    if not isinstance(value, Mapping):
-        raise BagError(f"offered_qos_profiles: {field} must be a {{sec, nsec}} mapping")
-    parts = (value.get("sec"), value.get("nsec"))
-    for part, name in zip(parts, ("sec", "nsec")):
-        if isinstance(part, bool) or not isinstance(part, int) or part < 0:
-            raise BagError(f"offered_qos_profiles: {field}.{name} must be a non-negative integer")
-    return int(parts[0]), int(parts[1])  # type: ignore[arg-type]
+_Rosbag2Dumper.add_representer(type(None), lambda d, _v: d.represent_scalar("tag:yaml.org,2002:null", "~"))
+
+
+def dump_yaml(node: Any) -> str:
+    """Dump ``node`` in rosbag2's block layout (keys in insertion order)."""
+    return yaml.dump(node, Dumper=_Rosbag2Dumper, sort_keys=False, default_flow_style=False, width=1 << 16)
+
+
+def _natural(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
 @dataclass(frozen=True)
 class QosProfile:
-    """One offered QoS profile of a recorded topic (the fields of ``rmw_qos_profile_t``).
+    """One offered QoS profile of a recorded topic (the fields of ``rmw_qos_profile_t``, in rosbag2's order).
 
     ``history``, ``reliability``, ``durability`` and ``liveliness`` are rmw policy strings (or
     ``unknown``); ``deadline``, ``lifespan`` and ``liveliness_lease_duration`` are ``(sec, nsec)``,
@@ -75,24 +69,22 @@ class QosProfile:
     avoid_ros_namespace_conventions: bool = False
 
     def __post_init__(self) -> None:
-        for field, table in _POLICIES.items():
-            if getattr(self, field) not in table.values():
-                raise ParameterError(f"QoS {field} {getattr(self, field)!r} is not one of "
-                                     f"{sorted(set(table.values()))}")
-        if isinstance(self.depth, bool) or not isinstance(self.depth, int) or self.depth < 0:
+        for name, table in _POLICIES.items():
+            if getattr(self, name) not in table.values():
+                raise ParameterError(f"QoS {name} {getattr(self, name)!r} is not one of {sorted(set(table.values()))}")
+        if not _natural(self.depth):
             raise ParameterError(f"QoS depth must be a non-negative integer, got {self.depth!r}")
-        for field in _DURATIONS:
-            value = getattr(self, field)
-            if not (isinstance(value, tuple) and len(value) == 2
-                    and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)):
-                raise ParameterError(f"QoS {field} must be a (sec, nsec) tuple of ints, got {value!r}")
+        for name in _DURATIONS:
+            value = getattr(self, name)
+            if not (isinstance(value, tuple) and len(value) == 2 and all(map(_natural, value))):
+                raise ParameterError(f"QoS {name} must be a (sec, nsec) tuple of ints, got {value!r}")
+        if not isinstance(self.avoid_ros_namespace_conventions, bool):
+            raise ParameterError("QoS avoid_ros_namespace_conventions must be a boolean")
 
     def to_rosbag2_dict(self) -> dict[str, Any]:
         """The mapping rosbag2 (metadata version 9) writes for this profile."""
-        out = {key: getattr(self, key) for key in _KEYS}
-        for key in _DURATIONS:
-            out[key] = {"sec": out[key][0], "nsec": out[key][1]}
-        return out
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {k: {"sec": v[0], "nsec": v[1]} if k in _DURATIONS else v for k, v in out.items()}
 
     def to_rosbag2_yaml(self) -> str:
         """``offered_qos_profiles`` of a topic offered with this profile only (the channel metadata string)."""
@@ -103,25 +95,27 @@ class QosProfile:
         """Parse one profile mapping (version 9 strings or <= 8 integers); a bad one raises BagError."""
         if not isinstance(item, Mapping):
             raise BagError("offered_qos_profiles: each profile must be a mapping")
-        missing = [key for key in _KEYS if key not in item]
+        missing = [f.name for f in fields(cls) if f.name not in item]
         if missing:
             raise BagError(f"offered_qos_profiles: profile lacks {', '.join(missing)}")
-        depth, avoid = item["depth"], item["avoid_ros_namespace_conventions"]
-        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 0:
-            raise BagError(f"offered_qos_profiles: depth must be a non-negative integer, got {depth!r}")
-        if not isinstance(avoid, bool):
-            raise BagError("offered_qos_profiles: avoid_ros_namespace_conventions must be a boolean")
-        fields: dict[str, Any] = {k: _policy(item[k], k) for k in _POLICIES}
-        fields.update({k: _duration(item[k], k) for k in _DURATIONS})
-        return cls(depth=depth, avoid_ros_namespace_conventions=avoid, **fields)
+        values = dict(item)
+        for name, table in _POLICIES.items():  # an unknown policy is ``unknown``, as rosbag2 reads it
+            value = values[name]
+            if isinstance(value, str):
+                values[name] = value.strip().lower() if value.strip().lower() in table.values() else "unknown"
+            elif isinstance(value, int) and not isinstance(value, bool):
+                values[name] = table.get(value, "unknown")
+        for name in _DURATIONS:
+            value = values[name]
+            values[name] = (value.get("sec"), value.get("nsec")) if isinstance(value, Mapping) else value
+        try:
+            return cls(**{f.name: values[f.name] for f in fields(cls)})
+        except ParameterError as exc:
+            raise BagError(f"offered_qos_profiles: {str(exc).removeprefix('QoS ')}") from None
 
 
 #: QoS of every fso_ros topic: reliable, transient local, keep last 1000.
 DEFAULT_QOS = QosProfile()
-
-
-def _scalar(value: Any) -> str:
-    return ("true" if value else "false") if isinstance(value, bool) else str(value)
 
 
 def qos_profiles_to_yaml(profiles: Sequence[QosProfile]) -> str:
@@ -130,16 +124,7 @@ def qos_profiles_to_yaml(profiles: Sequence[QosProfile]) -> str:
     yaml-cpp's block style (``- key: value``, two-space indentation, no trailing newline); no
     profile gives ``""``, as rosbag2 writes for a topic without recorded publishers.
     """
-    lines: list[str] = []
-    for profile in profiles:
-        for i, (key, value) in enumerate(profile.to_rosbag2_dict().items()):
-            lead = "  " if i else "- "
-            if isinstance(value, dict):
-                lines.append(f"{lead}{key}:")
-                lines.extend(f"    {k}: {_scalar(v)}" for k, v in value.items())
-            else:
-                lines.append(f"{lead}{key}: {_scalar(value)}")
-    return "\n".join(lines)
+    return dump_yaml([p.to_rosbag2_dict() for p in profiles]).rstrip("\n") if profiles else ""
 
 
 def parse_qos_profiles(value: Any) -> tuple[QosProfile, ...]:
@@ -147,16 +132,13 @@ def parse_qos_profiles(value: Any) -> tuple[QosProfile, ...]:
 
     ``""``, ``None`` and ``[]`` give no profile; anything not a list of profiles raises BagError.
     """
-    if value is None or value == "" or value == []:
-        return ()
     if isinstance(value, str):
         try:
             value = yaml.load(value, Loader=LOADER)
         except yaml.YAMLError as exc:
-            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise BagError(f"offered_qos_profiles is not valid YAML: {first}") from None
-        if value is None:
-            return ()
+            raise BagError(f"offered_qos_profiles is not valid YAML: {(str(exc).splitlines() or [repr(exc)])[0]}") from None
+    if value is None or value == []:
+        return ()
     if not isinstance(value, list):
         raise BagError("offered_qos_profiles must be a list of QoS profiles")
     return tuple(QosProfile.from_rosbag2_dict(item) for item in value)

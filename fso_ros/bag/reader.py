@@ -1,13 +1,12 @@
 """Read rosbag2 MCAP bags of ``std_msgs/msg/Float64`` topics into numpy arrays.
 
 :func:`read_bag` checks everything it reads: the magic, header, footer and summary CRC, the
-data-section CRC (in a file without one, each chunk's CRC), that the summary (statistics, channels,
-chunk indexes) describes the data section exactly, and that ``metadata.yaml`` agrees with the MCAP
-(topics, types, QoS, counts, start and duration). Any failure is a one-line
-:class:`~fso_ros.errors.BagError`; a bag never closed (no footer, no ``metadata.yaml``) is reported
-as such, pointing at ``fso bag recover``. The data section is walked by
-:func:`fso_ros.bag._mcap.scan` (strict), the parser recovery uses too; the summary by the ``mcap``
-library's ``StreamReader``, after its CRC, which the library does not check, is checked here.
+data-section CRC (in a file without one, each chunk's CRC), that the summary describes the data
+section exactly, and that ``metadata.yaml`` agrees with the MCAP. Any failure is a one-line
+:class:`~fso_ros.errors.BagError`; a bag never closed is reported as such, pointing at ``fso bag
+recover``. The data section is walked by :func:`fso_ros.bag._mcap.scan`, the walk recovery uses
+(whatever it would skip is refused here); the summary by the ``mcap`` library's ``StreamReader``,
+after its CRC, which the library does not check.
 """
 
 from __future__ import annotations
@@ -92,19 +91,6 @@ def _load_metadata(bag_dir: Path) -> tuple[ParsedMetadata, list[Path]]:
     return meta, paths
 
 
-@dataclass
-class McapContent:
-    """What :func:`read_mcap_file` read from one MCAP file (counts per channel id; log-time span)."""
-
-    path: Path
-    channels: dict[int, Channel]
-    schemas: dict[int, Schema]
-    messages: _mcap.MessageBlock
-    counts: dict[int, int]
-    start: int
-    end: int
-
-
 class Truncated(_mcap.Corrupt):
     """The file has no footer: it ends before the writer closed it."""
 
@@ -142,13 +128,11 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     if not len(_mcap.MAGIC) + 13 <= start <= footer_at or not (offsets_start == 0 or
                                                                 start <= offsets_start <= footer_at):
         raise _mcap.Corrupt("footer points outside the file (or the file has no summary)", footer_at)
-    stream.seek(start)
-    body = stream.read(footer_at - start)
+    stream.seek(start - 13)
+    data_end, body = stream.read(13), stream.read(footer_at - start)
     if crc and zlib.crc32(tail[:25], zlib.crc32(body)) != crc:
         raise _mcap.Corrupt("summary CRC mismatch", start)
     summary = Summary(summary_start=start, crc=crc)
-    stream.seek(start - 13)
-    data_end = stream.read(13)
     if data_end[:9] == _mcap.HEAD.pack(Opcode.DATA_END, 4):
         summary.data_crc = int.from_bytes(data_end[9:], "little")
     try:
@@ -164,18 +148,17 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     return summary
 
 
-def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _mcap.Found:
-    """The data section ``buf[:summary_start]`` read strictly; each schema and channel defined once, known."""
-    found = _mcap.scan(buf, summary.summary_start, strict=True, chunk_crcs=not summary.data_crc, progress=progress)
-    for kind, table in (("schema", found.schemas), ("channel", found.channels)):
-        for key, copies in table.items():
-            if (kind == "schema" and key == 0) or any(c != copies[0][1] for _, c in copies):
-                raise _mcap.Corrupt(f"{kind} id {key} is invalid or redefined differently", copies[-1][0])
-    for key, copies in found.channels.items():
-        if copies[0][1].schema_id not in (0, *found.schemas):
-            raise _mcap.Corrupt(f"channel {copies[0][1].topic!r} refers to unknown schema {copies[0][1].schema_id}",
-                                copies[0][0])
-    return found
+@dataclass
+class McapContent:
+    """What :func:`read_mcap_file` read from one MCAP file (counts per channel id; log-time span)."""
+
+    path: Path
+    channels: dict[int, Channel]
+    schemas: dict[int, Schema]
+    messages: _mcap.MessageBlock
+    counts: dict[int, int]
+    start: int
+    end: int
 
 
 def _counts(channel_ids: np.ndarray) -> dict[int, int]:
@@ -183,12 +166,39 @@ def _counts(channel_ids: np.ndarray) -> dict[int, int]:
     return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
 
 
+def _check_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _mcap.Found:
+    """The data section ``buf[:summary_start]``, walked and checked; the first damage raises Corrupt."""
+    start = summary.summary_start
+    if summary.data_crc and zlib.crc32(memoryview(buf)[: start - 13]) != summary.data_crc:
+        raise _mcap.Corrupt("data section CRC mismatch", start - 13)
+    found = _mcap.scan(buf, start, reader=True, chunk_crcs=not summary.data_crc, progress=progress)
+    if not found.magic_ok or not found.header_ok:
+        raise _mcap.Corrupt("not an MCAP file (bad magic)" if not found.magic_ok else
+                            "the file does not start with one Header record", 0)
+    if found.skipped or found.notes:
+        raise _mcap.Corrupt(found.skipped[0].reason if found.skipped else found.notes[0],
+                            found.skipped[0].offset if found.skipped else 0)
+    if found.data_end != start - 13:
+        raise _mcap.Corrupt("the data section does not end with Data End right before the summary", found.good_until)
+    for kind, table in (("schema", found.schemas), ("channel", found.channels)):
+        for key, copies in table.items():
+            if (kind == "schema" and key == 0) or any(c != copies[0][1] for _, c in copies):
+                raise _mcap.Corrupt(f"{kind} id {key} is invalid or redefined differently", copies[-1][0])
+            if kind == "channel" and copies[0][1].schema_id not in (0, *found.schemas):
+                raise _mcap.Corrupt(f"channel {copies[0][1].topic!r} refers to unknown schema "
+                                    f"{copies[0][1].schema_id}", copies[0][0])
+    for chunk in found.chunks:
+        logs = chunk.block.log_time
+        if len(logs) and (int(logs.min()) < chunk.key[2] or int(logs.max()) > chunk.key[3]):
+            raise _mcap.Corrupt("chunk time range does not cover its messages", chunk.key[0])
+    return found
+
+
 def _check_summary(found: _mcap.Found, summary: Summary, block: _mcap.MessageBlock,
                    channels: dict[int, Channel], schemas: dict[int, Schema]) -> None:
     """Check that the summary describes the data section exactly."""
-    at, stats = summary.summary_start, summary.statistics
+    at, stats, ids = summary.summary_start, summary.statistics, block.channel_id
     assert stats is not None
-    ids = block.channel_id
     if stats.message_count != len(ids) or {k: v for k, v in stats.channel_message_counts.items() if v} != _counts(ids):
         raise _mcap.Corrupt(f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at)
     if stats.chunk_count != len(found.chunks):
@@ -216,15 +226,15 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
         with open(path, "rb") as stream:
             try:
                 summary = read_summary(stream, os.fstat(stream.fileno()).st_size)
-                if summary.statistics is None:
-                    raise _mcap.Corrupt("the summary has no Statistics record", summary.summary_start)
                 stats = summary.statistics
+                if stats is None:
+                    raise _mcap.Corrupt("the summary has no Statistics record", summary.summary_start)
                 if not decode:
                     return McapContent(path, summary.channels, summary.schemas, _mcap.messages_block([]),
                                        dict(stats.channel_message_counts), stats.message_start_time,
                                        stats.message_end_time)
                 with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-                    found = _scan_data(buf, summary, progress)
+                    found = _check_data(buf, summary, progress)
                 block = _mcap.concatenate(found.blocks)
                 channels = {k: v[0][1] for k, v in found.channels.items()}
                 schemas = {k: v[0][1] for k, v in found.schemas.items()}
@@ -234,7 +244,7 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
                                f"run `fso bag recover {path.parent}`") from None
             except _mcap.Corrupt as exc:
                 raise BagError(f"{path} is corrupted: {exc} (byte {exc.offset})") from None
-            except OSError:
+            except (OSError, BagError):
                 raise
             except Exception as exc:  # the library raises struct, Unicode and its own errors
                 raise BagError(f"{path} is corrupted: {type(exc).__name__}: {exc}".splitlines()[0]) from None
@@ -255,7 +265,7 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
     counts: dict[str, int] = {}
     for content in files:
         for channel_id, channel in content.channels.items():
-            topic, schema = channel.topic, content.schemas.get(channel.schema_id)
+            topic, schema, record = channel.topic, content.schemas.get(channel.schema_id), meta.topics.get(channel.topic)
             try:
                 profiles = parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
             except BagError as exc:
@@ -265,13 +275,11 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
                 raise BagError(f"{content.path}: topic {topic!r} has channels of different type or QoS")
             types[topic], qos[topic] = type_name, profiles
             counts[topic] = counts.get(topic, 0) + content.counts.get(channel_id, 0)
-            record = meta.topics.get(topic)
             if record is not None and channel.message_encoding != record.serialization_format:
                 raise BagError(f"{where}: topic {topic!r} is {channel.message_encoding!r} in the MCAP "
                                f"but {record.serialization_format!r} in metadata.yaml")
             type_hash = channel.metadata.get("topic_type_hash", "")
-            if record is not None and type_hash and record.type_description_hash and (
-                    type_hash != record.type_description_hash):
+            if record is not None and type_hash and record.type_description_hash not in ("", type_hash):
                 raise BagError(f"{where}: topic {topic!r} has a different type hash")
         unknown = set(content.counts) - set(content.channels)
         if unknown:
@@ -292,22 +300,21 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
     total = sum(counts.values())
     if meta.message_count != total:
         raise BagError(f"{where}: message_count {meta.message_count} but the MCAP holds {total}")
-    if total:
-        start = min(c.start for c in files if sum(c.counts.values()))
-        end = max(c.end for c in files if sum(c.counts.values()))
-        if meta.starting_time_ns != start or meta.duration_ns != end - start:
-            raise BagError(f"{where}: starting_time/duration {meta.starting_time_ns}/{meta.duration_ns} ns "
-                           f"but the messages span {start}..{end} ns")
+    spans = [(c.start, c.end) for c in files if sum(c.counts.values())]
+    if spans and (meta.starting_time_ns, meta.duration_ns) != (min(s for s, _ in spans),
+                                                               max(e for _, e in spans) - min(s for s, _ in spans)):
+        raise BagError(f"{where}: starting_time/duration {meta.starting_time_ns}/{meta.duration_ns} ns "
+                       f"but the messages span {min(s for s, _ in spans)}..{max(e for _, e in spans)} ns")
     by_name = {c.path.name: c for c in files}
-    for rec in meta.files:
-        listed = by_name.get(Path(rec.path).name)
+    for file_path, start, duration, message_count in meta.files:
+        listed = by_name.get(Path(file_path).name)
         if listed is None:
-            raise BagError(f"{where}: files lists {rec.path!r}, which is not in relative_file_paths")
+            raise BagError(f"{where}: files lists {file_path!r}, which is not in relative_file_paths")
         count = sum(listed.counts.values())
-        if rec.message_count != count:
-            raise BagError(f"{where}: files entry {rec.path!r} has {rec.message_count} messages but the file {count}")
-        if count and (rec.starting_time_ns, rec.duration_ns) != (listed.start, listed.end - listed.start):
-            raise BagError(f"{where}: files entry {rec.path!r} has a wrong starting_time/duration")
+        if message_count != count:
+            raise BagError(f"{where}: files entry {file_path!r} has {message_count} messages but the file {count}")
+        if count and (start, duration) != (listed.start, listed.end - listed.start):
+            raise BagError(f"{where}: files entry {file_path!r} has a wrong starting_time/duration")
     return qos
 
 

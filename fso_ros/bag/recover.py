@@ -4,15 +4,13 @@ Such a bag has an MCAP file without Data End, summary or footer, maybe ending in
 chunk or garbage, and no ``metadata.yaml``; or a finished file with damaged bytes.
 :func:`recover_bag` never throws away what it could keep:
 
-* it walks the data section record by record and, past a record it cannot read, resynchronises on
-  the next record that proves itself: a chunk whose CRC verifies, or a schema/channel record that
-  re-encodes to exactly its bytes. Every message of every chunk whose CRC verifies is kept, even
-  when the chunk's own opcode or length was damaged; what is skipped is reported (byte range, reason);
+* it walks the data section (:func:`fso_ros.bag._mcap.scan`) and, past a record it cannot read,
+  resynchronises on the next record that proves itself. Every message of every chunk whose CRC
+  verifies is kept, even when the chunk's own opcode or length was damaged; what is skipped is reported;
 * topic and type names are checked against the summary's copy (CRC-protected: it wins over a
   damaged data-section record) or, without one, against the channel's own CRC (``fso_ros_crc32``,
   written by :class:`~fso_ros.bag.BagWriter`) and ``metadata.yaml``; a name no copy confirms, or
-  messages on a channel whose record is lost, end the recovery with BagError (exit 5), the
-  original untouched;
+  messages on a channel whose record is lost, end the recovery with BagError, the original untouched;
 * the rebuilt file is written to a temporary file (removed on any failure, e.g. a full disk), then
   renamed, the original kept as ``<file>.orig``; with ``out=DIR`` the rebuilt bag goes to a new
   directory and the original is not touched at all. Channel metadata is copied verbatim.
@@ -31,11 +29,11 @@ import numpy as np
 from mcap.records import Channel, Schema
 
 from fso_ros.bag import _mcap
-from fso_ros.bag._mcap import Found, Skipped  # noqa: F401 (Skipped: the type of RecoveryReport.skipped)
+from fso_ros.bag._mcap import Found, Skipped
 from fso_ros.bag._metadata import (FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, METADATA_FILE, ParsedMetadata,
-                                   TopicRecord, build_metadata, dump_yaml, metadata_file_text, parse_metadata_text,
-                                   write_metadata_file)
-from fso_ros.bag.qos import parse_qos_profiles
+                                   TopicRecord, build_metadata, metadata_file_text, parse_metadata_text,
+                                   write_metadata_file, write_text)
+from fso_ros.bag.qos import dump_yaml, parse_qos_profiles
 from fso_ros.bag.reader import Summary, bag_directory, read_bag, read_mcap_file, read_summary
 from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, McapFile
 from fso_ros.errors import BagError
@@ -163,22 +161,21 @@ def _verify(channel: Channel, found: Found) -> tuple[bool | None, Schema | None]
 
 def _schema_of(path: Path, channel: Channel, found: Found, summary: Summary | None, meta: ParsedMetadata | None,
                verified: Schema | None) -> tuple[str, bytes]:
-    sid = channel.schema_id
-    if verified is not None:  # the channel's CRC confirmed this schema
-        if all(verified != copy for _, copy in found.schemas.get(sid, [])):
+    """The type name and schema of ``channel``: the one its CRC verified, the summary's, the one copy
+    found, or (lost) Float64 if its type hash or metadata.yaml says so; else BagError."""
+    sid, copies = channel.schema_id, _distinct(found.schemas.get(channel.schema_id, []))
+    if verified is not None:
+        if all(verified != copy for _, copy in copies):
             found.notes.append(f"the schema of {channel.topic!r} was lost or damaged; it was recreated as "
                                f"{verified.name} (the channel's CRC confirms it)")
         return verified.name, verified.data
     if summary is not None and sid in summary.schemas:
         schema = summary.schemas[sid]
         found.notes.extend(f"the schema record at byte {offset} was damaged; the summary's copy ({schema.name}) "
-                           f"was used" for offset, copy in _distinct(found.schemas.get(sid, [])) if copy != schema)
+                           f"was used" for offset, copy in copies if copy != schema)
         return schema.name, schema.data
-    copies = _distinct(found.schemas.get(sid, []))
     if len(copies) == 1:
         return copies[0][1].name, copies[0][1].data
-    # A lost schema record: the type is still known if the channel's type hash, or metadata.yaml,
-    # identifies it as the one type this package writes.
     record = meta.topics.get(channel.topic) if meta is not None else None
     if channel.metadata.get("topic_type_hash") == FLOAT64_TYPE_HASH or (record is not None
                                                                        and record.type == FLOAT64_TYPE):
@@ -191,39 +188,15 @@ def _schema_of(path: Path, channel: Channel, found: Found, summary: Summary | No
     raise BagError(f"{path}: schema {sid} is defined {len(copies)} different ways; {path} was left untouched")
 
 
-def _metadata_for(file_name: str, topics: dict[int, _Topic], counts: dict[str, int], start: int,
-                  end: int) -> dict[str, object]:
-    records = []
-    for topic in topics.values():
-        channel = topic.channel
-        try:
-            qos = parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
-        except BagError as exc:
-            raise BagError(f"channel {channel.topic!r}: {exc}") from None
-        records.append(TopicRecord(
-            name=channel.topic, type=topic.type_name, serialization_format=channel.message_encoding, qos=qos,
-            type_description_hash=channel.metadata.get("topic_type_hash", ""),
-            message_count=counts.get(channel.topic, 0)))
-    return build_metadata(file_name=file_name, topics=records, starting_time_ns=start, duration_ns=end - start)
-
-
-def _try_metadata(bag_dir: Path) -> ParsedMetadata | None:
-    try:
-        return parse_metadata_text((bag_dir / METADATA_FILE).read_text(encoding="utf-8"))
-    except (BagError, OSError, UnicodeDecodeError):
-        return None
-
-
 def _find_mcap(bag_dir: Path, meta: ParsedMetadata | None) -> Path:
     if meta is not None and len(meta.relative_file_paths) == 1:
         candidate = bag_dir / Path(meta.relative_file_paths[0]).name
         if candidate.is_file():
             return candidate
     found = sorted(p for p in bag_dir.glob("*.mcap") if p.is_file())
-    if not found:
-        raise BagError(f"{bag_dir}: nothing to recover (no .mcap file)")
-    if len(found) > 1:
-        raise BagError(f"{bag_dir}: {len(found)} .mcap files ({', '.join(p.name for p in found)}); "
+    if len(found) != 1:
+        raise BagError(f"{bag_dir}: nothing to recover (no .mcap file)" if not found else
+                       f"{bag_dir}: {len(found)} .mcap files ({', '.join(p.name for p in found)}); "
                        f"fso bag recover handles single-file bags only")
     return found[0]
 
@@ -259,16 +232,11 @@ def _write_rebuilt(target: Path, topics: dict[int, _Topic], blocks: list[_mcap.M
         raise
 
 
-def _write_text(path: Path, text: str) -> None:
+def _write_metadata_new(path: Path, info: dict[str, Any]) -> None:
     try:
-        with open(path, "x", encoding="utf-8") as stream:
-            stream.write(text)
-            stream.flush()
-            os.fsync(stream.fileno())
-    except OSError as exc:
-        path.unlink(missing_ok=True)
-        raise BagError(f"cannot write {path}: {exc.strerror or exc}; nothing was changed "
-                       f"(use --out DIR on a disk with room)") from None
+        write_text(path, metadata_file_text(info), "x")
+    except BagError as exc:
+        raise BagError(f"{exc}; nothing was changed (use --out DIR on a disk with room)") from None
 
 
 def _replace_metadata(bag_dir: Path, tmp_meta: Path) -> None:
@@ -278,19 +246,35 @@ def _replace_metadata(bag_dir: Path, tmp_meta: Path) -> None:
     os.replace(tmp_meta, meta_path)
 
 
-def _prepare_out(out: Path) -> bool:
-    """Check or create the output directory; True if this call created it."""
+def _rebuild_in(out: Path, path: Path, topics: dict[int, _Topic], found: Found, info: dict[str, Any]) -> Path:
+    """Write the rebuilt bag into the new (or empty) directory ``out``; on failure leave nothing of it."""
     if out.exists() or out.is_symlink():
         if not out.is_dir():
             raise BagError(f"--out {out} exists and is not a directory")
         if any(out.iterdir()):
             raise BagError(f"--out {out} is not empty; refusing to overwrite a bag")
-        return False
+        created = False
+    else:
+        try:
+            out.mkdir(parents=True)
+        except OSError as exc:
+            raise BagError(f"cannot create --out {out}: {exc.strerror or exc}") from None
+        created = True
+    target, tmp = out / path.name, out / f".{path.name}.recovering"
     try:
-        out.mkdir(parents=True)
-    except OSError as exc:
-        raise BagError(f"cannot create --out {out}: {exc.strerror or exc}") from None
-    return True
+        _write_rebuilt(tmp, topics, found.blocks, info)
+        os.replace(tmp, target)
+        write_metadata_file(out, info)
+    except BaseException:
+        for leftover in (target, out / METADATA_FILE):
+            leftover.unlink(missing_ok=True)
+        if created:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
+    return target
 
 
 def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> RecoveryReport:
@@ -319,18 +303,21 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
     """
     bag_dir = bag_directory(directory)
     out_dir = None if out is None else Path(out)
+    meta = None
     if (bag_dir / METADATA_FILE).is_file():
         try:
             data = read_bag(bag_dir)
         except BagError:
-            pass
+            try:
+                meta = parse_metadata_text((bag_dir / METADATA_FILE).read_text(encoding="utf-8"))
+            except (BagError, OSError, UnicodeDecodeError):
+                pass
         else:
             counts = {name: len(t) for name, t in data.topics.items()}
             path = bag_dir / Path(data.metadata["relative_file_paths"][0]).name
             size = path.stat().st_size
             return RecoveryReport(counts, sum(counts.values()), "the bag is complete; nothing was lost and nothing "
                                   "was changed", mcap_path=path, bytes_kept=size, bytes_total=size, messages_dropped={})
-    meta = _try_metadata(bag_dir) if (bag_dir / METADATA_FILE).is_file() else None
     path = _find_mcap(bag_dir, meta)
     try:
         with open(path, "rb") as stream:
@@ -343,7 +330,7 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
                 except _mcap.Corrupt:
                     summary = None
                 summary = summary if summary is not None and summary.crc else None
-                found = _mcap.scan(buf, summary.summary_start if summary is not None else size, strict=False, size=size)
+                found = _mcap.scan(buf, summary.summary_start if summary is not None else size)
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
     if not found.blocks and not found.channels and (summary is None or not summary.channels):
@@ -356,12 +343,19 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
         raise BagError(f"{path}: topic {topics[cid].channel.topic!r} has messages that are not CDR "
                        f"{FLOAT64_TYPE}: recovery rebuilds {FLOAT64_TYPE} bags only; {path} was left untouched")
     counts_by_topic: dict[str, int] = {}
+    records = []
     for cid, topic in topics.items():
-        name = topic.channel.topic
+        name, channel = topic.channel.topic, topic.channel
         counts_by_topic[name] = counts_by_topic.get(name, 0) + counts_by_id.get(cid, 0)
+        try:
+            qos = parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
+        except BagError as exc:
+            raise BagError(f"channel {name!r}: {exc}") from None
+        records.append((name, topic.type_name, channel.message_encoding, qos,
+                        channel.metadata.get("topic_type_hash", "")))
     start, end = (int(block.log_time.min()), int(block.log_time.max())) if len(block.log_time) else (0, 0)
     total = sum(counts_by_topic.values())
-    info = _metadata_for(path.name, topics, counts_by_topic, start, end)
+    info = build_metadata(path.name, [TopicRecord(*r, counts_by_topic[r[0]]) for r in records], start, end)
     common: dict[str, Any] = dict(
         messages_recovered=counts_by_topic, total=total, bytes_total=size, stop_reason=found.stop_reason,
         messages_dropped=_dropped(topics, counts_by_id, counts_by_topic, summary, meta),
@@ -370,34 +364,20 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
     clean = found.stop_reason is None and not found.skipped and not found.notes
     if out_dir is None and clean and _complete_file(path):  # the MCAP was finished; only metadata.yaml is not
         tmp_meta.unlink(missing_ok=True)
-        _write_text(tmp_meta, metadata_file_text(info))
+        _write_metadata_new(tmp_meta, info)
         _replace_metadata(bag_dir, tmp_meta)
         return RecoveryReport(lost_window_note="the MCAP file was complete; only metadata.yaml was rewritten, no "
                               "message was lost", action="metadata", mcap_path=path, bytes_kept=size, **common)
     original = None
     if out_dir is not None:
-        created = _prepare_out(out_dir)
-        target, tmp = out_dir / path.name, out_dir / f".{path.name}.recovering"
-        try:
-            _write_rebuilt(tmp, topics, found.blocks, info)
-            os.replace(tmp, target)
-            write_metadata_file(out_dir, info)
-        except BaseException:
-            for leftover in (target, out_dir / METADATA_FILE):
-                leftover.unlink(missing_ok=True)
-            if created:
-                try:
-                    out_dir.rmdir()
-                except OSError:
-                    pass
-            raise
+        target = _rebuild_in(out_dir, path, topics, found, info)
     else:
         target, tmp = path, path.with_name(f".{path.name}.recovering")
         tmp.unlink(missing_ok=True)
         tmp_meta.unlink(missing_ok=True)
         _write_rebuilt(tmp, topics, found.blocks, info)
         try:
-            _write_text(tmp_meta, metadata_file_text(info))
+            _write_metadata_new(tmp_meta, info)
         except BagError:
             tmp.unlink(missing_ok=True)
             raise

@@ -1,27 +1,25 @@
 """Write rosbag2-layout MCAP bags of ``std_msgs/msg/Float64`` topics without rclpy.
 
 A bag is a directory holding ``<name>_0.mcap`` and, once the writer is closed, ``metadata.yaml``:
-the layout of ``ros2 bag record -s mcap`` on Jazzy, read by ``ros2 bag``, the ``mcap`` tools and
-``rosbags``. Records are framed by the ``mcap`` library's record classes, except the messages:
-those are packed straight into 43-byte Message records (:data:`~fso_ros.bag._mcap.FLOAT64_RECORD`)
-in an in-memory chunk, written with its message indexes in one unbuffered ``write`` once it
-reaches ``chunk_size`` bytes (64 KiB: 1,525 messages).
+the layout of ``ros2 bag record -s mcap`` on Jazzy. Every record is framed by the ``mcap``
+library's record classes except the messages, which are packed straight into 43-byte Message
+records (:data:`~fso_ros.bag._mcap.FLOAT64_RECORD`) of an in-memory chunk, written with its message
+indexes in one unbuffered ``write`` once it reaches ``chunk_size`` bytes (64 KiB: 1,525 messages).
 
 **Why not** ``mcap.writer.Writer``: it puts the schema and channel records into the first chunk,
 so a damaged first chunk of a killed recording (which has no summary) would take every topic
 name with it; here they stand outside the chunks, each with its own CRC
-(:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`); the recovery tests pin that layout. And its per-message
-``add_message`` costs 4.8-5.9 times this :meth:`McapFile.write` (``bench/bench_bag.py``, 1e6 messages,
-2026-12-16, two runs on a loaded host: 59-64 k vs 285-378 k messages per CPU second).
+(:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`). And its ``add_message``, even called in the tightest
+loop with a pre-packed 12-byte CDR payload, stays under 5x the recorder's 40,000 msg/s: 129-146 k
+vs 0.98-1.11 M messages per CPU second for :meth:`McapFile.write` (1e6 messages, 8 topics, 2026-12-21).
 
-**Loss window.** A killed process loses only the chunk being filled: at most
-``loss_window(chunk_size) = ceil(chunk_size / 43) - 1`` messages (1,524 at 64 KiB, 0.19 s of
-8 topics at 1 kHz); :meth:`McapFile.flush` bounds it in time. Only :meth:`BagWriter.close` and
-``flush(fsync=True)`` put the data on the disk, so a crash of the whole machine can lose more.
+**Loss window.** A killed process loses only the chunk being filled, at most
+:func:`loss_window` messages (1,524 at 64 KiB, 0.19 s of 8 topics at 1 kHz); :meth:`McapFile.flush`
+bounds it in time. Only :meth:`BagWriter.close` and ``flush(fsync=True)`` put the data on the disk.
 
 **Write errors** (disk full, file size limit): the first failed write cuts the file back to the
-end of its last complete record (truncating needs no space), a clean prefix that ``fso bag
-recover`` rebuilds; every later call raises the same :class:`~fso_ros.errors.BagError`.
+end of its last complete record, a clean prefix that ``fso bag recover`` rebuilds; every later
+call raises the same :class:`~fso_ros.errors.BagError`.
 """
 
 from __future__ import annotations
@@ -32,7 +30,7 @@ import struct
 import zlib
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO, Mapping, NoReturn, Sequence
+from typing import BinaryIO, Mapping, NoReturn, Sequence
 
 import numpy as np
 from mcap.opcode import Opcode
@@ -42,15 +40,14 @@ from numpy.typing import ArrayLike
 
 from fso_ros import cdr
 from fso_ros.bag import _mcap
-from fso_ros.bag._metadata import (FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, TopicRecord, build_metadata,
-                                   dump_yaml, write_metadata_file)
-from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, qos_profiles_to_yaml
+from fso_ros.bag._metadata import FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, TopicRecord, build_metadata, \
+    write_metadata_file
+from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, dump_yaml, qos_profiles_to_yaml
 from fso_ros.errors import BagError, ParameterError
 
 #: Default chunk size in bytes: a SIGKILL loses at most 1,524 Float64 messages, and the writer stays fast.
 DEFAULT_CHUNK_SIZE = 64 * 1024
 MIN_CHUNK_SIZE, MAX_CHUNK_SIZE = 1024, 64 * 1024 * 1024
-LIBRARY = "fso_ros.bag"
 _PACK, _OP, _LEN, _CDR = _mcap.FLOAT64_RECORD.pack, Opcode.MESSAGE, _mcap.FLOAT64_BODY_LENGTH, cdr.CDR_LE_HEADER
 _RECORD = _mcap.FLOAT64_RECORD_SIZE
 
@@ -80,10 +77,8 @@ def _check_chunk_size(chunk_size: int) -> int:
 
 def _stamps(value: ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(value).reshape(-1)
-    if arr.size and arr.dtype.kind not in "iu":
-        raise ParameterError(f"{name} must be integers (ns), got dtype {arr.dtype}")
-    if arr.size and (int(arr.min()) < 0 or int(arr.max()) > 2**63 - 1):
-        raise ParameterError(f"{name} must be in [0, 2**63) ns")
+    if arr.size and (arr.dtype.kind not in "iu" or int(arr.min()) < 0 or int(arr.max()) > 2**63 - 1):
+        raise ParameterError(f"{name} must be integers (ns) in [0, 2**63), got dtype {arr.dtype}")
     return arr.astype(np.int64)
 
 
@@ -104,14 +99,11 @@ class McapFile:
             raise BagError(f"cannot create {path}: {exc.strerror or exc}") from None
         self._closed, self._offset, self._crc, self._buf = False, 0, 0, bytearray()
         self._channel_ids: dict[str, int] = {}
-        self._types: dict[int, str] = {}
         self._schemas: dict[str, Schema] = {}
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
         self._counts: dict[int, int] = {}
-        self._start: int | None = None
-        self._end: int | None = None
-        self._emit(_mcap.MAGIC + _mcap.record_bytes(Header("ros2", LIBRARY)))
+        self._emit(_mcap.MAGIC + _mcap.record_bytes(Header("ros2", "fso_ros.bag")))
 
     def _emit(self, data: bytes) -> None:
         if self.error is not None:
@@ -168,8 +160,7 @@ class McapFile:
         if topic in self._channel_ids:
             raise BagError(f"topic {topic!r} was already added")
         if type_name not in self._schemas:
-            self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg",
-                                              name=type_name)
+            self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg", name=type_name)
             self._emit(_mcap.record_bytes(self._schemas[type_name]))
         info = self._schemas[type_name]
         metadata = {"offered_qos_profiles": qos_yaml, **({"topic_type_hash": type_hash} if type_hash else {})}
@@ -178,11 +169,10 @@ class McapFile:
                           schema_id=info.id)
         self._emit(_mcap.record_bytes(channel))
         self._channels.append(channel)
-        self._channel_ids[topic] = channel.id
-        self._types[channel.id], self._counts[channel.id] = type_name, 0
+        self._channel_ids[topic], self._counts[channel.id] = channel.id, 0
         return channel.id
 
-    def _not_writable(self, topic: Any) -> BagError:
+    def _not_writable(self, topic: object) -> BagError:
         if self.error is not None:
             return BagError(self.error)
         if self._closed:
@@ -203,10 +193,9 @@ class McapFile:
             raise self._not_writable(topic) from None
         except (struct.error, TypeError, ValueError):
             for name, stamp in (("log_time_ns", log_time_ns), ("publish_time_ns", publish_time_ns)):
-                if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)):
-                    raise ParameterError(f"{name} must be an integer of nanoseconds, got {stamp!r}") from None
-                if not 0 <= int(stamp) < 2**63:
-                    raise ParameterError(f"{name} must be in [0, 2**63) ns, got {stamp!r}") from None
+                if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)) or not 0 <= stamp < 2**63:
+                    raise ParameterError(f"{name} must be an integer of nanoseconds in [0, 2**63), got "
+                                         f"{stamp!r}") from None
             raise ParameterError(f"value must be a real number, got {value!r}") from None
         if len(self._buf) >= self._chunk_size:
             self._finish_chunk()
@@ -252,17 +241,12 @@ class McapFile:
                                          uncompressed_crc=zlib.crc32(data), compression="", data=data))
         # Message indexes (log time, offset in the chunk) per channel, sorted by time: numpy, not the
         # library's per-entry loop.
-        offsets = np.arange(len(arr), dtype=np.uint64) * np.uint64(_RECORD)
         order = np.lexsort((logs, ids))
-        index_offsets: dict[int, int] = {}
-        counted: dict[int, int] = {}
-        parts: list[bytes] = []
-        position = self._offset + len(chunk)
+        index_offsets, counted, parts, position = {}, {}, [], self._offset + len(chunk)
         for group in np.split(order, np.flatnonzero(np.diff(ids[order])) + 1):
-            channel_id = int(ids[group[0]])
             pairs = np.empty((len(group), 2), dtype="<u8")
-            pairs[:, 0], pairs[:, 1] = logs[group], offsets[group]
-            raw = pairs.tobytes()
+            pairs[:, 0], pairs[:, 1] = logs[group], group.astype(np.uint64) * np.uint64(_RECORD)
+            raw, channel_id = pairs.tobytes(), int(ids[group[0]])
             parts.append(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(raw), channel_id, len(raw)) + raw)
             index_offsets[channel_id], counted[channel_id] = position, len(group)
             position += len(parts[-1])
@@ -274,8 +258,6 @@ class McapFile:
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
             chunk_length=len(chunk), message_index_offsets=index_offsets, message_index_length=len(indexes),
             compression="", compressed_size=len(data), uncompressed_size=len(data)))
-        self._start = start if self._start is None else min(self._start, start)
-        self._end = end if self._end is None else max(self._end, end)
 
     def flush(self, fsync: bool = False) -> None:
         """Write the chunk being filled now (the loss window drops to zero); ``fsync``: put the file on disk."""
@@ -288,6 +270,13 @@ class McapFile:
             except OSError as exc:
                 self._fail(exc, synced=True)
 
+    @property
+    def time_range(self) -> tuple[int, int]:
+        """First and last log time (ns) of the messages in complete chunks; (0, 0) without any."""
+        indexes = self._chunk_indexes
+        return (min(c.message_start_time for c in indexes), max(c.message_end_time for c in indexes)) if indexes \
+            else (0, 0)
+
     def finish(self, serialized_metadata: str | None) -> None:
         """Write the last chunk, the rosbag2 Metadata record, Data End, summary and footer; close the file."""
         self._finish_chunk()
@@ -298,12 +287,13 @@ class McapFile:
             self._emit(rec)
         self._emit(_mcap.record_bytes(DataEnd(self._crc)))
         summary_start = self._offset
+        start, end = self.time_range
         stats = Statistics(
             message_count=sum(self._counts.values()), schema_count=len(self._schemas),
             channel_count=len(self._channels), attachment_count=0, metadata_count=len(metadata_indexes),
-            chunk_count=len(self._chunk_indexes), message_start_time=self._start or 0,
-            message_end_time=self._end or 0, channel_message_counts=dict(sorted(self._counts.items())))
-        groups: list[tuple[int, Sequence[Any]]] = [
+            chunk_count=len(self._chunk_indexes), message_start_time=start, message_end_time=end,
+            channel_message_counts=dict(sorted(self._counts.items())))
+        groups: list[tuple[int, Sequence[_mcap.McapRecord]]] = [
             (Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
             (Opcode.METADATA_INDEX, metadata_indexes)]
@@ -368,15 +358,9 @@ class BagWriter(McapFile):
             bag_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise BagError(f"cannot create {bag_dir}: {exc.strerror or exc}") from None
-        self._directory, self._file_name = bag_dir, f"{stem}_0.mcap"
-        self._custom_data = dict(custom_data) if custom_data else None
+        self.directory, self._custom_data = bag_dir, custom_data
         self._qos: dict[str, tuple[QosProfile, ...]] = {}
-        super().__init__(bag_dir / self._file_name, chunk_size=chunk_size)
-
-    @property
-    def directory(self) -> Path:
-        """The bag directory."""
-        return self._directory
+        super().__init__(bag_dir / f"{stem}_0.mcap", chunk_size=chunk_size)
 
     @property
     def mcap_path(self) -> Path:
@@ -418,19 +402,16 @@ class BagWriter(McapFile):
         if self._closed:
             return
         self._finish_chunk()
-        topics = [TopicRecord(name=c.topic, type=self._types[c.id], serialization_format="cdr", qos=self._qos[c.topic],
-                              type_description_hash=FLOAT64_TYPE_HASH, message_count=self._counts[c.id])
+        topics = [TopicRecord(c.topic, FLOAT64_TYPE, "cdr", self._qos[c.topic], FLOAT64_TYPE_HASH, self._counts[c.id])
                   for c in self._channels]
-        start = self._start or 0
-        info = build_metadata(file_name=self._file_name, topics=topics, starting_time_ns=start,
-                              duration_ns=(self._end or 0) - start, custom_data=self._custom_data)
+        info = build_metadata(self._path.name, topics, *self.time_range, self._custom_data)
         self.finish(dump_yaml(info))
         self._closed, self._channel_ids = True, {}
         try:
-            write_metadata_file(self._directory, info)
+            write_metadata_file(self.directory, info)
         except BagError as exc:
-            self.error = (f"{exc}; the MCAP file {self._file_name} is complete: run `fso bag recover "
-                          f"{self._directory}` to write metadata.yaml")
+            self.error = (f"{exc}; the MCAP file {self._path.name} is complete: run `fso bag recover "
+                          f"{self.directory}` to write metadata.yaml")
             raise BagError(self.error) from None
 
     def __enter__(self) -> BagWriter:
