@@ -15,7 +15,7 @@ import re
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence, TypeVar
+from typing import Any, Mapping, Sequence, TypeVar
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
@@ -214,8 +214,7 @@ class Skipped:
 
 @dataclass
 class Found:
-    """What :func:`scan` found in a data section (schemas and channels: every copy, with its offset);
-    ``data_end``: the offset of its Data End record (None: not reached)."""
+    """What :func:`scan` found in a data section (schemas and channels: every copy, with its offset)."""
 
     schemas: dict[int, list[tuple[int, Schema]]] = field(default_factory=dict)
     channels: dict[int, list[tuple[int, Channel]]] = field(default_factory=dict)
@@ -226,8 +225,6 @@ class Found:
     good_until: int = 0
     stop_reason: str | None = None
     magic_ok: bool = True
-    header_ok: bool = True
-    data_end: int | None = None
 
 
 _SCHEMA_ENCODINGS = ("ros2msg", "ros2idl", "omgidl", "jsonschema", "protobuf", "flatbuffer", "")
@@ -285,12 +282,6 @@ def _resync(buf: Any, start: int, limit: int) -> int | None:
         nxt[op] = buf.find(bytes([op]), at + 1, limit)
 
 
-def _loose(record: bytes) -> Chunk:
-    """A record outside any chunk, as an uncompressed chunk without CRC (to decode it as one)."""
-    return Chunk(message_start_time=0, message_end_time=0, uncompressed_size=len(record), uncompressed_crc=0,
-                 compression="", data=record)
-
-
 def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:
     """No CRC covers a message outside a chunk: recovery keeps one only if it is exactly a Float64
     record on a known channel (a channel record whose opcode flipped to 0x05 is not)."""
@@ -299,22 +290,16 @@ def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:
             and float64_from_cdr(bytes(buf[pos + 31 : end])) is not None)
 
 
-def scan(buf: Any, limit: int, *, reader: bool = False, chunk_crcs: bool = True,
-         progress: Callable[[int], None] | None = None) -> Found:
-    """Walk the data section ``buf[:limit]`` record by record, up to its Data End.
+def scan(buf: Any, limit: int) -> Found:
+    """Walk the data section ``buf[:limit]`` record by record up to its Data End (recovery's parser).
 
     Past a record it cannot read, the walk resynchronises on the next record that proves itself
-    and records what it skipped and why; a cut file gives ``stop_reason``. ``reader`` (read_bag):
-    the first damage ends the walk, and private records (opcode >= 0x80) and messages outside
-    chunks of any type are accepted. ``progress`` gets the messages decoded so far after each
-    chunk; ``chunk_crcs=False`` skips the chunk CRCs (a data-section CRC already checked covers them).
+    and records what it skipped and why; a cut file gives ``stop_reason``.
     """
     found = Found(magic_ok=bytes(buf[: len(MAGIC)]) == MAGIC)
     pos = len(MAGIC)
     header = _small_record(buf, pos, limit) if pos + 9 <= limit and buf[pos] == Opcode.HEADER else ""
-    found.header_ok = not isinstance(header, str)
     pos = found.good_until = pos if isinstance(header, str) else header[0]
-    decoded = 0
     while pos < limit:
         if limit - pos < 9:
             found.stop_reason = f"the file ends inside a record header at byte {pos}"
@@ -323,7 +308,7 @@ def scan(buf: Any, limit: int, *, reader: bool = False, chunk_crcs: bool = True,
         end = pos + 9 + length
         reason: str
         if opcode == Opcode.DATA_END and length == 4 and end <= limit:
-            found.data_end, found.good_until = pos, end
+            found.good_until = end
             return found
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
             small = _small_record(buf, pos, limit)
@@ -336,22 +321,20 @@ def scan(buf: Any, limit: int, *, reader: bool = False, chunk_crcs: bool = True,
         elif opcode == Opcode.HEADER and pos == len(MAGIC):
             # (a cut one, if nothing verifiable follows; a damaged length, if something does)
             reason = "the Header record runs past the file" if end > limit else "damaged Header record"
-        elif end <= limit and (opcode in (Opcode.METADATA, Opcode.ATTACHMENT) or (opcode >= 0x80 and reader) or (
+        elif end <= limit and (opcode in (Opcode.METADATA, Opcode.ATTACHMENT) or (
                 opcode == Opcode.MESSAGE_INDEX and length >= 6 and length == 6 + struct.unpack_from(
                     "<I", buf, pos + 11)[0] and length % 16 == 6)):
             pos = found.good_until = end  # nothing to keep: indexes and metadata.yaml are rebuilt
             continue
-        elif opcode == Opcode.MESSAGE and end <= limit and (reader or _loose_float64(buf, pos, end, found)):
-            try:
-                found.blocks.append(decode_chunk(_loose(bytes(buf[pos:end])), pos)[0])
-            except Corrupt as exc:
-                found.skipped.append(Skipped(pos, end, str(exc)))
-                break
+        elif opcode == Opcode.MESSAGE and end <= limit and _loose_float64(buf, pos, end, found):
+            loose = Chunk(message_start_time=0, message_end_time=0, uncompressed_size=end - pos, uncompressed_crc=0,
+                          compression="", data=bytes(buf[pos:end]))  # decoded as a chunk of one record
+            found.blocks.append(decode_chunk(loose, pos)[0])
             pos = found.good_until = end
             continue
         else:
             # A chunk, or a record whose opcode was damaged: a chunk proves itself by its CRC.
-            chunk = chunk_at(buf, pos, limit, chunk_crcs)
+            chunk = chunk_at(buf, pos, limit)
             if isinstance(chunk, ChunkFound):
                 if chunk.header_damaged:
                     found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
@@ -362,12 +345,9 @@ def scan(buf: Any, limit: int, *, reader: bool = False, chunk_crcs: bool = True,
                 found.blocks.append(chunk.block)
                 found.chunks.append(chunk)
                 pos = found.good_until = chunk.end
-                decoded += len(chunk.block.log_time)
-                if progress is not None:
-                    progress(decoded)
                 continue
             reason = chunk if opcode == Opcode.CHUNK else f"damaged record (opcode 0x{opcode:02x})"
-        resumed = None if reader else _resync(buf, pos + 1, limit)
+        resumed = _resync(buf, pos + 1, limit)
         if resumed is None:
             cut = "ends inside" in reason or "runs past the file" in reason
             if not cut:  # (a cut tail of an unfinished write is reported as the stop reason only)

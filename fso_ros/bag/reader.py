@@ -4,9 +4,8 @@
 data-section CRC (in a file without one, each chunk's CRC), that the summary describes the data
 section exactly, and that ``metadata.yaml`` agrees with the MCAP. Any failure is a one-line
 :class:`~fso_ros.errors.BagError`; a bag never closed is reported as such, pointing at ``fso bag
-recover``. The data section is walked by :func:`fso_ros.bag._mcap.scan`, the walk recovery uses
-(whatever it would skip is refused here); the summary by the ``mcap`` library's ``StreamReader``,
-after its CRC, which the library does not check.
+recover``. The summary is parsed by the ``mcap`` library's ``StreamReader`` once its CRC, which the
+library does not check, is; the chunks it indexes are read with :func:`fso_ros.bag._mcap.chunk_at`.
 """
 
 from __future__ import annotations
@@ -166,55 +165,45 @@ def _counts(channel_ids: np.ndarray) -> dict[int, int]:
     return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
 
 
-def _check_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _mcap.Found:
-    """The data section ``buf[:summary_start]``, walked and checked; the first damage raises Corrupt."""
-    start = summary.summary_start
-    if summary.data_crc and zlib.crc32(memoryview(buf)[: start - 13]) != summary.data_crc:
-        raise _mcap.Corrupt("data section CRC mismatch", start - 13)
-    found = _mcap.scan(buf, start, reader=True, chunk_crcs=not summary.data_crc, progress=progress)
-    if not found.magic_ok or not found.header_ok:
-        raise _mcap.Corrupt("not an MCAP file (bad magic)" if not found.magic_ok else
-                            "the file does not start with one Header record", 0)
-    if found.skipped or found.notes:
-        raise _mcap.Corrupt(found.skipped[0].reason if found.skipped else found.notes[0],
-                            found.skipped[0].offset if found.skipped else 0)
-    if found.data_end != start - 13:
-        raise _mcap.Corrupt("the data section does not end with Data End right before the summary", found.good_until)
-    for kind, table in (("schema", found.schemas), ("channel", found.channels)):
-        for key, copies in table.items():
-            if (kind == "schema" and key == 0) or any(c != copies[0][1] for _, c in copies):
-                raise _mcap.Corrupt(f"{kind} id {key} is invalid or redefined differently", copies[-1][0])
-            if kind == "channel" and copies[0][1].schema_id not in (0, *found.schemas):
-                raise _mcap.Corrupt(f"channel {copies[0][1].topic!r} refers to unknown schema "
-                                    f"{copies[0][1].schema_id}", copies[0][0])
-    for chunk in found.chunks:
+def _read_chunks(buf: Any, summary: Summary, progress: Callable[[int], None] | None
+                 ) -> tuple[_mcap.MessageBlock, dict[int, Channel], dict[int, Schema]]:
+    """The chunks the summary indexes, each checked against its index (and its CRC, unless the
+    data-section CRC, checked first, covers it); their messages and the channels and schemas known."""
+    start, data_crc = summary.summary_start, summary.data_crc
+    if bytes(buf[: len(_mcap.MAGIC)]) != _mcap.MAGIC or buf[len(_mcap.MAGIC)] != Opcode.HEADER:
+        raise _mcap.Corrupt("not an MCAP file (bad magic or no Header record)", 0)
+    if data_crc is None or (data_crc and zlib.crc32(memoryview(buf)[: start - 13]) != data_crc):
+        raise _mcap.Corrupt("no Data End record before the summary" if data_crc is None else
+                            "data section CRC mismatch", start - 13)
+    blocks, channels, schemas = [], dict(summary.channels), dict(summary.schemas)
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        key = (index.chunk_start_offset, index.chunk_length, index.message_start_time, index.message_end_time,
+               index.compression, index.compressed_size, index.uncompressed_size)
+        chunk = _mcap.chunk_at(buf, key[0], start - 13, check_crc=not data_crc)
+        if isinstance(chunk, str) or chunk.header_damaged or chunk.key != key:
+            raise _mcap.Corrupt(chunk if isinstance(chunk, str) else "chunk differs from its chunk index", key[0])
         logs = chunk.block.log_time
-        if len(logs) and (int(logs.min()) < chunk.key[2] or int(logs.max()) > chunk.key[3]):
-            raise _mcap.Corrupt("chunk time range does not cover its messages", chunk.key[0])
-    return found
+        if len(logs) and (int(logs.min()) < key[2] or int(logs.max()) > key[3]):
+            raise _mcap.Corrupt("chunk time range does not cover its messages", key[0])
+        channels.update((c.id, c) for c in chunk.channels)
+        schemas.update((s.id, s) for s in chunk.schemas)
+        blocks.append(chunk.block)
+        if progress is not None:
+            progress(sum(len(b.log_time) for b in blocks))
+    return _mcap.concatenate(blocks), channels, schemas
 
 
-def _check_summary(found: _mcap.Found, summary: Summary, block: _mcap.MessageBlock,
-                   channels: dict[int, Channel], schemas: dict[int, Schema]) -> None:
-    """Check that the summary describes the data section exactly."""
+def _check_statistics(summary: Summary, block: _mcap.MessageBlock) -> None:
+    """Check that the summary's statistics describe the messages read."""
     at, stats, ids = summary.summary_start, summary.statistics, block.channel_id
     assert stats is not None
     if stats.message_count != len(ids) or {k: v for k, v in stats.channel_message_counts.items() if v} != _counts(ids):
-        raise _mcap.Corrupt(f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at)
-    if stats.chunk_count != len(found.chunks):
-        raise _mcap.Corrupt("statistics chunk count differs from the data section", at)
+        raise _mcap.Corrupt(f"statistics count {stats.message_count} messages but the chunks hold {len(ids)}", at)
+    if stats.chunk_count != len(summary.chunk_indexes):
+        raise _mcap.Corrupt("statistics chunk count differs from the chunk indexes", at)
     if len(ids) and (stats.message_start_time, stats.message_end_time) != (int(block.log_time.min()),
                                                                            int(block.log_time.max())):
         raise _mcap.Corrupt("statistics time range differs from the messages", at)
-    # A writer may put a channel (schema) in the data section only once it has a message, but the
-    # summary, when it repeats them, must agree with the data.
-    for kind, in_summary, in_data in (("channel", summary.channels, channels), ("schema", summary.schemas, schemas)):
-        if in_summary and any(in_summary.get(k) != v for k, v in in_data.items()):
-            raise _mcap.Corrupt(f"summary {kind}s differ from the data section", at)
-    indexed = sorted((c.chunk_start_offset, c.chunk_length, c.message_start_time, c.message_end_time,
-                      c.compression, c.compressed_size, c.uncompressed_size) for c in summary.chunk_indexes)
-    if indexed and indexed != sorted(c.key for c in found.chunks):
-        raise _mcap.Corrupt("chunk indexes do not match the chunks of the data section", at)
 
 
 def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> McapContent:
@@ -234,11 +223,8 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
                                        dict(stats.channel_message_counts), stats.message_start_time,
                                        stats.message_end_time)
                 with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-                    found = _check_data(buf, summary, progress)
-                block = _mcap.concatenate(found.blocks)
-                channels = {k: v[0][1] for k, v in found.channels.items()}
-                schemas = {k: v[0][1] for k, v in found.schemas.items()}
-                _check_summary(found, summary, block, channels, schemas)
+                    block, channels, schemas = _read_chunks(buf, summary, progress)
+                _check_statistics(summary, block)
             except Truncated as exc:
                 raise BagError(f"{path} is truncated ({exc}); the recording was interrupted — "
                                f"run `fso bag recover {path.parent}`") from None
@@ -251,8 +237,7 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
     logs = block.log_time
-    return McapContent(path, {**channels, **summary.channels}, {**schemas, **summary.schemas}, block,
-                       _counts(block.channel_id), int(logs.min()) if len(logs) else 0,
+    return McapContent(path, channels, schemas, block, _counts(block.channel_id), int(logs.min()) if len(logs) else 0,
                        int(logs.max()) if len(logs) else 0)
 
 
