@@ -72,35 +72,43 @@ def metadata_file_text(info: Mapping[str, Any]) -> str:
     return dump_yaml({"rosbag2_bagfile_information": dict(info)})
 
 
-def write_text(path: Path, text: str, mode: str = "w") -> None:
-    """Write ``path`` and fsync it; on failure remove what was written and raise a one-line BagError."""
+def backup_name(path: Path) -> Path:
+    """``<path>.orig`` (or ``.orig1``, ``.orig2``, ... if taken): where recovery keeps an original."""
+    candidate, n = path.with_name(path.name + ".orig"), 1
+    while candidate.exists():
+        candidate, n = path.with_name(f"{path.name}.orig{n}"), n + 1
+    return candidate
+
+
+def write_metadata_file(directory: Path, info: Mapping[str, Any], keep_old: bool = False) -> None:
+    """Write ``metadata.yaml`` atomically (temporary file, fsync, rename, fsync of the directory).
+
+    ``keep_old``: an existing one is renamed to :func:`backup_name` first. Raises a one-line
+    :class:`~fso_ros.errors.BagError` if it cannot; the temporary file is then removed.
+    """
+    path, tmp = directory / METADATA_FILE, directory / f".{METADATA_FILE}.tmp"
     try:
-        with open(path, mode, encoding="utf-8") as stream:
-            stream.write(text)
+        with open(tmp, "w", encoding="utf-8") as stream:
+            stream.write(metadata_file_text(info))
             stream.flush()
             os.fsync(stream.fileno())
+        if keep_old and path.exists():
+            os.replace(path, backup_name(path))
+        os.replace(tmp, path)
     except OSError as exc:
         try:
-            path.unlink(missing_ok=True)  # no half-written file left behind (a full disk)
+            tmp.unlink(missing_ok=True)  # no half-written file left behind (a full disk)
         except OSError:
             pass  # not a file (a directory in the way): nothing of ours to remove
         raise BagError(f"cannot write {path}: {exc.strerror or exc}") from None
-
-
-def write_metadata_file(directory: Path, info: Mapping[str, Any]) -> None:
-    """Write ``metadata.yaml`` atomically (temporary file, fsync, rename, fsync of the directory); BagError if not."""
-    path, tmp = directory / METADATA_FILE, directory / f".{METADATA_FILE}.tmp"
-    write_text(tmp, metadata_file_text(info))
     try:
-        os.replace(tmp, path)
         fd = os.open(directory, os.O_RDONLY)
         try:
             os.fsync(fd)
         finally:
             os.close(fd)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise BagError(f"cannot write {path}: {exc.strerror or exc}") from None
+    except OSError:
+        pass
 
 
 def _get(node: Any, key: str, where: str, kind: type | tuple[type, ...] = object, what: str = "") -> Any:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import mmap
 import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,11 +32,10 @@ from mcap.records import Channel, Schema
 from fso_ros.bag import _mcap
 from fso_ros.bag._mcap import Found, Skipped
 from fso_ros.bag._metadata import (FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, METADATA_FILE, ParsedMetadata,
-                                   TopicRecord, build_metadata, metadata_file_text, parse_metadata_text,
-                                   write_metadata_file, write_text)
-from fso_ros.bag.qos import dump_yaml, parse_qos_profiles
+                                   TopicRecord, backup_name, build_metadata, parse_metadata_text, write_metadata_file)
+from fso_ros.bag.qos import parse_qos_profiles
 from fso_ros.bag.reader import Summary, bag_directory, read_bag, read_mcap_file, read_summary
-from fso_ros.bag.writer import DEFAULT_CHUNK_SIZE, McapFile
+from fso_ros.bag.writer import BagWriter
 from fso_ros.errors import BagError
 
 
@@ -201,19 +201,13 @@ def _find_mcap(bag_dir: Path, meta: ParsedMetadata | None) -> Path:
     return found[0]
 
 
-def _backup_name(path: Path) -> Path:
-    candidate, n = path.with_name(path.name + ".orig"), 1
-    while candidate.exists():
-        candidate, n = path.with_name(f"{path.name}.orig{n}"), n + 1
-    return candidate
-
-
-def _write_rebuilt(target: Path, topics: dict[int, _Topic], blocks: list[_mcap.MessageBlock],
-                   info: dict[str, object]) -> None:
-    """Write the rebuilt MCAP to ``target`` (which must not exist); remove it on any failure."""
-    writer: McapFile | None = None
+def _rebuild(work: Path, name: str, topics: dict[int, _Topic], blocks: list[_mcap.MessageBlock]) -> None:
+    """Write the rebuilt bag into ``work``, a new or empty directory; on any failure leave it as it was."""
+    existed, writer = work.exists(), None
+    if existed and (not work.is_dir() or any(work.iterdir())):
+        raise BagError(f"--out {work} is not empty (or not a directory); refusing to overwrite a bag")
     try:
-        writer = McapFile(target, chunk_size=DEFAULT_CHUNK_SIZE)
+        writer = BagWriter(work, name=name)
         lut = np.zeros(65536, dtype=np.uint16)
         for old, topic in topics.items():
             meta = topic.channel.metadata
@@ -221,60 +215,19 @@ def _write_rebuilt(target: Path, topics: dict[int, _Topic], blocks: list[_mcap.M
                                           meta.get("offered_qos_profiles", ""), meta.get("topic_type_hash", ""))
         for block in blocks:
             writer.write_block(lut[block.channel_id], block.log_time, block.publish_time, block.value)
-        writer.finish(dump_yaml(info))
+        writer.close()
     except BaseException as exc:
         if writer is not None:
             writer.abandon()
-        target.unlink(missing_ok=True)
+        if not existed:
+            shutil.rmtree(work, ignore_errors=True)
+        else:
+            for leftover in work.iterdir():
+                leftover.unlink()
         if isinstance(exc, BagError):
-            raise BagError(f"{str(exc).split(';')[0]}; the partial rebuilt file was removed and nothing else was "
+            raise BagError(f"{str(exc).split(';')[0]}; the partial rebuilt bag was removed and nothing else was "
                            f"changed (use --out DIR on a disk with room)") from None
         raise
-
-
-def _write_metadata_new(path: Path, info: dict[str, Any]) -> None:
-    try:
-        write_text(path, metadata_file_text(info), "x")
-    except BagError as exc:
-        raise BagError(f"{exc}; nothing was changed (use --out DIR on a disk with room)") from None
-
-
-def _replace_metadata(bag_dir: Path, tmp_meta: Path) -> None:
-    meta_path = bag_dir / METADATA_FILE
-    if meta_path.exists():
-        os.replace(meta_path, _backup_name(meta_path))
-    os.replace(tmp_meta, meta_path)
-
-
-def _rebuild_in(out: Path, path: Path, topics: dict[int, _Topic], found: Found, info: dict[str, Any]) -> Path:
-    """Write the rebuilt bag into the new (or empty) directory ``out``; on failure leave nothing of it."""
-    if out.exists() or out.is_symlink():
-        if not out.is_dir():
-            raise BagError(f"--out {out} exists and is not a directory")
-        if any(out.iterdir()):
-            raise BagError(f"--out {out} is not empty; refusing to overwrite a bag")
-        created = False
-    else:
-        try:
-            out.mkdir(parents=True)
-        except OSError as exc:
-            raise BagError(f"cannot create --out {out}: {exc.strerror or exc}") from None
-        created = True
-    target, tmp = out / path.name, out / f".{path.name}.recovering"
-    try:
-        _write_rebuilt(tmp, topics, found.blocks, info)
-        os.replace(tmp, target)
-        write_metadata_file(out, info)
-    except BaseException:
-        for leftover in (target, out / METADATA_FILE):
-            leftover.unlink(missing_ok=True)
-        if created:
-            try:
-                out.rmdir()
-            except OSError:
-                pass
-        raise
-    return target
 
 
 def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> RecoveryReport:
@@ -360,34 +313,27 @@ def recover_bag(directory: str | os.PathLike[str], out: str | os.PathLike[str] |
         messages_recovered=counts_by_topic, total=total, bytes_total=size, stop_reason=found.stop_reason,
         messages_dropped=_dropped(topics, counts_by_id, counts_by_topic, summary, meta),
         skipped=tuple(found.skipped), notes=tuple(found.notes))
-    tmp_meta = bag_dir / f".{METADATA_FILE}.recovering"
     clean = found.stop_reason is None and not found.skipped and not found.notes
     if out_dir is None and clean and _complete_file(path):  # the MCAP was finished; only metadata.yaml is not
-        tmp_meta.unlink(missing_ok=True)
-        _write_metadata_new(tmp_meta, info)
-        _replace_metadata(bag_dir, tmp_meta)
+        write_metadata_file(bag_dir, info, keep_old=True)
         return RecoveryReport(lost_window_note="the MCAP file was complete; only metadata.yaml was rewritten, no "
                               "message was lost", action="metadata", mcap_path=path, bytes_kept=size, **common)
     original = None
-    if out_dir is not None:
-        target = _rebuild_in(out_dir, path, topics, found, info)
-    else:
-        target, tmp = path, path.with_name(f".{path.name}.recovering")
-        tmp.unlink(missing_ok=True)
-        tmp_meta.unlink(missing_ok=True)
-        _write_rebuilt(tmp, topics, found.blocks, info)
-        try:
-            _write_metadata_new(tmp_meta, info)
-        except BagError:
-            tmp.unlink(missing_ok=True)
-            raise
-        # Only renames from here on: they need no space, so a full disk cannot leave a half-done bag.
-        original = _backup_name(path)
+    work = bag_dir / ".recovering" if out_dir is None else out_dir
+    if out_dir is None:
+        shutil.rmtree(work, ignore_errors=True)  # what an interrupted recovery left
+    _rebuild(work, path.name, topics, found.blocks)
+    if out_dir is None:  # only renames from here on: they need no space, so a full disk cannot leave a half-done bag
+        original = backup_name(path)
         os.replace(path, original)
-        os.replace(tmp, path)
-        _replace_metadata(bag_dir, tmp_meta)
-    return RecoveryReport(lost_window_note=_note(found, total, size), action="rebuilt", mcap_path=target,
-                          original_path=original, bytes_kept=found.good_until, out_dir=out_dir, **common)
+        os.replace(work / path.name, path)
+        if (bag_dir / METADATA_FILE).exists():
+            os.replace(bag_dir / METADATA_FILE, backup_name(bag_dir / METADATA_FILE))
+        os.replace(work / METADATA_FILE, bag_dir / METADATA_FILE)
+        work.rmdir()
+    return RecoveryReport(lost_window_note=_note(found, total, size), action="rebuilt", mcap_path=work / path.name
+                          if out_dir is not None else path, original_path=original, bytes_kept=found.good_until,
+                          out_dir=out_dir, **common)
 
 
 def _complete_file(path: Path) -> bool:

@@ -1,25 +1,18 @@
 """Write rosbag2-layout MCAP bags of ``std_msgs/msg/Float64`` topics without rclpy.
 
-A bag is a directory holding ``<name>_0.mcap`` and, once the writer is closed, ``metadata.yaml``:
-the layout of ``ros2 bag record -s mcap`` on Jazzy. Every record is framed by the ``mcap``
-library's record classes except the messages, which are packed straight into 43-byte Message
-records (:data:`~fso_ros.bag._mcap.FLOAT64_RECORD`) of an in-memory chunk, written with its message
-indexes in one unbuffered ``write`` once it reaches ``chunk_size`` bytes (64 KiB: 1,525 messages).
+A bag is a directory holding ``<name>_0.mcap`` and, once closed, ``metadata.yaml`` (the layout of
+``ros2 bag record -s mcap`` on Jazzy). The ``mcap`` library's record classes frame every record but
+the messages: those are packed straight into 43-byte records (:data:`~fso_ros.bag._mcap.FLOAT64_RECORD`)
+of an in-memory chunk, written with its message indexes in one unbuffered ``write`` once it reaches
+``chunk_size`` bytes. A killed process loses only that chunk (:func:`loss_window`); the first failed
+write (disk full) cuts the file back to its last complete record, a prefix ``fso bag recover`` rebuilds.
 
-**Why not** ``mcap.writer.Writer``: it puts the schema and channel records into the first chunk,
-so a damaged first chunk of a killed recording (which has no summary) would take every topic
-name with it; here they stand outside the chunks, each with its own CRC
-(:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`). And its ``add_message``, even called in the tightest
-loop with a pre-packed 12-byte CDR payload, stays under 5x the recorder's 40,000 msg/s: 129-146 k
-vs 0.98-1.11 M messages per CPU second for :meth:`McapFile.write` (1e6 messages, 8 topics, 2026-12-21).
-
-**Loss window.** A killed process loses only the chunk being filled, at most
-:func:`loss_window` messages (1,524 at 64 KiB, 0.19 s of 8 topics at 1 kHz); :meth:`McapFile.flush`
-bounds it in time. Only :meth:`BagWriter.close` and ``flush(fsync=True)`` put the data on the disk.
-
-**Write errors** (disk full, file size limit): the first failed write cuts the file back to the
-end of its last complete record, a clean prefix that ``fso bag recover`` rebuilds; every later
-call raises the same :class:`~fso_ros.errors.BagError`.
+**Why not** ``mcap.writer.Writer``: it puts the schema and channel records into the first chunk, so
+a damaged first chunk of a killed recording (no summary) would take every topic name with it; here
+they stand outside the chunks, each with its own CRC (:data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`).
+And its ``add_message``, called in the tightest loop with a pre-packed CDR payload, stays under 5x
+the recorder's 40,000 msg/s: 129-146 k vs 0.98-1.11 M msg per CPU second for :meth:`BagWriter.write`
+(1e6 messages, 8 topics, 2026-12-21).
 """
 
 from __future__ import annotations
@@ -28,6 +21,7 @@ import math
 import os
 import struct
 import zlib
+from dataclasses import replace
 from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO, Mapping, NoReturn, Sequence
@@ -42,7 +36,7 @@ from fso_ros import cdr
 from fso_ros.bag import _mcap
 from fso_ros.bag._metadata import FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, TopicRecord, build_metadata, \
     write_metadata_file
-from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, dump_yaml, qos_profiles_to_yaml
+from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, dump_yaml, parse_qos_profiles, qos_profiles_to_yaml
 from fso_ros.errors import BagError, ParameterError
 
 #: Default chunk size in bytes: a SIGKILL loses at most 1,524 Float64 messages, and the writer stays fast.
@@ -82,24 +76,67 @@ def _stamps(value: ArrayLike, name: str) -> np.ndarray:
     return arr.astype(np.int64)
 
 
-class McapFile:
-    """An MCAP file being written: Float64 chunks, message indexes, summary and footer.
+class BagWriter:
+    """Write a rosbag2 MCAP bag of ``std_msgs/msg/Float64`` topics.
 
-    Subclassed by :class:`BagWriter`; used directly by recovery, which copies channel metadata verbatim.
+    Parameters
+    ----------
+    directory : str or Path
+        The bag directory; created if missing, refused if it is a file or not empty.
+    name : str, optional
+        Stem of the MCAP file, ``<name>_0.mcap`` (a name ending in ``.mcap``: the file name itself);
+        defaults to the directory name, as ``ros2 bag record``.
+    chunk_size : int
+        Chunk size in bytes, in [1 KiB, 64 MiB] (default 64 KiB; see :func:`loss_window`).
+    custom_data : mapping of str to str, optional
+        Stored as ``custom_data`` in ``metadata.yaml``.
+
+    Notes
+    -----
+    Not thread-safe: call it from one thread (e.g. a single-threaded executor). Only :meth:`close`
+    and ``flush(fsync=True)`` put the data on the disk. After a failed write every call raises the
+    same :class:`~fso_ros.errors.BagError`.
+
+    Examples
+    --------
+    >>> with BagWriter("run1") as bag:                       # doctest: +SKIP
+    ...     bag.add_topic("/fso/error")
+    ...     bag.write("/fso/error", 0.25, log_time_ns=t, publish_time_ns=t)
     """
 
     #: The one-line error of the first failed write; the writer is unusable once set.
     error: str | None = None
 
-    def __init__(self, path: Path, *, chunk_size: int) -> None:
-        self._chunk_size, self._path = _check_chunk_size(chunk_size), path
+    def __init__(self, directory: str | os.PathLike[str], *, name: str | None = None,
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, custom_data: Mapping[str, str] | None = None) -> None:
+        self._closed = True  # until the file exists, close() has nothing to do
+        self._chunk_size = _check_chunk_size(chunk_size)  # before the directory is made
+        bag_dir = Path(directory)
+        if bag_dir.exists() or bag_dir.is_symlink():
+            if not bag_dir.is_dir():
+                raise BagError(f"{bag_dir} exists and is not a directory")
+            if any(bag_dir.iterdir()):
+                raise BagError(f"{bag_dir} is not empty; refusing to overwrite an existing bag")
+        stem = bag_dir.resolve().name if name is None else name
+        if not isinstance(stem, str) or not stem or "/" in stem or stem in (".", ".."):
+            raise ParameterError(f"name must be a non-empty file name without '/', got {name!r}")
+        if custom_data is not None and not all(isinstance(k, str) and isinstance(v, str)
+                                               for k, v in custom_data.items()):
+            raise ParameterError("custom_data must map strings to strings")
         try:
-            self._file = _open_output(path)
+            bag_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise BagError(f"cannot create {path}: {exc.strerror or exc}") from None
+            raise BagError(f"cannot create {bag_dir}: {exc.strerror or exc}") from None
+        self.directory, self._custom_data = bag_dir, custom_data
+        self._path = bag_dir / (stem if stem.endswith(".mcap") else f"{stem}_0.mcap")
+        try:
+            self._file = _open_output(self._path)
+        except OSError as exc:
+            raise BagError(f"cannot create {self._path}: {exc.strerror or exc}") from None
         self._closed, self._offset, self._crc, self._buf = False, 0, 0, bytearray()
         self._channel_ids: dict[str, int] = {}
         self._schemas: dict[str, Schema] = {}
+        self._topics: list[TopicRecord] = []  # per channel id - 1; message_count as of the last chunk
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
         self._counts: dict[int, int] = {}
@@ -150,15 +187,17 @@ class McapFile:
         self._closed = True
 
     def add_channel(self, topic: str, type_name: str, schema: bytes, qos_yaml: str, type_hash: str) -> int:
-        """Write a schema (once per type) and a channel record outside any chunk; return the channel id.
+        """Write a schema (once per type) and a CDR channel record outside any chunk; return the channel id.
 
-        The channel metadata holds ``offered_qos_profiles`` (rosbag2's YAML string), ``topic_type_hash``
-        if given, and :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`.
+        The channel metadata holds ``offered_qos_profiles`` (rosbag2's YAML string, copied verbatim),
+        ``topic_type_hash`` if given, and :data:`~fso_ros.bag._mcap.CHANNEL_CRC_KEY`. Raises BagError
+        if the topic was added already, the writer is closed or ``qos_yaml`` does not parse.
         """
         if self._closed:
             raise BagError(f"{self._path}: the writer is closed")
         if topic in self._channel_ids:
             raise BagError(f"topic {topic!r} was already added")
+        profiles = parse_qos_profiles(qos_yaml)
         if type_name not in self._schemas:
             self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg", name=type_name)
             self._emit(_mcap.record_bytes(self._schemas[type_name]))
@@ -168,6 +207,7 @@ class McapFile:
         channel = Channel(id=len(self._channel_ids) + 1, topic=topic, message_encoding="cdr", metadata=metadata,
                           schema_id=info.id)
         self._emit(_mcap.record_bytes(channel))
+        self._topics.append(TopicRecord(topic, type_name, "cdr", profiles, type_hash, 0))
         self._channels.append(channel)
         self._channel_ids[topic], self._counts[channel.id] = channel.id, 0
         return channel.id
@@ -277,91 +317,6 @@ class McapFile:
         return (min(c.message_start_time for c in indexes), max(c.message_end_time for c in indexes)) if indexes \
             else (0, 0)
 
-    def finish(self, serialized_metadata: str | None) -> None:
-        """Write the last chunk, the rosbag2 Metadata record, Data End, summary and footer; close the file."""
-        self._finish_chunk()
-        metadata_indexes: list[MetadataIndex] = []
-        if serialized_metadata is not None:
-            rec = _mcap.record_bytes(Metadata(name="rosbag2", metadata={"serialized_metadata": serialized_metadata}))
-            metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(rec), name="rosbag2"))
-            self._emit(rec)
-        self._emit(_mcap.record_bytes(DataEnd(self._crc)))
-        summary_start = self._offset
-        start, end = self.time_range
-        stats = Statistics(
-            message_count=sum(self._counts.values()), schema_count=len(self._schemas),
-            channel_count=len(self._channels), attachment_count=0, metadata_count=len(metadata_indexes),
-            chunk_count=len(self._chunk_indexes), message_start_time=start, message_end_time=end,
-            channel_message_counts=dict(sorted(self._counts.items())))
-        groups: list[tuple[int, Sequence[_mcap.McapRecord]]] = [
-            (Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, self._channels),
-            (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
-            (Opcode.METADATA_INDEX, metadata_indexes)]
-        body, offsets = bytearray(), bytearray()
-        for opcode, records in groups:
-            if records:
-                data = b"".join(_mcap.record_bytes(r) for r in records)
-                offsets += _mcap.record_bytes(SummaryOffset(opcode, summary_start + len(body), len(data)))
-                body += data
-        head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_start + len(body))
-        summary = bytes(body + offsets)
-        self._emit(summary + head + struct.pack("<I", zlib.crc32(head, zlib.crc32(summary))) + _mcap.MAGIC)
-        try:
-            os.fsync(self._file.fileno())
-        except OSError as exc:
-            self._fail(exc, synced=True)
-        self._file.close()
-
-
-class BagWriter(McapFile):
-    """Write a rosbag2 MCAP bag of ``std_msgs/msg/Float64`` topics.
-
-    Parameters
-    ----------
-    directory : str or Path
-        The bag directory; created if missing, refused if it is a file or not empty.
-    name : str, optional
-        Stem of the MCAP file, ``<name>_0.mcap``; defaults to the directory name, as ``ros2 bag record``.
-    chunk_size : int
-        Chunk size in bytes, in [1 KiB, 64 MiB] (default 64 KiB; see :func:`loss_window`).
-    custom_data : mapping of str to str, optional
-        Stored as ``custom_data`` in ``metadata.yaml``.
-
-    Notes
-    -----
-    Not thread-safe: call it from one thread (e.g. a single-threaded executor).
-
-    Examples
-    --------
-    >>> with BagWriter("run1") as bag:                       # doctest: +SKIP
-    ...     bag.add_topic("/fso/error")
-    ...     bag.write("/fso/error", 0.25, log_time_ns=t, publish_time_ns=t)
-    """
-
-    def __init__(self, directory: str | os.PathLike[str], *, name: str | None = None,
-                 chunk_size: int = DEFAULT_CHUNK_SIZE, custom_data: Mapping[str, str] | None = None) -> None:
-        self._closed = True  # until the file exists, close() has nothing to do
-        _check_chunk_size(chunk_size)  # before the directory is made
-        bag_dir = Path(directory)
-        if bag_dir.exists() or bag_dir.is_symlink():
-            if not bag_dir.is_dir():
-                raise BagError(f"{bag_dir} exists and is not a directory")
-            if any(bag_dir.iterdir()):
-                raise BagError(f"{bag_dir} is not empty; refusing to overwrite an existing bag")
-        stem = bag_dir.resolve().name if name is None else name
-        if not isinstance(stem, str) or not stem or "/" in stem or stem in (".", ".."):
-            raise ParameterError(f"name must be a non-empty file name without '/', got {name!r}")
-        if custom_data is not None and not all(isinstance(k, str) and isinstance(v, str)
-                                               for k, v in custom_data.items()):
-            raise ParameterError("custom_data must map strings to strings")
-        try:
-            bag_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise BagError(f"cannot create {bag_dir}: {exc.strerror or exc}") from None
-        self.directory, self._custom_data = bag_dir, custom_data
-        self._qos: dict[str, tuple[QosProfile, ...]] = {}
-        super().__init__(bag_dir / f"{stem}_0.mcap", chunk_size=chunk_size)
-
     @property
     def mcap_path(self) -> Path:
         """The MCAP file."""
@@ -389,23 +344,47 @@ class BagWriter(McapFile):
         if not all(isinstance(p, QosProfile) for p in profiles):
             raise ParameterError("qos must be a QosProfile or a sequence of QosProfile")
         self.add_channel(name, FLOAT64_TYPE, FLOAT64_SCHEMA, qos_profiles_to_yaml(profiles), FLOAT64_TYPE_HASH)
-        self._qos[name] = profiles
 
     def close(self) -> None:
-        """Finish the MCAP (summary, indexes, footer) and write ``metadata.yaml``; twice is harmless.
+        """Write the last chunk, the rosbag2 Metadata record, Data End, summary, footer, then ``metadata.yaml``.
 
-        Raises BagError if a write failed, now or before; the file is then a clean prefix that
-        ``fso bag recover`` rebuilds.
+        Twice is harmless. Raises BagError if a write failed, now or before; the file is then a
+        clean prefix that ``fso bag recover`` rebuilds.
         """
         if self.error is not None:
             raise BagError(self.error)
         if self._closed:
             return
         self._finish_chunk()
-        topics = [TopicRecord(c.topic, FLOAT64_TYPE, "cdr", self._qos[c.topic], FLOAT64_TYPE_HASH, self._counts[c.id])
-                  for c in self._channels]
+        topics = [replace(t, message_count=self._counts[i + 1]) for i, t in enumerate(self._topics)]
         info = build_metadata(self._path.name, topics, *self.time_range, self._custom_data)
-        self.finish(dump_yaml(info))
+        rec = _mcap.record_bytes(Metadata(name="rosbag2", metadata={"serialized_metadata": dump_yaml(info)}))
+        metadata_index = MetadataIndex(offset=self._offset, length=len(rec), name="rosbag2")
+        self._emit(rec + _mcap.record_bytes(DataEnd(zlib.crc32(rec, self._crc))))
+        summary_start, (start, end) = self._offset, self.time_range
+        stats = Statistics(
+            message_count=sum(self._counts.values()), schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0, metadata_count=1,
+            chunk_count=len(self._chunk_indexes), message_start_time=start, message_end_time=end,
+            channel_message_counts=dict(sorted(self._counts.items())))
+        groups: list[tuple[int, Sequence[_mcap.McapRecord]]] = [
+            (Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, [metadata_index])]
+        body, offsets = bytearray(), bytearray()
+        for opcode, records in groups:
+            if records:
+                data = b"".join(_mcap.record_bytes(r) for r in records)
+                offsets += _mcap.record_bytes(SummaryOffset(opcode, summary_start + len(body), len(data)))
+                body += data
+        head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_start + len(body))
+        summary = bytes(body + offsets)
+        self._emit(summary + head + struct.pack("<I", zlib.crc32(head, zlib.crc32(summary))) + _mcap.MAGIC)
+        try:
+            os.fsync(self._file.fileno())
+        except OSError as exc:
+            self._fail(exc, synced=True)
+        self._file.close()
         self._closed, self._channel_ids = True, {}
         try:
             write_metadata_file(self.directory, info)
