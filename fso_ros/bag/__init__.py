@@ -10,7 +10,7 @@ bad argument).
 
 from __future__ import annotations
 
-from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, parse_qos_profiles, qos_profiles_to_yaml
+from fso_ros.bag._metadata import DEFAULT_QOS, QosProfile, parse_qos_profiles, qos_profiles_to_yaml
 from fso_ros.bag.reader import BagData, TopicData, bag_info, read_bag
 from fso_ros.bag.recover import RecoveryReport, recover_bag
 from fso_ros.bag.schedule import MergedOrder, merged_order, replay_schedule

@@ -1,10 +1,9 @@
 """What the writer, reader and recovery share on top of the ``mcap`` library (https://mcap.dev/spec).
 
-The library frames and parses the records; this module adds the 43-byte Float64 message record (a
-:mod:`struct` for the writer, a numpy dtype that decodes a whole chunk at once), the channel CRC of
-fso_ros bags, and :func:`scan`, the one walk of a data section: :func:`chunk_at` accepts a chunk on
-its CRC alone and :func:`_resync` finds the next record that proves itself past damage (the
-library stops at the first damaged record).
+The 43-byte Float64 message record (a :mod:`struct` to write, a numpy dtype that decodes a whole
+chunk at once), the channel CRC of fso_ros bags, :func:`chunk_at` (a chunk accepted on its CRC
+alone) and :func:`scan`, recovery's walk of a data section, which resynchronises past damage
+(the library stops at the first damaged record).
 """
 
 from __future__ import annotations
@@ -15,7 +14,7 @@ import re
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence, TypeVar
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from mcap.data_stream import ReadDataStream, RecordBuilder
@@ -45,7 +44,6 @@ CDR_LE_ENCAPSULATION = int.from_bytes(cdr.CDR_LE_HEADER[:2], "big")
 CHANNEL_CRC_KEY = "fso_ros_crc32"
 _CHUNK_FIXED = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC of the records
 _I64_MAX = 2**63 - 1
-_R = TypeVar("_R", bound=McapRecord)
 
 
 class Corrupt(Exception):
@@ -69,18 +67,6 @@ def record_bytes(rec: McapRecord) -> bytes:
     builder = RecordBuilder()
     rec.write(builder)
     return bytes(builder.end())
-
-
-def parse(kind: type[_R], body: bytes, offset: int) -> _R:
-    """Parse one record body with the library; its fields must add up to exactly ``body`` (else Corrupt)."""
-    stream = ReadDataStream(io.BytesIO(body))
-    try:
-        rec = kind.read(stream)  # type: ignore[attr-defined]
-    except Exception as exc:  # the library raises struct, Unicode and its own errors
-        raise Corrupt(f"{kind.__name__} record unreadable ({type(exc).__name__})", offset) from None
-    if stream.count != len(body):
-        raise Corrupt(f"{kind.__name__} record fields do not add up to its length", offset)
-    return rec  # type: ignore[no-any-return]
 
 
 @dataclass
@@ -237,7 +223,7 @@ _SMALL: dict[int, Any] = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.C
 
 
 def _small_record(buf: Any, pos: int, limit: int) -> tuple[int, Any] | str:
-    """A header, schema or channel record at ``pos`` (or why not): it must fit, parse to its last byte,
+    """A header, schema or channel record at ``pos`` (or why not): it must fit, parse with the library,
     re-encode to exactly its bytes and look like a ROS name."""
     opcode, length = HEAD.unpack_from(buf, pos)
     end = pos + 9 + length
@@ -245,12 +231,12 @@ def _small_record(buf: Any, pos: int, limit: int) -> tuple[int, Any] | str:
         return "record length runs past the file" if end > limit else "record length implausible"
     raw = bytes(buf[pos:end])
     try:
-        info = parse(_SMALL[opcode], raw[9:], pos + 9)
+        info = _SMALL[opcode].read(ReadDataStream(io.BytesIO(raw[9:])))
         again = record_bytes(info)
-    except (Corrupt, UnicodeEncodeError, struct.error) as exc:
-        return f"damaged record ({exc})"
-    if again != raw:
-        return "damaged record (its fields do not add up to its length)"
+    except Exception as exc:  # the library raises struct, Unicode and its own errors
+        return f"damaged record ({type(exc).__name__})"
+    if again != raw:  # (also when its fields do not add up to its length)
+        return "damaged record (it does not re-encode to its bytes)"
     if isinstance(info, Schema):
         plausible = info.id != 0 and bool(_TYPE.fullmatch(info.name)) and info.encoding in _SCHEMA_ENCODINGS
     elif isinstance(info, Channel):
@@ -313,8 +299,7 @@ def scan(buf: Any, limit: int) -> Found:
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
             small = _small_record(buf, pos, limit)
             if not isinstance(small, str):
-                table: Any = found.schemas if opcode == Opcode.SCHEMA else found.channels
-                table.setdefault(small[1].id, []).append((pos, small[1]))
+                (found.schemas if opcode == Opcode.SCHEMA else found.channels).setdefault(small[1].id, []).append((pos, small[1]))
                 pos = found.good_until = small[0]
                 continue
             reason = small
@@ -339,8 +324,9 @@ def scan(buf: Any, limit: int) -> Found:
                 if chunk.header_damaged:
                     found.notes.append(f"the chunk at byte {pos} has a damaged record header; its "
                                        f"{len(chunk.block.log_time)} messages were kept (their CRC verifies)")
+                rec: Any
                 for rec in [*chunk.schemas, *chunk.channels]:
-                    table = found.schemas if isinstance(rec, Schema) else found.channels
+                    table: Any = found.schemas if isinstance(rec, Schema) else found.channels
                     table.setdefault(rec.id, []).append((pos, rec))
                 found.blocks.append(chunk.block)
                 found.chunks.append(chunk)

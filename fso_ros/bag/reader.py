@@ -26,8 +26,8 @@ from mcap.records import Channel, ChunkIndex, Schema, Statistics
 from mcap.stream_reader import StreamReader
 
 from fso_ros.bag import _mcap
-from fso_ros.bag._metadata import FLOAT64_TYPE, METADATA_FILE, ParsedMetadata, read_metadata_file
-from fso_ros.bag.qos import QosProfile, parse_qos_profiles
+from fso_ros.bag._metadata import (FLOAT64_TYPE, METADATA_FILE, ParsedMetadata, QosProfile, parse_qos_profiles,
+                                   read_metadata_file)
 from fso_ros.errors import BagError
 
 ProgressCallback = Callable[[int, int], None]
@@ -167,43 +167,40 @@ def _counts(channel_ids: np.ndarray) -> dict[int, int]:
 
 def _read_chunks(buf: Any, summary: Summary, progress: Callable[[int], None] | None
                  ) -> tuple[_mcap.MessageBlock, dict[int, Channel], dict[int, Schema]]:
-    """The chunks the summary indexes, each checked against its index (and its CRC, unless the
-    data-section CRC, checked first, covers it); their messages and the channels and schemas known."""
-    start, data_crc = summary.summary_start, summary.data_crc
+    """The messages of the chunks the summary indexes and the channels and schemas known.
+
+    The data-section CRC is checked first (then it covers the chunk CRCs); every chunk must match
+    its index, cover its messages' times, and the statistics the messages.
+    """
+    start, data_crc, stats = summary.summary_start, summary.data_crc, summary.statistics
     if bytes(buf[: len(_mcap.MAGIC)]) != _mcap.MAGIC or buf[len(_mcap.MAGIC)] != Opcode.HEADER:
         raise _mcap.Corrupt("not an MCAP file (bad magic or no Header record)", 0)
     if data_crc is None or (data_crc and zlib.crc32(memoryview(buf)[: start - 13]) != data_crc):
-        raise _mcap.Corrupt("no Data End record before the summary" if data_crc is None else
-                            "data section CRC mismatch", start - 13)
+        raise _mcap.Corrupt("data section CRC mismatch" if data_crc else "no Data End before the summary", start)
     blocks, channels, schemas = [], dict(summary.channels), dict(summary.schemas)
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         key = (index.chunk_start_offset, index.chunk_length, index.message_start_time, index.message_end_time,
                index.compression, index.compressed_size, index.uncompressed_size)
         chunk = _mcap.chunk_at(buf, key[0], start - 13, check_crc=not data_crc)
-        if isinstance(chunk, str) or chunk.header_damaged or chunk.key != key:
-            raise _mcap.Corrupt(chunk if isinstance(chunk, str) else "chunk differs from its chunk index", key[0])
+        if isinstance(chunk, str):
+            raise _mcap.Corrupt(chunk, key[0])
         logs = chunk.block.log_time
-        if len(logs) and (int(logs.min()) < key[2] or int(logs.max()) > key[3]):
-            raise _mcap.Corrupt("chunk time range does not cover its messages", key[0])
+        if chunk.header_damaged or chunk.key != key or len(logs) and (int(logs.min()) < key[2] or
+                                                                      int(logs.max()) > key[3]):
+            raise _mcap.Corrupt("chunk differs from its chunk index or its time range misses messages", key[0])
         channels.update((c.id, c) for c in chunk.channels)
         schemas.update((s.id, s) for s in chunk.schemas)
         blocks.append(chunk.block)
         if progress is not None:
             progress(sum(len(b.log_time) for b in blocks))
-    return _mcap.concatenate(blocks), channels, schemas
-
-
-def _check_statistics(summary: Summary, block: _mcap.MessageBlock) -> None:
-    """Check that the summary's statistics describe the messages read."""
-    at, stats, ids = summary.summary_start, summary.statistics, block.channel_id
-    assert stats is not None
-    if stats.message_count != len(ids) or {k: v for k, v in stats.channel_message_counts.items() if v} != _counts(ids):
-        raise _mcap.Corrupt(f"statistics count {stats.message_count} messages but the chunks hold {len(ids)}", at)
-    if stats.chunk_count != len(summary.chunk_indexes):
-        raise _mcap.Corrupt("statistics chunk count differs from the chunk indexes", at)
-    if len(ids) and (stats.message_start_time, stats.message_end_time) != (int(block.log_time.min()),
-                                                                           int(block.log_time.max())):
-        raise _mcap.Corrupt("statistics time range differs from the messages", at)
+    block = _mcap.concatenate(blocks)
+    ids, logs = block.channel_id, block.log_time
+    if stats is None or (stats.message_count, stats.chunk_count, {k: v for k, v in stats.channel_message_counts.items()
+                                                                    if v}) != (len(ids), len(blocks), _counts(ids)):
+        raise _mcap.Corrupt("the summary's Statistics record is missing or does not count the chunks' messages", start)
+    if len(ids) and (stats.message_start_time, stats.message_end_time) != (int(logs.min()), int(logs.max())):
+        raise _mcap.Corrupt("statistics time range differs from the messages", start)
+    return block, channels, schemas
 
 
 def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> McapContent:
@@ -224,7 +221,6 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
                                        stats.message_end_time)
                 with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
                     block, channels, schemas = _read_chunks(buf, summary, progress)
-                _check_statistics(summary, block)
             except Truncated as exc:
                 raise BagError(f"{path} is truncated ({exc}); the recording was interrupted — "
                                f"run `fso bag recover {path.parent}`") from None

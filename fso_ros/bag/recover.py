@@ -32,8 +32,8 @@ from mcap.records import Channel, Schema
 from fso_ros.bag import _mcap
 from fso_ros.bag._mcap import Found, Skipped
 from fso_ros.bag._metadata import (FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, METADATA_FILE, ParsedMetadata,
-                                   TopicRecord, backup_name, build_metadata, parse_metadata_text, write_metadata_file)
-from fso_ros.bag.qos import parse_qos_profiles
+                                   TopicRecord, backup_name, build_metadata, parse_metadata_text, parse_qos_profiles,
+                                   write_metadata_file)
 from fso_ros.bag.reader import Summary, bag_directory, read_bag, read_mcap_file, read_summary
 from fso_ros.bag.writer import BagWriter
 from fso_ros.errors import BagError

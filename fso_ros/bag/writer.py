@@ -34,9 +34,9 @@ from numpy.typing import ArrayLike
 
 from fso_ros import cdr
 from fso_ros.bag import _mcap
-from fso_ros.bag._metadata import FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, TopicRecord, build_metadata, \
-    write_metadata_file
-from fso_ros.bag.qos import DEFAULT_QOS, QosProfile, dump_yaml, parse_qos_profiles, qos_profiles_to_yaml
+from fso_ros.bag._metadata import (DEFAULT_QOS, FLOAT64_SCHEMA, FLOAT64_TYPE, FLOAT64_TYPE_HASH, QosProfile,
+                                   TopicRecord, build_metadata, dump_yaml, parse_qos_profiles, qos_profiles_to_yaml,
+                                   write_metadata_file)
 from fso_ros.errors import BagError, ParameterError
 
 #: Default chunk size in bytes: a SIGKILL loses at most 1,524 Float64 messages, and the writer stays fast.
@@ -59,14 +59,6 @@ def loss_window(chunk_size: int = DEFAULT_CHUNK_SIZE) -> int:
 def _open_output(path: Path) -> BinaryIO:
     """Create ``path`` unbuffered; the one place the writers open their file (tests inject ENOSPC here)."""
     return open(path, "xb", buffering=0)
-
-
-def _check_chunk_size(chunk_size: int) -> int:
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int):
-        raise ParameterError(f"chunk_size must be an integer number of bytes, got {chunk_size!r}")
-    if not MIN_CHUNK_SIZE <= chunk_size <= MAX_CHUNK_SIZE:
-        raise ParameterError(f"chunk_size must be in [{MIN_CHUNK_SIZE}, {MAX_CHUNK_SIZE}] bytes, got {chunk_size}")
-    return chunk_size
 
 
 def _stamps(value: ArrayLike, name: str) -> np.ndarray:
@@ -109,8 +101,11 @@ class BagWriter:
 
     def __init__(self, directory: str | os.PathLike[str], *, name: str | None = None,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, custom_data: Mapping[str, str] | None = None) -> None:
-        self._closed = True  # until the file exists, close() has nothing to do
-        self._chunk_size = _check_chunk_size(chunk_size)  # before the directory is made
+        self._closed, self._chunk_size = True, chunk_size  # until the file exists, close() has nothing to do
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or not (
+                MIN_CHUNK_SIZE <= chunk_size <= MAX_CHUNK_SIZE):  # checked before the directory is made
+            raise ParameterError(f"chunk_size must be an integer number of bytes in [{MIN_CHUNK_SIZE}, "
+                                 f"{MAX_CHUNK_SIZE}], got {chunk_size!r}")
         bag_dir = Path(directory)
         if bag_dir.exists() or bag_dir.is_symlink():
             if not bag_dir.is_dir():
