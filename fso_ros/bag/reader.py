@@ -5,7 +5,8 @@ data-section CRC (in a file without one, each chunk's CRC), that the summary des
 section exactly, and that ``metadata.yaml`` agrees with the MCAP. Any failure is a one-line
 :class:`~fso_ros.errors.BagError`; a bag never closed is reported as such, pointing at ``fso bag
 recover``. The summary is parsed by the ``mcap`` library's ``StreamReader`` once its CRC, which the
-library does not check, is; the chunks it indexes are read with :func:`fso_ros.bag._mcap.chunk_at`.
+library does not check, is; the chunks it indexes are read with :func:`fso_ros.bag._mcap.chunk_at`
+(a file with messages outside indexed chunks, which rosbag2 and this package never write, is refused).
 """
 
 from __future__ import annotations
@@ -269,23 +270,19 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
                          (set(types) - set(meta.topics), "are in the MCAP but not in metadata.yaml")):
         if names:
             raise BagError(f"{where}: topics {sorted(names)} {there}")
-    for name, record in meta.topics.items():
-        if record.type != types[name]:
-            raise BagError(f"{where}: topic {name!r} is {types[name]!r} in the MCAP but {record.type!r} in "
-                           f"metadata.yaml")
-        if record.qos != qos[name]:
-            raise BagError(f"{where}: offered_qos_profiles of topic {name!r} differ")
-        if record.message_count != counts[name]:
-            raise BagError(f"{where}: topic {name!r} has {record.message_count} messages in metadata.yaml "
-                           f"but {counts[name]} in the MCAP")
-    total = sum(counts.values())
-    if meta.message_count != total:
-        raise BagError(f"{where}: message_count {meta.message_count} but the MCAP holds {total}")
+    for name, record in meta.topics.items():  # (then message_count, their sum, agrees too)
+        for wrong, text in ((record.type != types[name], f"topic {name!r} is {types[name]!r} in the MCAP but "
+                             f"{record.type!r} in metadata.yaml"),
+                            (record.qos != qos[name], f"offered_qos_profiles of topic {name!r} differ"),
+                            (record.message_count != counts[name], f"topic {name!r} has {record.message_count} "
+                             f"messages in metadata.yaml but {counts[name]} in the MCAP")):
+            if wrong:
+                raise BagError(f"{where}: {text}")
     spans = [(c.start, c.end) for c in files if sum(c.counts.values())]
-    if spans and (meta.starting_time_ns, meta.duration_ns) != (min(s for s, _ in spans),
-                                                               max(e for _, e in spans) - min(s for s, _ in spans)):
+    start, end = (min(s for s, _ in spans), max(e for _, e in spans)) if spans else (0, 0)
+    if spans and (meta.starting_time_ns, meta.duration_ns) != (start, end - start):
         raise BagError(f"{where}: starting_time/duration {meta.starting_time_ns}/{meta.duration_ns} ns "
-                       f"but the messages span {min(s for s, _ in spans)}..{max(e for _, e in spans)} ns")
+                       f"but the messages span {start}..{end} ns")
     by_name = {c.path.name: c for c in files}
     for file_path, start, duration, message_count in meta.files:
         listed = by_name.get(Path(file_path).name)

@@ -330,7 +330,7 @@ class BagWriter:
     def add_topic(self, name: str, qos: QosProfile | Sequence[QosProfile] = DEFAULT_QOS) -> None:
         """Declare a ``std_msgs/msg/Float64`` topic (a name starting with ``/``) and its offered QoS.
 
-        ``qos`` is one profile per publisher (default :data:`~fso_ros.bag.qos.DEFAULT_QOS`). Raises
+        ``qos`` is one profile per publisher (default :data:`~fso_ros.bag.DEFAULT_QOS`). Raises
         BagError if the topic was added already or the writer is closed, ParameterError for a bad name or QoS.
         """
         if not isinstance(name, str) or not name.startswith("/") or len(name) < 2:
