@@ -7,7 +7,7 @@ with the recorder's flush every 0.25 s of recorded time, the same at
 ``write_array``), writes the same messages with the ``mcap`` library's own
 ``Writer.add_message`` (pre-registered channels, uncompressed 64 KiB chunks, data
 CRCs on, CDR bytes packed per message, the same flushes: what a recorder built on
-``mcap.Writer`` would cost), then reads the bag with :func:`fso_ros.bag.read_bag` and
+``mcap.Writer`` would cost; and once more with ``add_message`` alone in the loop), then reads the bag with :func:`fso_ros.bag.read_bag` and
 with ``rosbags`` (``rosbag2.Reader`` + ``deserialize_cdr`` of every message, and raw).
 Writer rates are also given as a ratio to what the recorder must sustain,
 ``--topics`` x 1 kHz.
@@ -68,8 +68,9 @@ def write_loop(directory: Path, n: int, topics: list[str], chunk_size: int, flus
                 writer.flush()
 
 
-def write_loop_library(path: Path, n: int, topics: list[str]) -> None:
-    """The same messages through ``mcap.writer.Writer.add_message``, used as well as it can be."""
+def write_loop_library(path: Path, n: int, topics: list[str], flush: bool = True) -> None:
+    """The same messages through ``mcap.writer.Writer.add_message``, used as well as it can be
+    (``flush=False``: add_message alone in the loop, the CDR payload packed once per message)."""
     from mcap.writer import CompressionType, Writer
 
     from fso_ros import cdr
@@ -84,7 +85,11 @@ def write_loop_library(path: Path, n: int, topics: list[str]) -> None:
         schema = writer.register_schema("std_msgs/msg/Float64", "ros2msg", b"float64 data")
         ids = [writer.register_channel(t, "cdr", schema, {"offered_qos_profiles": ""}) for t in topics]
         add, pack, head = writer.add_message, cdr.FLOAT64.pack, cdr.CDR_LE_HEADER
-        for i in range(n):
+        if not flush:
+            for i, (channel, value) in enumerate(zip(ids * (n // k + 1), values)):
+                t = T0_NS + i * 125_000
+                add(channel, t, pack(head, value), t)
+        for i in range(n if flush else 0):
             t = T0_NS + i * 125_000
             add(ids[i % k], t, pack(head, values[i]), t)
             if i % every == every - 1:
@@ -143,9 +148,10 @@ def run(n: int, n_topics: int, compare_chunk: int, workdir: Path) -> dict[str, A
 
     rate("write_array_msgs_per_s", lambda: write_vectorised(workdir / "vectorised", n, topics))
     rate("mcap_writer_msgs_per_s", lambda: write_loop_library(workdir / "library.mcap", n, topics))
+    rate("mcap_writer_tight_msgs_per_s", lambda: write_loop_library(workdir / "tight.mcap", n, topics, flush=False))
     required = 1000.0 * n_topics
     r["required_msgs_per_s"] = required
-    for key in ("write_msgs_per_s", "mcap_writer_msgs_per_s"):
+    for key in ("write_msgs_per_s", "mcap_writer_msgs_per_s", "mcap_writer_tight_msgs_per_s"):
         for suffix in ("", "_cpu"):
             r[f"{key}{suffix}_over_required"] = r[f"{key}{suffix}"] / required
 
@@ -181,6 +187,12 @@ def _table(r: dict[str, Any]) -> str:
             "mcap_writer_msgs_per_s",
             f"{r['mcap_writer_msgs_per_s_over_required']:.1f}x ({r['mcap_writer_msgs_per_s_cpu_over_required']:.1f}x "
             f"CPU) the {r['required_msgs_per_s']:,.0f} msg/s needed",
+        ),
+        (
+            "mcap.Writer.add_message, tightest loop",
+            "mcap_writer_tight_msgs_per_s",
+            f"{r['mcap_writer_tight_msgs_per_s_over_required']:.1f}x "
+            f"({r['mcap_writer_tight_msgs_per_s_cpu_over_required']:.1f}x CPU), no flush",
         ),
         ("read_bag (ours)", "read_bag_msgs_per_s", f"{r['read_bag_msgs_per_s_seconds']:.2f} s"),
         ("rosbags + deserialize_cdr", "rosbags_msgs_per_s", f"{r['rosbags_msgs_per_s_seconds']:.2f} s"),
