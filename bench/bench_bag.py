@@ -7,8 +7,9 @@ with the recorder's flush every 0.25 s of recorded time, the same at
 ``write_array``), writes the same messages with the ``mcap`` library's own
 ``Writer.add_message`` (pre-registered channels, uncompressed 64 KiB chunks, data
 CRCs on, CDR bytes packed per message, the same flushes: what a recorder built on
-``mcap.Writer`` would cost; and once more with ``add_message`` alone in the loop), then reads the bag with :func:`fso_ros.bag.read_bag` and
-with ``rosbags`` (``rosbag2.Reader`` + ``deserialize_cdr`` of every message, and raw).
+``mcap.Writer`` would cost; and once more with ``add_message`` alone in the loop), then
+reads the bag with :func:`fso_ros.bag.read_bag` and with ``rosbags`` (``rosbag2.Reader``
++ ``deserialize_cdr`` of every message, and raw).
 Writer rates are also given as a ratio to what the recorder must sustain,
 ``--topics`` x 1 kHz.
 

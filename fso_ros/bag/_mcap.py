@@ -299,7 +299,8 @@ def scan(buf: Any, limit: int) -> Found:
         if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
             small = _small_record(buf, pos, limit)
             if not isinstance(small, str):
-                (found.schemas if opcode == Opcode.SCHEMA else found.channels).setdefault(small[1].id, []).append((pos, small[1]))
+                table: Any = found.schemas if opcode == Opcode.SCHEMA else found.channels
+                table.setdefault(small[1].id, []).append((pos, small[1]))
                 pos = found.good_until = small[0]
                 continue
             reason = small
@@ -326,7 +327,7 @@ def scan(buf: Any, limit: int) -> Found:
                                        f"{len(chunk.block.log_time)} messages were kept (their CRC verifies)")
                 rec: Any
                 for rec in [*chunk.schemas, *chunk.channels]:
-                    table: Any = found.schemas if isinstance(rec, Schema) else found.channels
+                    table = found.schemas if isinstance(rec, Schema) else found.channels
                     table.setdefault(rec.id, []).append((pos, rec))
                 found.blocks.append(chunk.block)
                 found.chunks.append(chunk)

@@ -138,7 +138,8 @@ def parse_qos_profiles(value: Any) -> tuple[QosProfile, ...]:
         try:
             value = yaml.load(value, Loader=LOADER)
         except yaml.YAMLError as exc:
-            raise BagError(f"offered_qos_profiles is not valid YAML: {(str(exc).splitlines() or [repr(exc)])[0]}") from None
+            first = (str(exc).splitlines() or [repr(exc)])[0]
+            raise BagError(f"offered_qos_profiles is not valid YAML: {first}") from None
     if value is None or value == []:
         return ()
     if not isinstance(value, list):
@@ -196,7 +197,8 @@ def build_metadata(file_name: str, topics: Sequence[TopicRecord], start_ns: int,
                                 "type_description_hash": t.type_description_hash},
              "message_count": t.message_count} for t in topics],
         "compression_format": "", "compression_mode": "", "relative_file_paths": [file_name],
-        "files": [{"path": file_name, "starting_time": dict(start), "duration": dict(duration), "message_count": total}],
+        "files": [{"path": file_name, "starting_time": dict(start), "duration": dict(duration),
+                   "message_count": total}],
         "custom_data": dict(custom_data) if custom_data else None, "ros_distro": "jazzy",
     }
 

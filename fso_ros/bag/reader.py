@@ -247,7 +247,8 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
     counts: dict[str, int] = {}
     for content in files:
         for channel_id, channel in content.channels.items():
-            topic, schema, record = channel.topic, content.schemas.get(channel.schema_id), meta.topics.get(channel.topic)
+            topic, schema = channel.topic, content.schemas.get(channel.schema_id)
+            record = meta.topics.get(topic)
             try:
                 profiles = parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
             except BagError as exc:
@@ -335,13 +336,8 @@ def read_bag(directory: str | os.PathLike[str], topics: str | Iterable[str] | No
         raise BagError(f"{bag_dir}: no topic {unknown[0]!r} in the bag (it has {sorted(meta.topics)})")
     total, files = meta.message_count, list[McapContent]()
     for path in paths:
-        report = None
-        if progress is not None:
-            base, callback = sum(len(c.messages.log_time) for c in files), progress
-
-            def report(n: int, base: int = base) -> None:
-                callback(min(base + n, total), total)
-
+        base = sum(len(c.messages.log_time) for c in files)
+        report = None if progress is None else lambda n, call=progress, base=base: call(min(base + n, total), total)
         files.append(read_mcap_file(path, decode=True, progress=report))
     topic_qos = _check_against_metadata(bag_dir, meta, files)
     result: dict[str, TopicData] = {}

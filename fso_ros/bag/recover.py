@@ -11,9 +11,10 @@ chunk or garbage, and no ``metadata.yaml``; or a finished file with damaged byte
   damaged data-section record) or, without one, against the channel's own CRC (``fso_ros_crc32``,
   written by :class:`~fso_ros.bag.BagWriter`) and ``metadata.yaml``; a name no copy confirms, or
   messages on a channel whose record is lost, end the recovery with BagError, the original untouched;
-* the rebuilt file is written to a temporary file (removed on any failure, e.g. a full disk), then
-  renamed, the original kept as ``<file>.orig``; with ``out=DIR`` the rebuilt bag goes to a new
-  directory and the original is not touched at all. Channel metadata is copied verbatim.
+* the rebuilt bag is written by :class:`~fso_ros.bag.BagWriter` (channel metadata copied verbatim)
+  into the work directory ``.recovering`` (removed on any failure, e.g. a full disk), then renamed
+  into place, the original kept as ``<file>.orig``; with ``out=DIR`` it goes to that new directory
+  and the original is not touched at all.
 """
 
 from __future__ import annotations

@@ -194,7 +194,8 @@ class BagWriter:
             raise BagError(f"topic {topic!r} was already added")
         profiles = parse_qos_profiles(qos_yaml)
         if type_name not in self._schemas:
-            self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg", name=type_name)
+            self._schemas[type_name] = Schema(id=len(self._schemas) + 1, data=schema, encoding="ros2msg",
+                                              name=type_name)
             self._emit(_mcap.record_bytes(self._schemas[type_name]))
         info = self._schemas[type_name]
         metadata = {"offered_qos_profiles": qos_yaml, **({"topic_type_hash": type_hash} if type_hash else {})}
