@@ -270,9 +270,11 @@ def _resync(buf: Any, start: int, limit: int) -> int | None:
 
 def _loose_float64(buf: Any, pos: int, end: int, found: Found) -> bool:
     """No CRC covers a message outside a chunk: recovery keeps one only if it is exactly a Float64
-    record on a known channel (a channel record whose opcode flipped to 0x05 is not)."""
-    channel_id = int.from_bytes(bytes(buf[pos + 9 : pos + 11]), "little")
-    return (end - pos == FLOAT64_RECORD_SIZE and channel_id in found.channels
+    record on a known channel with int64 times (a channel record whose opcode flipped to 0x05 is not)."""
+    if end - pos != FLOAT64_RECORD_SIZE:
+        return False
+    _, _, channel_id, _, log_time, publish_time, _, _ = FLOAT64_RECORD.unpack_from(buf, pos)
+    return (channel_id in found.channels and log_time >= 0 and publish_time >= 0
             and float64_from_cdr(bytes(buf[pos + 31 : end])) is not None)
 
 

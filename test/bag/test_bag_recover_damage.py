@@ -307,3 +307,23 @@ def test_random_flips_never_lose_a_verified_chunk_or_invent_a_message(finished: 
         summary_intact = not any(o >= summary_start for o in flips)
         if summary_intact:
             assert report.total >= untouched, (flips, cut, report)  # every chunk whose CRC verifies is kept
+
+
+def test_loose_message_with_a_time_beyond_int64_is_skipped(tmp_path: Path) -> None:
+    # Messages outside chunks carry no CRC: an exact Float64 record is kept, one whose log time does not
+    # fit in int64 (a damaged record) is skipped and reported, not raised as anything but a report.
+    from fso_ros import cdr
+
+    head = _mcap.MAGIC + _mcap.record_bytes(Header("ros2", "another writer"))
+    head += _mcap.record_bytes(Schema(id=1, data=b"float64 data", encoding="ros2msg", name="std_msgs/msg/Float64"))
+    head += _mcap.record_bytes(Channel(id=1, topic="/x", message_encoding="cdr",
+                                       metadata={"offered_qos_profiles": ""}, schema_id=1))
+    good = _mcap.FLOAT64_RECORD.pack(0x05, _mcap.FLOAT64_BODY_LENGTH, 1, 0, 7, 6, cdr.CDR_LE_HEADER, 2.5)
+    bad = _mcap.FLOAT64_RECORD.pack(0x05, _mcap.FLOAT64_BODY_LENGTH, 1, 0, -5, 6, cdr.CDR_LE_HEADER, 3.5)
+    bag = tmp_path / "b"
+    bag.mkdir()
+    (bag / "x_0.mcap").write_bytes(head + good + bad)
+    report = recover_bag(bag)
+    assert report.total == 1 and [(s.offset, s.end) for s in report.skipped] == [(len(head) + 43, len(head) + 86)]
+    topic = read_bag(bag).topics["/x"]
+    assert topic.values.tolist() == [2.5] and topic.log_time_ns.tolist() == [7]
