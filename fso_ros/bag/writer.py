@@ -131,7 +131,7 @@ class BagWriter:
         self._closed, self._offset, self._crc, self._buf = False, 0, 0, bytearray()
         self._channel_ids: dict[str, int] = {}
         self._schemas: dict[str, Schema] = {}
-        self._topics: list[TopicRecord] = []  # per channel id - 1; message_count as of the last chunk
+        self._topics: list[TopicRecord] = []  # index: channel id - 1 (message_count filled in by close)
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
         self._counts: dict[int, int] = {}
