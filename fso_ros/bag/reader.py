@@ -1,13 +1,12 @@
 """Read rosbag2 MCAP bags of ``std_msgs/msg/Float64`` topics into numpy arrays.
 
 :func:`read_bag` checks everything it reads: the magic, header, footer and summary CRC, the
-data-section CRC (in a file without one, each chunk's CRC), that the summary (statistics, channels,
-chunk indexes) describes the data section exactly, and that ``metadata.yaml`` agrees with the MCAP
-(topics, types, QoS, counts, start and duration). Any failure is a one-line
-:class:`~fso_ros.errors.BagError`; a bag never closed (no footer, no ``metadata.yaml``) is reported
-as such, pointing at ``fso bag recover``. The data section is walked by
-:func:`fso_ros.bag._mcap.scan` (strict), the parser recovery uses too; the summary by the ``mcap``
-library's ``StreamReader``, after its CRC, which the library does not check, is checked here.
+data-section CRC (in a file without one, each chunk's CRC), that the summary describes the data
+section exactly, and that ``metadata.yaml`` agrees with the MCAP. Any failure is a one-line
+:class:`~fso_ros.errors.BagError`; a bag never closed is reported as such, pointing at ``fso bag
+recover``. The summary is parsed by the ``mcap`` library's ``StreamReader`` once its CRC, which the
+library does not check, is; the chunks it indexes are read with :func:`fso_ros.bag._mcap.chunk_at`
+(a file with messages outside indexed chunks, which rosbag2 and this package never write, is refused).
 """
 
 from __future__ import annotations
@@ -28,8 +27,8 @@ from mcap.records import Channel, ChunkIndex, Schema, Statistics
 from mcap.stream_reader import StreamReader
 
 from fso_ros.bag import _mcap
-from fso_ros.bag._metadata import FLOAT64_TYPE, METADATA_FILE, ParsedMetadata, read_metadata_file
-from fso_ros.bag.qos import QosProfile, parse_qos_profiles
+from fso_ros.bag._metadata import (FLOAT64_TYPE, METADATA_FILE, ParsedMetadata, QosProfile, parse_qos_profiles,
+                                   read_metadata_file)
 from fso_ros.errors import BagError
 
 ProgressCallback = Callable[[int, int], None]
@@ -92,19 +91,6 @@ def _load_metadata(bag_dir: Path) -> tuple[ParsedMetadata, list[Path]]:
     return meta, paths
 
 
-@dataclass
-class McapContent:
-    """What :func:`read_mcap_file` read from one MCAP file (counts per channel id; log-time span)."""
-
-    path: Path
-    channels: dict[int, Channel]
-    schemas: dict[int, Schema]
-    messages: _mcap.MessageBlock
-    counts: dict[int, int]
-    start: int
-    end: int
-
-
 class Truncated(_mcap.Corrupt):
     """The file has no footer: it ends before the writer closed it."""
 
@@ -142,13 +128,11 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     if not len(_mcap.MAGIC) + 13 <= start <= footer_at or not (offsets_start == 0 or
                                                                 start <= offsets_start <= footer_at):
         raise _mcap.Corrupt("footer points outside the file (or the file has no summary)", footer_at)
-    stream.seek(start)
-    body = stream.read(footer_at - start)
+    stream.seek(start - 13)
+    data_end, body = stream.read(13), stream.read(footer_at - start)
     if crc and zlib.crc32(tail[:25], zlib.crc32(body)) != crc:
         raise _mcap.Corrupt("summary CRC mismatch", start)
     summary = Summary(summary_start=start, crc=crc)
-    stream.seek(start - 13)
-    data_end = stream.read(13)
     if data_end[:9] == _mcap.HEAD.pack(Opcode.DATA_END, 4):
         summary.data_crc = int.from_bytes(data_end[9:], "little")
     try:
@@ -164,18 +148,17 @@ def read_summary(stream: BinaryIO, size: int) -> Summary:
     return summary
 
 
-def _scan_data(buf: Any, summary: Summary, progress: Callable[[int], None] | None) -> _mcap.Found:
-    """The data section ``buf[:summary_start]`` read strictly; each schema and channel defined once, known."""
-    found = _mcap.scan(buf, summary.summary_start, strict=True, chunk_crcs=not summary.data_crc, progress=progress)
-    for kind, table in (("schema", found.schemas), ("channel", found.channels)):
-        for key, copies in table.items():
-            if (kind == "schema" and key == 0) or any(c != copies[0][1] for _, c in copies):
-                raise _mcap.Corrupt(f"{kind} id {key} is invalid or redefined differently", copies[-1][0])
-    for key, copies in found.channels.items():
-        if copies[0][1].schema_id not in (0, *found.schemas):
-            raise _mcap.Corrupt(f"channel {copies[0][1].topic!r} refers to unknown schema {copies[0][1].schema_id}",
-                                copies[0][0])
-    return found
+@dataclass
+class McapContent:
+    """What :func:`read_mcap_file` read from one MCAP file (counts per channel id; log-time span)."""
+
+    path: Path
+    channels: dict[int, Channel]
+    schemas: dict[int, Schema]
+    messages: _mcap.MessageBlock
+    counts: dict[int, int]
+    start: int
+    end: int
 
 
 def _counts(channel_ids: np.ndarray) -> dict[int, int]:
@@ -183,28 +166,42 @@ def _counts(channel_ids: np.ndarray) -> dict[int, int]:
     return {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
 
 
-def _check_summary(found: _mcap.Found, summary: Summary, block: _mcap.MessageBlock,
-                   channels: dict[int, Channel], schemas: dict[int, Schema]) -> None:
-    """Check that the summary describes the data section exactly."""
-    at, stats = summary.summary_start, summary.statistics
-    assert stats is not None
-    ids = block.channel_id
-    if stats.message_count != len(ids) or {k: v for k, v in stats.channel_message_counts.items() if v} != _counts(ids):
-        raise _mcap.Corrupt(f"statistics count {stats.message_count} messages but the data holds {len(ids)}", at)
-    if stats.chunk_count != len(found.chunks):
-        raise _mcap.Corrupt("statistics chunk count differs from the data section", at)
-    if len(ids) and (stats.message_start_time, stats.message_end_time) != (int(block.log_time.min()),
-                                                                           int(block.log_time.max())):
-        raise _mcap.Corrupt("statistics time range differs from the messages", at)
-    # A writer may put a channel (schema) in the data section only once it has a message, but the
-    # summary, when it repeats them, must agree with the data.
-    for kind, in_summary, in_data in (("channel", summary.channels, channels), ("schema", summary.schemas, schemas)):
-        if in_summary and any(in_summary.get(k) != v for k, v in in_data.items()):
-            raise _mcap.Corrupt(f"summary {kind}s differ from the data section", at)
-    indexed = sorted((c.chunk_start_offset, c.chunk_length, c.message_start_time, c.message_end_time,
-                      c.compression, c.compressed_size, c.uncompressed_size) for c in summary.chunk_indexes)
-    if indexed and indexed != sorted(c.key for c in found.chunks):
-        raise _mcap.Corrupt("chunk indexes do not match the chunks of the data section", at)
+def _read_chunks(buf: Any, summary: Summary, progress: Callable[[int], None] | None
+                 ) -> tuple[_mcap.MessageBlock, dict[int, Channel], dict[int, Schema]]:
+    """The messages of the chunks the summary indexes and the channels and schemas known.
+
+    The data-section CRC is checked first (then it covers the chunk CRCs); every chunk must match
+    its index, cover its messages' times, and the statistics the messages.
+    """
+    start, data_crc, stats = summary.summary_start, summary.data_crc, summary.statistics
+    if bytes(buf[: len(_mcap.MAGIC)]) != _mcap.MAGIC or buf[len(_mcap.MAGIC)] != Opcode.HEADER:
+        raise _mcap.Corrupt("not an MCAP file (bad magic or no Header record)", 0)
+    if data_crc is None or (data_crc and zlib.crc32(memoryview(buf)[: start - 13]) != data_crc):
+        raise _mcap.Corrupt("data section CRC mismatch" if data_crc else "no Data End before the summary", start)
+    blocks, channels, schemas = [], dict(summary.channels), dict(summary.schemas)
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        key = (index.chunk_start_offset, index.chunk_length, index.message_start_time, index.message_end_time,
+               index.compression, index.compressed_size, index.uncompressed_size)
+        chunk = _mcap.chunk_at(buf, key[0], start - 13, check_crc=not data_crc)
+        if isinstance(chunk, str):
+            raise _mcap.Corrupt(chunk, key[0])
+        logs = chunk.block.log_time
+        if chunk.header_damaged or chunk.key != key or len(logs) and (int(logs.min()) < key[2] or
+                                                                      int(logs.max()) > key[3]):
+            raise _mcap.Corrupt("chunk differs from its chunk index or its time range misses messages", key[0])
+        channels.update((c.id, c) for c in chunk.channels)
+        schemas.update((s.id, s) for s in chunk.schemas)
+        blocks.append(chunk.block)
+        if progress is not None:
+            progress(sum(len(b.log_time) for b in blocks))
+    block = _mcap.concatenate(blocks)
+    ids, logs = block.channel_id, block.log_time
+    if stats is None or (stats.message_count, stats.chunk_count, {k: v for k, v in stats.channel_message_counts.items()
+                                                                    if v}) != (len(ids), len(blocks), _counts(ids)):
+        raise _mcap.Corrupt("the summary's Statistics record is missing or does not count the chunks' messages", start)
+    if len(ids) and (stats.message_start_time, stats.message_end_time) != (int(logs.min()), int(logs.max())):
+        raise _mcap.Corrupt("statistics time range differs from the messages", start)
+    return block, channels, schemas
 
 
 def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] | None) -> McapContent:
@@ -216,33 +213,28 @@ def read_mcap_file(path: Path, *, decode: bool, progress: Callable[[int], None] 
         with open(path, "rb") as stream:
             try:
                 summary = read_summary(stream, os.fstat(stream.fileno()).st_size)
-                if summary.statistics is None:
-                    raise _mcap.Corrupt("the summary has no Statistics record", summary.summary_start)
                 stats = summary.statistics
+                if stats is None:
+                    raise _mcap.Corrupt("the summary has no Statistics record", summary.summary_start)
                 if not decode:
                     return McapContent(path, summary.channels, summary.schemas, _mcap.messages_block([]),
                                        dict(stats.channel_message_counts), stats.message_start_time,
                                        stats.message_end_time)
                 with mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-                    found = _scan_data(buf, summary, progress)
-                block = _mcap.concatenate(found.blocks)
-                channels = {k: v[0][1] for k, v in found.channels.items()}
-                schemas = {k: v[0][1] for k, v in found.schemas.items()}
-                _check_summary(found, summary, block, channels, schemas)
+                    block, channels, schemas = _read_chunks(buf, summary, progress)
             except Truncated as exc:
                 raise BagError(f"{path} is truncated ({exc}); the recording was interrupted — "
                                f"run `fso bag recover {path.parent}`") from None
             except _mcap.Corrupt as exc:
                 raise BagError(f"{path} is corrupted: {exc} (byte {exc.offset})") from None
-            except OSError:
+            except (OSError, BagError):
                 raise
             except Exception as exc:  # the library raises struct, Unicode and its own errors
                 raise BagError(f"{path} is corrupted: {type(exc).__name__}: {exc}".splitlines()[0]) from None
     except OSError as exc:
         raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
     logs = block.log_time
-    return McapContent(path, {**channels, **summary.channels}, {**schemas, **summary.schemas}, block,
-                       _counts(block.channel_id), int(logs.min()) if len(logs) else 0,
+    return McapContent(path, channels, schemas, block, _counts(block.channel_id), int(logs.min()) if len(logs) else 0,
                        int(logs.max()) if len(logs) else 0)
 
 
@@ -256,6 +248,7 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
     for content in files:
         for channel_id, channel in content.channels.items():
             topic, schema = channel.topic, content.schemas.get(channel.schema_id)
+            record = meta.topics.get(topic)
             try:
                 profiles = parse_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
             except BagError as exc:
@@ -265,13 +258,11 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
                 raise BagError(f"{content.path}: topic {topic!r} has channels of different type or QoS")
             types[topic], qos[topic] = type_name, profiles
             counts[topic] = counts.get(topic, 0) + content.counts.get(channel_id, 0)
-            record = meta.topics.get(topic)
             if record is not None and channel.message_encoding != record.serialization_format:
                 raise BagError(f"{where}: topic {topic!r} is {channel.message_encoding!r} in the MCAP "
                                f"but {record.serialization_format!r} in metadata.yaml")
             type_hash = channel.metadata.get("topic_type_hash", "")
-            if record is not None and type_hash and record.type_description_hash and (
-                    type_hash != record.type_description_hash):
+            if record is not None and type_hash and record.type_description_hash not in ("", type_hash):
                 raise BagError(f"{where}: topic {topic!r} has a different type hash")
         unknown = set(content.counts) - set(content.channels)
         if unknown:
@@ -280,34 +271,29 @@ def _check_against_metadata(bag_dir: Path, meta: ParsedMetadata,
                          (set(types) - set(meta.topics), "are in the MCAP but not in metadata.yaml")):
         if names:
             raise BagError(f"{where}: topics {sorted(names)} {there}")
-    for name, record in meta.topics.items():
-        if record.type != types[name]:
-            raise BagError(f"{where}: topic {name!r} is {types[name]!r} in the MCAP but {record.type!r} in "
-                           f"metadata.yaml")
-        if record.qos != qos[name]:
-            raise BagError(f"{where}: offered_qos_profiles of topic {name!r} differ")
-        if record.message_count != counts[name]:
-            raise BagError(f"{where}: topic {name!r} has {record.message_count} messages in metadata.yaml "
-                           f"but {counts[name]} in the MCAP")
-    total = sum(counts.values())
-    if meta.message_count != total:
-        raise BagError(f"{where}: message_count {meta.message_count} but the MCAP holds {total}")
-    if total:
-        start = min(c.start for c in files if sum(c.counts.values()))
-        end = max(c.end for c in files if sum(c.counts.values()))
-        if meta.starting_time_ns != start or meta.duration_ns != end - start:
-            raise BagError(f"{where}: starting_time/duration {meta.starting_time_ns}/{meta.duration_ns} ns "
-                           f"but the messages span {start}..{end} ns")
+    for name, record in meta.topics.items():  # (then message_count, their sum, agrees too)
+        for wrong, text in ((record.type != types[name], f"topic {name!r} is {types[name]!r} in the MCAP but "
+                             f"{record.type!r} in metadata.yaml"),
+                            (record.qos != qos[name], f"offered_qos_profiles of topic {name!r} differ"),
+                            (record.message_count != counts[name], f"topic {name!r} has {record.message_count} "
+                             f"messages in metadata.yaml but {counts[name]} in the MCAP")):
+            if wrong:
+                raise BagError(f"{where}: {text}")
+    spans = [(c.start, c.end) for c in files if sum(c.counts.values())]
+    start, end = (min(s for s, _ in spans), max(e for _, e in spans)) if spans else (0, 0)
+    if spans and (meta.starting_time_ns, meta.duration_ns) != (start, end - start):
+        raise BagError(f"{where}: starting_time/duration {meta.starting_time_ns}/{meta.duration_ns} ns "
+                       f"but the messages span {start}..{end} ns")
     by_name = {c.path.name: c for c in files}
-    for rec in meta.files:
-        listed = by_name.get(Path(rec.path).name)
+    for file_path, start, duration, message_count in meta.files:
+        listed = by_name.get(Path(file_path).name)
         if listed is None:
-            raise BagError(f"{where}: files lists {rec.path!r}, which is not in relative_file_paths")
+            raise BagError(f"{where}: files lists {file_path!r}, which is not in relative_file_paths")
         count = sum(listed.counts.values())
-        if rec.message_count != count:
-            raise BagError(f"{where}: files entry {rec.path!r} has {rec.message_count} messages but the file {count}")
-        if count and (rec.starting_time_ns, rec.duration_ns) != (listed.start, listed.end - listed.start):
-            raise BagError(f"{where}: files entry {rec.path!r} has a wrong starting_time/duration")
+        if message_count != count:
+            raise BagError(f"{where}: files entry {file_path!r} has {message_count} messages but the file {count}")
+        if count and (start, duration) != (listed.start, listed.end - listed.start):
+            raise BagError(f"{where}: files entry {file_path!r} has a wrong starting_time/duration")
     return qos
 
 
@@ -350,13 +336,8 @@ def read_bag(directory: str | os.PathLike[str], topics: str | Iterable[str] | No
         raise BagError(f"{bag_dir}: no topic {unknown[0]!r} in the bag (it has {sorted(meta.topics)})")
     total, files = meta.message_count, list[McapContent]()
     for path in paths:
-        report = None
-        if progress is not None:
-            base, callback = sum(len(c.messages.log_time) for c in files), progress
-
-            def report(n: int, base: int = base) -> None:
-                callback(min(base + n, total), total)
-
+        base = sum(len(c.messages.log_time) for c in files)
+        report = None if progress is None else lambda n, call=progress, base=base: call(min(base + n, total), total)
         files.append(read_mcap_file(path, decode=True, progress=report))
     topic_qos = _check_against_metadata(bag_dir, meta, files)
     result: dict[str, TopicData] = {}
