@@ -1,38 +1,29 @@
 r"""Communication performance metrics of the FSO link (paper Section 5.2).
 
-Pure numpy/scipy functions that turn either a variance ``sigma^2`` or a record of
-received irradiance into the link metrics of the paper: pointing-error statistics,
-outage probability and power margin (eq. (22), eq. (23)) and the bit error rate
-of OOK in lognormal fading (eq. (24) with the PDF eq. (1)).
+Pure numpy/scipy functions that turn a variance ``sigma^2`` or a record of received irradiance
+into the paper's link metrics: pointing-error statistics, outage probability and power margin
+(eq. (22), eq. (23)) and the OOK bit error rate in lognormal fading (eq. (24) with the PDF eq. (1)).
+Two routes, and a user can compute both:
 
-Two routes are offered, and a user can compute both:
+1. **The paper's route** (:func:`link_metrics`): the pointing-error variance is fed into
+   ``sigma^2`` of the lognormal PDF eq. (1) as if it were the log-irradiance variance.
+2. **From the simulated irradiance** (:func:`link_metrics_from_irradiance`): the received
+   irradiance (turbulence fading times the geometric pointing loss,
+   :mod:`fso_ros.models.photodetector`) gives ``sigma^2 = var(ln I)`` for the outage formulas,
+   and the BER is the empirical average of the conditional BER over the samples.
 
-1. **The paper's route.** The pointing-error variance is fed into ``sigma^2`` of the
-   lognormal PDF eq. (1) as if it were the log-irradiance variance
-   (:func:`link_metrics`).
-2. **From the simulated irradiance.** The received irradiance (turbulence fading times
-   the geometric pointing loss, see :mod:`fso_ros.models.photodetector`) is used
-   directly: ``sigma^2 = var(ln I)`` for the outage formulas and the empirical average
-   of the conditional BER over the samples (:func:`link_metrics_from_irradiance`).
+The corrections to the paper (exact eq. (22); eq. (23) as printed, an upper bound of the exact
+margin; ``m`` a power ratio whose paper "dBm" is ``10 log10(m) + 30`` (:func:`db_to_dbm_paper`);
+the standard :math:`Q(x) = \tfrac12 \operatorname{erfc}(x/\sqrt2)` where eq. (24) drops
+:math:`1/\sqrt{2\pi}`) are derived in ``docs/model.md`` section 5.
 
-The corrections to the paper (exact eq. (22), eq. (23) as printed and an upper bound of
-the exact margin, ``m`` a power ratio whose paper "dBm" is ``10 log10(m) + 30``
-(:func:`db_to_dbm_paper`), the standard :math:`Q(x) = \tfrac12 \operatorname{erfc}(x/\sqrt2)`
-where eq. (24) drops :math:`1/\sqrt{2\pi}`) are derived in ``docs/model.md`` section 5.
-
-SNR convention (all BER functions): the electrical SNR is referred to the *mean*
-received irradiance,
-
-.. math:: \mathrm{SNR} = \frac{(\eta\, \mathrm{E}[I])^2}{N_0},
-
-so that the conditional BER of eq. (24), :math:`Q(\eta I / \sqrt{2 N_0})`, becomes
-:math:`Q\big(\sqrt{\mathrm{SNR}/2}\; I/\mathrm{E}[I]\big)` and the BER without fading is
-:math:`Q(\sqrt{\mathrm{SNR}/2})`. The conditional BER :math:`Q(\eta I/\sqrt{2N_0})` is
-eq. (24)'s own (the paper's reference YCT:14; the same IM/DD OOK form is used in the
-lognormal-fading analyses of Zhu & Kahn, IEEE Trans. Commun. 50(8), 2002, and of
-Popoola & Ghassemlooy), and referring the SNR to the mean irradiance is the usual choice
-there. Definitions based on the peak power or on :math:`Q(\sqrt{\mathrm{SNR}})` shift every
-SNR here by a constant number of dB (3 dB for the latter).
+SNR convention (all BER functions): the electrical SNR is referred to the *mean* received
+irradiance, :math:`\mathrm{SNR} = (\eta\, \mathrm{E}[I])^2 / N_0`, so that eq. (24)'s conditional
+BER :math:`Q(\eta I / \sqrt{2 N_0})` (its reference YCT:14; the same IM/DD OOK form as in Zhu &
+Kahn, IEEE Trans. Commun. 50(8), 2002, and Popoola & Ghassemlooy, where referring the SNR to the
+mean is the usual choice) becomes :math:`Q\big(\sqrt{\mathrm{SNR}/2}\; I/\mathrm{E}[I]\big)` and
+the BER without fading :math:`Q(\sqrt{\mathrm{SNR}/2})`. Definitions based on the peak power or
+on :math:`Q(\sqrt{\mathrm{SNR}})` shift every SNR here by a constant number of dB (3 dB for the latter).
 """
 
 from __future__ import annotations
@@ -56,30 +47,15 @@ from fso_ros.validation import check_p_outage as _check_p_outage
 FloatArray = NDArray[np.float64]
 
 __all__ = [
-    "LinkMetrics",
-    "PointingStats",
-    "ber_ook_awgn",
-    "ber_ook_from_samples",
-    "ber_ook_lognormal",
-    "db_to_dbm_paper",
-    "link_metrics",
-    "link_metrics_from_irradiance",
-    "log_irradiance_variance",
-    "outage_margin_chernoff",
-    "outage_margin_exact",
-    "outage_probability",
-    "pointing_error_stats",
-    "ratio_to_db",
-    "scintillation_index",
-    "snr_for_ber",
+    "LinkMetrics", "PointingStats", "ber_ook_awgn", "ber_ook_from_samples", "ber_ook_lognormal",
+    "db_to_dbm_paper", "link_metrics", "link_metrics_from_irradiance", "log_irradiance_variance",
+    "outage_margin_chernoff", "outage_margin_exact", "outage_probability", "pointing_error_stats",
+    "ratio_to_db", "scintillation_index", "snr_for_ber",
 ]
 
 _LOG_SQRT_PI = 0.5 * math.log(math.pi)
 
 
-# --------------------------------------------------------------------------------------
-# Validation helpers
-# --------------------------------------------------------------------------------------
 def _check_sigma2(sigma2: float) -> float:
     """``sigma2`` must be a finite positive variance."""
     return _as_float("sigma2", sigma2, 0.0, math.inf, low_open=True, high_open=True)
@@ -89,9 +65,7 @@ def _check_irradiance(name: str, irradiance: ArrayLike, *, positive: bool) -> Fl
     """Flatten and validate irradiance samples (finite, >= 0 or > 0, non-zero mean)."""
     arr = as_float_array(name, irradiance).ravel()
     if positive and (arr <= 0.0).any():
-        raise ParameterError(
-            f"{name} must be > 0 everywhere (the logarithm is taken), got minimum {arr.min()!r}"
-        )
+        raise ParameterError(f"{name} must be > 0 everywhere (the logarithm is taken), got minimum {arr.min()!r}")
     if (arr < 0.0).any():
         raise ParameterError(f"{name} must be >= 0 (an irradiance), got minimum {arr.min()!r}")
     if not arr.mean() > 0.0:
@@ -99,21 +73,11 @@ def _check_irradiance(name: str, irradiance: ArrayLike, *, positive: bool) -> Fl
     return arr
 
 
-# --------------------------------------------------------------------------------------
-# Pointing-error statistics
-# --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PointingStats:
-    """Summary statistics of a pointing-error record.
-
-    Attributes
-    ----------
-    mean, var, std, min, max : float
-        Sample mean, *population* variance (``ddof=0``), its square root, minimum and
-        maximum, in the unit of the record (mm in fso_ros).
-    n : int
-        Number of samples.
-    """
+    """Summary statistics of a pointing-error record: sample ``mean``, *population* variance ``var``
+    (``ddof=0``), its square root ``std``, ``min`` and ``max`` in the unit of the record (mm in
+    fso_ros), and the number of samples ``n``."""
 
     mean: float
     var: float
@@ -124,27 +88,18 @@ class PointingStats:
 
     def as_dict(self) -> dict[str, float | int]:
         """Return the statistics as a JSON-friendly ``dict`` (str keys, float/int values)."""
-        return dict(asdict(self))
+        return asdict(self)
 
 
 def pointing_error_stats(y: ArrayLike) -> PointingStats:
-    r"""Mean, variance, extremes of a pointing-error record.
+    r"""Mean, variance, extremes of a pointing-error record ``y`` (any shape, flattened; non-empty, finite).
 
     The variance is the population variance (``ddof=0``),
 
     .. math:: \sigma^2 = \frac{1}{n} \sum_{k=1}^{n} (y_k - \bar y)^2,
 
-    which is the quantity the paper calls the "output-error variance" (Section 5.1,
-    0.0380 open loop, 0.0231 closed loop) and feeds into eq. (22) / eq. (24).
-
-    Parameters
-    ----------
-    y : array_like
-        Pointing-error samples (any shape; flattened). Must be non-empty and finite.
-
-    Returns
-    -------
-    PointingStats
+    the quantity the paper calls the "output-error variance" (Section 5.1, 0.0380 open loop,
+    0.0231 closed loop) and feeds into eq. (22) / eq. (24).
 
     Raises
     ------
@@ -153,28 +108,18 @@ def pointing_error_stats(y: ArrayLike) -> PointingStats:
     """
     arr = as_float_array("y", y).ravel()
     var = float(np.var(arr, ddof=0))
-    return PointingStats(
-        mean=float(np.mean(arr)),
-        var=var,
-        std=math.sqrt(var),
-        min=float(np.min(arr)),
-        max=float(np.max(arr)),
-        n=int(arr.size),
-    )
+    return PointingStats(mean=float(np.mean(arr)), var=var, std=math.sqrt(var), min=float(np.min(arr)),
+                         max=float(np.max(arr)), n=int(arr.size))
 
 
-# --------------------------------------------------------------------------------------
-# Lognormal PDF and outage probability
-# --------------------------------------------------------------------------------------
 def outage_probability(margin: ArrayLike, sigma2: float) -> FloatArray:
     r"""Exact outage probability for a power margin ``m`` (closed form of eq. (22)).
 
-    eq. (22) integrates the lognormal PDF eq. (1) over :math:`[0, I_0/m]`. With
-    :math:`\ln(I/I_0) \sim \mathcal N(-\sigma^2/2, \sigma^2)` this is
+    eq. (22) integrates the lognormal PDF eq. (1) over :math:`[0, I_0/m]`; with
+    :math:`\ln(I/I_0) \sim \mathcal N(-\sigma^2/2, \sigma^2)`
 
     .. math::
-        P_o(m) = \int_0^{I_0/m} p(I)\, dI
-               = \Phi\left(\frac{\ln(1/m) + \sigma^2/2}{\sigma}\right),
+        P_o(m) = \int_0^{I_0/m} p(I)\, dI = \Phi\left(\frac{\ln(1/m) + \sigma^2/2}{\sigma}\right),
 
     evaluated with :func:`scipy.special.ndtr` (accurate far into the tail).
 
@@ -199,30 +144,16 @@ def outage_probability(margin: ArrayLike, sigma2: float) -> FloatArray:
     m = as_float_array("margin", margin, finite=False)
     if (m <= 0.0).any():
         raise ParameterError(f"margin must be > 0 (a power ratio, not dB), got minimum {m.min()!r}")
-    s = math.sqrt(s2)
-    return np.asarray(special.ndtr((s2 / 2.0 - np.log(m)) / s), dtype=np.float64)
+    return np.asarray(special.ndtr((s2 / 2.0 - np.log(m)) / math.sqrt(s2)), dtype=np.float64)
 
 
 def outage_margin_exact(p_outage: float, sigma2: float) -> float:
-    r"""Exact power margin for a target outage probability (inverse of eq. (22)).
+    r"""Exact power margin (a ratio > 1; :func:`ratio_to_db` for dB) for a target outage probability
+    ``p_outage`` in (0, 0.5) and a log-irradiance variance ``sigma2 > 0`` (inverse of eq. (22)).
 
-    Inverting :func:`outage_probability` in closed form,
+    Inverting :func:`outage_probability` in closed form, with :math:`\Phi^{-1}` = :func:`scipy.special.ndtri`:
 
-    .. math:: m = \exp\left(\frac{\sigma^2}{2} - \sigma\, \Phi^{-1}(P_o)\right),
-
-    with :math:`\Phi^{-1}` = :func:`scipy.special.ndtri`.
-
-    Parameters
-    ----------
-    p_outage : float
-        Target outage probability, in (0, 0.5).
-    sigma2 : float
-        Log-irradiance variance, ``> 0``.
-
-    Returns
-    -------
-    float
-        Margin ``m`` as a ratio (> 1). Use :func:`ratio_to_db` for dB.
+    .. math:: m = \exp\left(\frac{\sigma^2}{2} - \sigma\, \Phi^{-1}(P_o)\right)
     """
     p = _check_p_outage(p_outage)
     s2 = _check_sigma2(sigma2)
@@ -230,29 +161,16 @@ def outage_margin_exact(p_outage: float, sigma2: float) -> float:
 
 
 def outage_margin_chernoff(p_outage: float, sigma2: float) -> float:
-    r"""Approximate power margin of eq. (23), implemented as printed in the paper.
+    r"""Approximate power margin (a ratio) of eq. (23), implemented as printed in the paper; ``p_outage``
+    in (0, 0.5) (so that :math:`\ln(2 P_o) < 0`), ``sigma2 > 0``.
 
     .. math:: m \approx \exp\left(\sqrt{-2\sigma^2 \ln(2 P_o)} + \frac{\sigma^2}{2}\right)
 
-    This is what one gets by replacing the Gaussian tail in the exact outage
-    :math:`P_o = Q(x)`, :math:`x = (\ln m - \sigma^2/2)/\sigma`, by the bound
-    :math:`Q(x) \le \tfrac12 e^{-x^2/2}` (valid for :math:`x \ge 0`) and solving
-    :math:`\tfrac12 e^{-x^2/2} = P_o`. Because it bounds the outage from above, the
-    resulting margin is an upper bound of (never smaller than)
-    :func:`outage_margin_exact`; it is conservative by a fraction of a dB for weak
-    turbulence.
-
-    Parameters
-    ----------
-    p_outage : float
-        Target outage probability, in (0, 0.5) (so that :math:`\ln(2 P_o) < 0`).
-    sigma2 : float
-        Log-irradiance variance, ``> 0``.
-
-    Returns
-    -------
-    float
-        Margin ``m`` as a ratio.
+    This replaces the Gaussian tail in the exact outage :math:`P_o = Q(x)`,
+    :math:`x = (\ln m - \sigma^2/2)/\sigma`, by the bound :math:`Q(x) \le \tfrac12 e^{-x^2/2}`
+    (valid for :math:`x \ge 0`) and solves :math:`\tfrac12 e^{-x^2/2} = P_o`. Because it bounds the
+    outage from above, the margin is an upper bound of (never smaller than)
+    :func:`outage_margin_exact`; conservative by a fraction of a dB for weak turbulence.
     """
     p = _check_p_outage(p_outage)
     s2 = _check_sigma2(sigma2)
@@ -260,20 +178,8 @@ def outage_margin_chernoff(p_outage: float, sigma2: float) -> float:
 
 
 def ratio_to_db(m: ArrayLike) -> FloatArray:
-    r"""Convert a power ratio to decibels.
-
-    .. math:: m_{\mathrm{dB}} = 10 \log_{10} m
-
-    Parameters
-    ----------
-    m : array_like
-        Power ratio, ``> 0``.
-
-    Returns
-    -------
-    ndarray
-        Same shape as ``m`` (0-d for a scalar; use ``float(...)``).
-    """
+    r"""Convert a power ratio ``m > 0`` to decibels, :math:`m_{\mathrm{dB}} = 10 \log_{10} m`
+    (same shape as ``m``; 0-d for a scalar, use ``float(...)``)."""
     arr = as_float_array("m", m)
     if (arr <= 0.0).any():
         raise ParameterError(f"m must be > 0 (a power ratio), got minimum {arr.min()!r}")
@@ -281,32 +187,17 @@ def ratio_to_db(m: ArrayLike) -> FloatArray:
 
 
 def db_to_dbm_paper(db: ArrayLike) -> FloatArray:
-    r"""Add 30 dB: the unit convention under which the paper reports margins in "dBm".
+    r"""Add 30 dB: the unit convention under which the paper reports margins in "dBm",
+    :math:`m_{\text{paper dBm}} = m_{\mathrm{dB}} + 30`.
 
-    .. math:: m_{\text{paper dBm}} = m_{\mathrm{dB}} + 30
-
-    The margin ``m`` of eqs. (22)/(23) is a dimensionless power ratio, so dB is
-    its proper unit; the paper's "dBm" figures (e.g. 34.3 and 33.2 "dBm" at
-    :math:`P_o = 10^{-6}`) match ``10 log10(m) + 30``, i.e. the margin read as a power
-    relative to 1 W expressed in dBm. This function only reproduces that convention for
-    comparison with the paper; it has no physical meaning of its own.
-
-    Parameters
-    ----------
-    db : array_like
-        Value in dB.
-
-    Returns
-    -------
-    ndarray
-        ``db + 30``.
+    The margin ``m`` of eqs. (22)/(23) is a dimensionless power ratio, so dB is its proper unit;
+    the paper's "dBm" figures (e.g. 34.3 and 33.2 "dBm" at :math:`P_o = 10^{-6}`) match
+    ``10 log10(m) + 30``, the margin read as a power relative to 1 W in dBm. This only reproduces
+    that convention for comparison with the paper; it has no physical meaning of its own.
     """
     return np.asarray(as_float_array("db", db) + 30.0, dtype=np.float64)
 
 
-# --------------------------------------------------------------------------------------
-# OOK bit error rate
-# --------------------------------------------------------------------------------------
 def _snr_amplitude(snr_db: ArrayLike) -> FloatArray:
     """``sqrt(SNR/2)`` for an SNR in dB: the argument of Q for ``I = E[I]``."""
     s = as_float_array("snr_db", snr_db, finite=False)
@@ -333,8 +224,7 @@ def _check_n_nodes(n_nodes: int) -> int:
 def _log_ber_lognormal(amp: FloatArray, sigma2: float, n_nodes: int) -> FloatArray:
     """log BER by Gauss–Hermite for an array of Q amplitudes ``sqrt(SNR/2)``."""
     z, logw = _hermgauss(n_nodes)
-    s = math.sqrt(sigma2)
-    h = np.exp(math.sqrt(2.0) * s * z - sigma2 / 2.0)  # I / E[I] at the nodes
+    h = np.exp(math.sqrt(2.0) * math.sqrt(sigma2) * z - sigma2 / 2.0)  # I / E[I] at the nodes
     logq = special.log_ndtr(-amp[..., None] * h)
     return np.asarray(special.logsumexp(logw + logq, axis=-1) - _LOG_SQRT_PI, dtype=np.float64)
 
@@ -349,20 +239,10 @@ def _log_ber_samples(amp: FloatArray, h: FloatArray) -> FloatArray:
 
 
 def ber_ook_awgn(snr_db: ArrayLike) -> FloatArray:
-    r"""BER of OOK without fading (the limit :math:`\sigma^2 \to 0` of eq. (24)).
+    r"""BER of OOK without fading (the limit :math:`\sigma^2 \to 0` of eq. (24)), same shape as
+    ``snr_db`` (electrical SNR in dB, definition in the module docstring):
 
-    .. math:: \mathrm{BER} = Q\left(\sqrt{\mathrm{SNR}/2}\right),
-              \qquad \mathrm{SNR} = (\eta I_0)^2 / N_0 .
-
-    Parameters
-    ----------
-    snr_db : array_like
-        Electrical SNR in dB (definition in the module docstring).
-
-    Returns
-    -------
-    ndarray
-        BER, same shape as ``snr_db``.
+    .. math:: \mathrm{BER} = Q\left(\sqrt{\mathrm{SNR}/2}\right), \qquad \mathrm{SNR} = (\eta I_0)^2 / N_0 .
     """
     return np.asarray(special.ndtr(-_snr_amplitude(snr_db)), dtype=np.float64)
 
@@ -382,10 +262,10 @@ def ber_ook_lognormal(snr_db: ArrayLike, sigma2: float, n_nodes: int = 30) -> Fl
         \mathrm{BER} \approx \frac{1}{\sqrt\pi} \sum_{i=1}^{n} w_i\,
         Q\left(\sqrt{\tfrac{\mathrm{SNR}}{2}}\, e^{\sqrt2 \sigma z_i - \sigma^2/2}\right)
 
-    (nodes/weights from :func:`numpy.polynomial.hermite.hermgauss`), summed in the log
-    domain so that very small BERs do not underflow. Accuracy: with 30 nodes and
-    :math:`\sigma^2 \le 0.06`, relative error below ``1e-9`` for BER down to ~``1e-7``;
-    the quadrature degrades at very high SNR (BER far below that) — raise ``n_nodes``.
+    (nodes/weights from :func:`numpy.polynomial.hermite.hermgauss`), summed in the log domain so
+    that very small BERs do not underflow. Accuracy: with 30 nodes and :math:`\sigma^2 \le 0.06`,
+    relative error below ``1e-9`` for BER down to ~``1e-7``; the quadrature degrades at very high
+    SNR (BER far below that) — raise ``n_nodes``.
 
     Parameters
     ----------
@@ -407,70 +287,38 @@ def ber_ook_lognormal(snr_db: ArrayLike, sigma2: float, n_nodes: int = 30) -> Fl
 
 
 def ber_ook_from_samples(snr_db: ArrayLike, irradiance_samples: ArrayLike) -> FloatArray:
-    r"""Average OOK BER over measured/simulated irradiance samples (eq. (24), empirical).
+    r"""Average OOK BER (same shape as ``snr_db``, in dB) over measured/simulated irradiance samples
+    (finite, ``>= 0``, positive mean, any unit): eq. (24), empirical.
 
     The samples are normalised by their own mean, so the SNR keeps its definition
     :math:`\mathrm{SNR} = (\eta\,\mathrm E[I])^2/N_0` with :math:`\mathrm E[I] = \bar I`:
 
     .. math::
         \widehat{\mathrm{BER}} = \frac1n \sum_{k=1}^{n}
-        Q\left(\sqrt{\tfrac{\mathrm{SNR}}{2}}\, \frac{I_k}{\bar I}\right),
-        \qquad \bar I = \frac1n \sum_k I_k .
+        Q\left(\sqrt{\tfrac{\mathrm{SNR}}{2}}\, \frac{I_k}{\bar I}\right), \qquad \bar I = \frac1n \sum_k I_k .
 
-    No distribution is assumed: this is the "from the simulated irradiance" route
-    (turbulence fading times geometric pointing loss). Samples with ``I = 0`` contribute
-    ``Q(0) = 1/2`` at every SNR (a BER floor).
-
-    Parameters
-    ----------
-    snr_db : array_like
-        Electrical SNR in dB.
-    irradiance_samples : array_like
-        Received irradiance samples, finite, ``>= 0``, with positive mean (any unit).
-
-    Returns
-    -------
-    ndarray
-        Average BER, same shape as ``snr_db``.
+    No distribution is assumed: the "from the simulated irradiance" route (turbulence fading
+    times geometric pointing loss). Samples with ``I = 0`` contribute ``Q(0) = 1/2`` at every SNR
+    (a BER floor).
     """
     samples = _check_irradiance("irradiance_samples", irradiance_samples, positive=False)
     h = samples / samples.mean()
     return np.asarray(np.exp(_log_ber_samples(_snr_amplitude(snr_db), h)), dtype=np.float64)
 
 
-def snr_for_ber(
-    target_ber: float,
-    sigma2: float | None = None,
-    samples: ArrayLike | None = None,
-    *,
-    n_nodes: int = 30,
-) -> float:
-    r"""Electrical SNR (dB) that achieves a target average BER.
+def snr_for_ber(target_ber: float, sigma2: float | None = None, samples: ArrayLike | None = None, *,
+                n_nodes: int = 30) -> float:
+    r"""Electrical SNR (dB) that achieves a target average BER ``target_ber`` in (0, 0.5).
 
     Solves :math:`\log \mathrm{BER}(\mathrm{SNR_{dB}}) = \log \mathrm{BER}_{target}` by
-    :func:`scipy.optimize.brentq` on a bracket that is widened until it contains the
-    root. Which BER model is inverted depends on the arguments:
+    :func:`scipy.optimize.brentq` on a bracket widened until it contains the root. The BER model
+    inverted depends on the arguments:
 
     * neither ``sigma2`` nor ``samples``: no fading, :func:`ber_ook_awgn`, closed form
       :math:`\mathrm{SNR} = 2\,[Q^{-1}(\mathrm{BER})]^2`;
-    * ``sigma2``: lognormal fading, :func:`ber_ook_lognormal` (eq. (24));
-    * ``samples``: empirical, :func:`ber_ook_from_samples`.
-
-    Parameters
-    ----------
-    target_ber : float
-        Target BER, in (0, 0.5).
-    sigma2 : float, optional
-        Log-irradiance variance, ``> 0``.
-    samples : array_like, optional
-        Irradiance samples (``>= 0``, positive mean).
-    n_nodes : int, optional
-        Gauss–Hermite nodes for the lognormal model.
-
-    Returns
-    -------
-    float
-        SNR in dB.
+    * ``sigma2`` (log-irradiance variance ``> 0``): lognormal fading, :func:`ber_ook_lognormal`
+      (eq. (24)) with ``n_nodes`` Gauss–Hermite nodes;
+    * ``samples`` (irradiance, ``>= 0``, positive mean): empirical, :func:`ber_ook_from_samples`.
 
     Raises
     ------
@@ -483,22 +331,15 @@ def snr_for_ber(
         raise ParameterError("give at most one of sigma2 and samples to snr_for_ber, not both")
     if sigma2 is None and samples is None:
         return 10.0 * math.log10(2.0 * float(special.ndtri(t)) ** 2)
-
+    log_ber: Callable[[float], float]
     if sigma2 is not None:
-        s2 = _check_sigma2(sigma2)
-        n = _check_n_nodes(n_nodes)
-
-        def log_ber(snr: float) -> float:
-            return float(_log_ber_lognormal(_snr_amplitude(snr), s2, n))
-
+        s2, n = _check_sigma2(sigma2), _check_n_nodes(n_nodes)
+        log_ber = lambda snr: float(_log_ber_lognormal(_snr_amplitude(snr), s2, n))  # noqa: E731
     else:
         assert samples is not None
         arr = _check_irradiance("samples", samples, positive=False)
         h = arr / arr.mean()
-
-        def log_ber(snr: float) -> float:
-            return float(_log_ber_samples(_snr_amplitude(snr), h))
-
+        log_ber = lambda snr: float(_log_ber_samples(_snr_amplitude(snr), h))  # noqa: E731
     log_t = math.log(t)
 
     def f(snr: float) -> float:
@@ -508,89 +349,47 @@ def snr_for_ber(
     while f(lo) <= 0.0:
         lo -= 40.0
         if lo < -limit:
-            raise ParameterError(
-                f"target_ber = {t!r} is unreachable: BER stays below it down to SNR = {-limit:g} dB "
-                "(targets must be < 0.5)"
-            )
+            raise ParameterError(f"target_ber = {t!r} is unreachable: BER stays below it down to SNR = "
+                                 f"{-limit:g} dB (targets must be < 0.5)")
     while f(hi) >= 0.0:
         hi += 40.0
         if hi > limit:
-            floor = math.exp(log_ber(limit))
-            raise ParameterError(
-                f"target_ber = {t!r} is unreachable: BER is still {floor:.3g} at SNR = {limit:g} dB "
-                "(a BER floor, e.g. irradiance samples at or near zero)"
-            )
+            raise ParameterError(f"target_ber = {t!r} is unreachable: BER is still {math.exp(log_ber(limit)):.3g} "
+                                 f"at SNR = {limit:g} dB (a BER floor, e.g. irradiance samples at or near zero)")
     return float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=4.0 * np.finfo(float).eps, maxiter=200))
 
 
-# --------------------------------------------------------------------------------------
-# Irradiance statistics (route 2)
-# --------------------------------------------------------------------------------------
 def scintillation_index(irradiance: ArrayLike) -> float:
-    r"""Scintillation index of an irradiance record.
-
-    .. math:: \sigma_I^2 = \frac{\operatorname{var}(I)}{\mathrm E[I]^2}
-
-    with the population variance (``ddof=0``). For the lognormal eq. (1),
-    :math:`\sigma_I^2 = e^{\sigma^2} - 1`.
-
-    Parameters
-    ----------
-    irradiance : array_like
-        Samples, finite, ``>= 0``, positive mean.
-
-    Returns
-    -------
-    float
-    """
+    r"""Scintillation index :math:`\sigma_I^2 = \operatorname{var}(I) / \mathrm E[I]^2` of an irradiance
+    record (finite, ``>= 0``, positive mean), with the population variance (``ddof=0``). For the
+    lognormal eq. (1), :math:`\sigma_I^2 = e^{\sigma^2} - 1`."""
     arr = _check_irradiance("irradiance", irradiance, positive=False)
-    mean = float(arr.mean())
-    return float(np.var(arr, ddof=0)) / mean**2
+    return float(np.var(arr, ddof=0)) / float(arr.mean()) ** 2
 
 
 def log_irradiance_variance(irradiance: ArrayLike) -> float:
-    r"""Variance of the log-irradiance: the :math:`\sigma^2` of a lognormal fit (eq. (1)).
-
-    .. math:: \hat\sigma^2 = \operatorname{var}(\ln I)
-
-    (population variance, ``ddof=0``; the maximum-likelihood estimate of :math:`\sigma^2`
-    for lognormal samples; the scale of ``I`` does not matter).
-
-    Parameters
-    ----------
-    irradiance : array_like
-        Samples, finite and ``> 0``.
-
-    Returns
-    -------
-    float
-    """
+    r"""Variance of the log-irradiance, :math:`\hat\sigma^2 = \operatorname{var}(\ln I)`: the
+    :math:`\sigma^2` of a lognormal fit (eq. (1)) to samples that are finite and ``> 0``
+    (population variance, ``ddof=0``; the maximum-likelihood estimate of :math:`\sigma^2` for
+    lognormal samples; the scale of ``I`` does not matter)."""
     arr = _check_irradiance("irradiance", irradiance, positive=True)
     return float(np.var(np.log(arr), ddof=0))
 
 
-# --------------------------------------------------------------------------------------
-# Link metrics summary
-# --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LinkMetrics:
     r"""Outage margins and required SNRs of the link for one value of :math:`\sigma^2`.
 
     Attributes
     ----------
-    sigma2 : float
-        Variance used in eq. (1).
-    p_outage : float
-        Target outage probability of the margins.
+    sigma2, p_outage : float
+        Variance used in eq. (1); target outage probability of the margins.
     margin_exact_ratio, margin_exact_db, margin_exact_dbm_paper : float
-        Exact margin (:func:`outage_margin_exact`) as ratio, dB, and dB + 30 (the
-        paper's "dBm").
+        Exact margin (:func:`outage_margin_exact`) as ratio, dB, and dB + 30 (the paper's "dBm").
     margin_chernoff_ratio, margin_chernoff_db, margin_chernoff_dbm_paper : float
         Same for eq. (23) as printed (:func:`outage_margin_chernoff`).
-    ber_targets : tuple of float
-        BER targets.
-    snr_db : tuple of float
-        Required electrical SNR (dB) for each BER target.
+    ber_targets, snr_db : tuple of float
+        BER targets; the required electrical SNR (dB) for each.
     """
 
     sigma2: float
@@ -605,68 +404,38 @@ class LinkMetrics:
     snr_db: tuple[float, ...]
 
     def as_dict(self) -> dict[str, float]:
-        """Flat JSON-friendly dict: str keys, float values.
-
-        The SNRs appear as ``"snr_db_at_ber_<target>"``, e.g. ``"snr_db_at_ber_0.001"``.
-        """
-        out: dict[str, float] = {
-            "sigma2": self.sigma2,
-            "p_outage": self.p_outage,
-            "margin_exact_ratio": self.margin_exact_ratio,
-            "margin_exact_db": self.margin_exact_db,
-            "margin_exact_dbm_paper": self.margin_exact_dbm_paper,
-            "margin_chernoff_ratio": self.margin_chernoff_ratio,
-            "margin_chernoff_db": self.margin_chernoff_db,
-            "margin_chernoff_dbm_paper": self.margin_chernoff_dbm_paper,
-        }
+        """Flat JSON-friendly dict (str keys, float values); the SNRs appear as
+        ``"snr_db_at_ber_<target>"``, e.g. ``"snr_db_at_ber_0.001"``."""
+        out: dict[str, float] = {k: v for k, v in asdict(self).items() if k not in ("ber_targets", "snr_db")}
         for t, s in zip(self.ber_targets, self.snr_db):
             out[f"snr_db_at_ber_{_ber_key(t)}"] = float(s)
         return out
 
 
-def _build_link_metrics(
-    sigma2: float,
-    p_outage: float,
-    targets: tuple[float, ...],
-    snr_of: Callable[[float], float],
-) -> LinkMetrics:
-    m_exact = outage_margin_exact(p_outage, sigma2)
-    m_cher = outage_margin_chernoff(p_outage, sigma2)
-    db_exact = float(ratio_to_db(m_exact))
-    db_cher = float(ratio_to_db(m_cher))
-    return LinkMetrics(
-        sigma2=float(sigma2),
-        p_outage=float(p_outage),
-        margin_exact_ratio=m_exact,
-        margin_exact_db=db_exact,
-        margin_exact_dbm_paper=float(db_to_dbm_paper(db_exact)),
-        margin_chernoff_ratio=m_cher,
-        margin_chernoff_db=db_cher,
-        margin_chernoff_dbm_paper=float(db_to_dbm_paper(db_cher)),
-        ber_targets=targets,
-        snr_db=tuple(snr_of(t) for t in targets),
-    )
+def _build_link_metrics(sigma2: float, p_outage: float, targets: tuple[float, ...],
+                        snr_of: Callable[[float], float]) -> LinkMetrics:
+    def in_units(ratio: float) -> tuple[float, float, float]:
+        db = float(ratio_to_db(ratio))
+        return ratio, db, float(db_to_dbm_paper(db))
+
+    return LinkMetrics(float(sigma2), float(p_outage), *in_units(outage_margin_exact(p_outage, sigma2)),
+                       *in_units(outage_margin_chernoff(p_outage, sigma2)), targets, tuple(snr_of(t) for t in targets))
 
 
-def link_metrics(
-    sigma2: float,
-    p_outage: float = 1e-6,
-    ber_targets: Sequence[float] = (1e-1, 1e-3),
-    *,
-    n_nodes: int = 30,
-) -> LinkMetrics:
+def link_metrics(sigma2: float, p_outage: float = 1e-6, ber_targets: Sequence[float] = (1e-1, 1e-3), *,
+                 n_nodes: int = 30) -> LinkMetrics:
     r"""Link metrics for a variance :math:`\sigma^2` (the paper's route).
 
-    The paper feeds the pointing-error variance (0.0380 open loop, 0.0231 closed loop)
-    into :math:`\sigma^2` of eq. (1) and reads off the outage margin (eq. (22),
-    eq. (23)) and the SNR needed for a BER (eq. (24)). Both margins are returned:
+    The paper feeds the pointing-error variance (0.0380 open loop, 0.0231 closed loop) into
+    :math:`\sigma^2` of eq. (1) and reads off the outage margin (eq. (22), eq. (23)) and the SNR
+    needed for a BER (eq. (24)). Both margins are returned:
 
     .. math::
         m_{exact} = e^{\sigma^2/2 - \sigma \Phi^{-1}(P_o)}, \qquad
         m_{Chernoff} = e^{\sqrt{-2\sigma^2 \ln(2P_o)} + \sigma^2/2},
 
-    and :math:`\mathrm{SNR_{dB}}` solves :math:`\mathrm{BER}(\mathrm{SNR}) = `
-    target for each target (:func:`snr_for_ber` with ``sigma2``).
+    and :math:`\mathrm{SNR_{dB}}` solves :math:`\mathrm{BER}(\mathrm{SNR}) = ` target for each
+    target (:func:`snr_for_ber` with ``sigma2`` and ``n_nodes`` Gauss–Hermite nodes).
 
     Parameters
     ----------
@@ -676,12 +445,6 @@ def link_metrics(
         Target outage probability in (0, 0.5). Default ``1e-6`` (the paper's example).
     ber_targets : sequence of float, optional
         BER targets in (0, 0.5). Default ``(1e-1, 1e-3)``.
-    n_nodes : int, optional
-        Gauss–Hermite nodes.
-
-    Returns
-    -------
-    LinkMetrics
     """
     s2 = _check_sigma2(sigma2)
     p = _check_p_outage(p_outage)
@@ -690,32 +453,16 @@ def link_metrics(
     return _build_link_metrics(s2, p, targets, lambda t: snr_for_ber(t, sigma2=s2, n_nodes=n))
 
 
-def link_metrics_from_irradiance(
-    irradiance: ArrayLike,
-    p_outage: float = 1e-6,
-    ber_targets: Sequence[float] = (1e-1, 1e-3),
-) -> LinkMetrics:
-    r"""Link metrics from a record of received irradiance (route 2).
+def link_metrics_from_irradiance(irradiance: ArrayLike, p_outage: float = 1e-6,
+                                 ber_targets: Sequence[float] = (1e-1, 1e-3)) -> LinkMetrics:
+    r"""Link metrics (``sigma2`` the fitted log-irradiance variance) from a record of received
+    irradiance (finite, ``> 0``), route 2; ``p_outage`` and ``ber_targets`` as for :func:`link_metrics`.
 
     * :math:`\sigma^2 = \operatorname{var}(\ln I)` (:func:`log_irradiance_variance`), the
       lognormal fit, is used for the outage margins: an outage of ``1e-6`` cannot be
       resolved empirically from a finite record, so the tail is the lognormal one.
-    * The SNRs are solved against the *empirical* BER average
-      (:func:`ber_ook_from_samples`), with no distributional assumption.
-
-    Parameters
-    ----------
-    irradiance : array_like
-        Received irradiance samples, finite and ``> 0``.
-    p_outage : float, optional
-        Target outage probability in (0, 0.5).
-    ber_targets : sequence of float, optional
-        BER targets in (0, 0.5).
-
-    Returns
-    -------
-    LinkMetrics
-        With ``sigma2`` the fitted log-irradiance variance.
+    * The SNRs are solved against the *empirical* BER average (:func:`ber_ook_from_samples`),
+      with no distributional assumption.
     """
     arr = _check_irradiance("irradiance", irradiance, positive=True)
     s2 = log_irradiance_variance(arr)
