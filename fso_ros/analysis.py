@@ -27,7 +27,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -40,23 +40,8 @@ from fso_ros.validation import ber_key as _ber_key
 from fso_ros.validation import check_ber_targets as _check_ber_targets
 from fso_ros.validation import check_p_outage as _check_p_outage
 
-__all__ = [
-    "TOPIC_SUFFIXES",
-    "BagAnalysis",
-    "BerRoute",
-    "Comparison",
-    "IrradianceStats",
-    "Margin",
-    "OutageRoute",
-    "RouteGains",
-    "analyze_bag",
-    "analyze_data",
-    "compare",
-    "load_bag",
-    "register",
-    "resolve_topics",
-]
-
+__all__ = ["TOPIC_SUFFIXES", "BagAnalysis", "BerRoute", "Comparison", "IrradianceStats", "Margin", "OutageRoute",
+           "RouteGains", "analyze_bag", "analyze_data", "compare", "load_bag", "register", "resolve_topics"]
 
 FLOAT64_TYPE = "std_msgs/msg/Float64"
 
@@ -84,9 +69,6 @@ MARGIN_NOTE = (
 ProgressCallback = Callable[[int, int], None]
 
 
-# --------------------------------------------------------------------------------------
-# Small helpers
-# --------------------------------------------------------------------------------------
 def resolve_topics(names: Sequence[str], where: str = "bag") -> dict[str, str]:
     """Map each role of :data:`TOPIC_SUFFIXES` to the bag's topic that ends with its suffix.
 
@@ -95,10 +77,8 @@ def resolve_topics(names: Sequence[str], where: str = "bag") -> dict[str, str]:
     """
     found: dict[str, str] = {}
     for role, suffix in TOPIC_SUFFIXES.items():
-        if suffix in names:
-            found[role] = suffix
-            continue
-        candidates = sorted(n for n in names if n.endswith(suffix) or n == suffix.lstrip("/"))
+        candidates = [suffix] if suffix in names else sorted(
+            n for n in names if n.endswith(suffix) or n == suffix.lstrip("/"))
         if len(candidates) > 1:
             raise BagError(f"{where}: several topics end with {suffix}: {candidates}; analyse one namespace per bag")
         if candidates:
@@ -106,17 +86,10 @@ def resolve_topics(names: Sequence[str], where: str = "bag") -> dict[str, str]:
     return found
 
 
-# --------------------------------------------------------------------------------------
-# Reading
-# --------------------------------------------------------------------------------------
 def load_bag(path: str | os.PathLike[str], progress: ProgressCallback | None = None) -> tuple[Any, dict[str, Any]]:
-    """Check and read the fso topics of a bag.
-
-    Returns
-    -------
-    (BagData, info)
-        The data of the resolved fso topics (every topic of the bag is still checked by
-        :func:`fso_ros.bag.read_bag`) and :func:`fso_ros.bag.bag_info` of the bag.
+    """Check and read the fso topics of a bag: (the :class:`fso_ros.bag.BagData` of the resolved fso
+    topics, :func:`fso_ros.bag.bag_info` of the bag); every topic of the bag is still checked by
+    :func:`fso_ros.bag.read_bag`.
 
     Raises
     ------
@@ -131,23 +104,22 @@ def load_bag(path: str | os.PathLike[str], progress: ProgressCallback | None = N
     topic_info = info["topics"]
     roles = resolve_topics(list(topic_info), where)
     if "pointing_error" not in roles:
-        raise BagError(
-            f"{where}: no {TOPIC_SUFFIXES['pointing_error']} topic in the bag "
-            f"(it has {sorted(topic_info) or 'no topics'}); is it a bag of the fso graph?"
-        )
-    for role, name in roles.items():
+        raise BagError(f"{where}: no {TOPIC_SUFFIXES['pointing_error']} topic in the bag "
+                       f"(it has {sorted(topic_info) or 'no topics'}); is it a bag of the fso graph?")
+    for name in roles.values():
         if topic_info[name]["type"] != FLOAT64_TYPE:
             raise BagError(f"{where}: topic {name!r} is {topic_info[name]['type']!r}, expected {FLOAT64_TYPE}")
-    pe_name = roles["pointing_error"]
-    if topic_info[pe_name]["message_count"] == 0:
-        raise BagError(f"{where}: topic {pe_name!r} has no messages; nothing to analyse")
-    data = read_bag(path, topics=list(roles.values()), progress=progress)
-    return data, info
+    if topic_info[roles["pointing_error"]]["message_count"] == 0:
+        raise BagError(f"{where}: topic {roles['pointing_error']!r} has no messages; nothing to analyse")
+    return read_bag(path, topics=list(roles.values()), progress=progress), info
 
 
-# --------------------------------------------------------------------------------------
-# Results (typed; ``as_dict()`` gives the JSON form of ``fso analyze --json``)
-# --------------------------------------------------------------------------------------
+def _fields(result: Any, *optional: str) -> dict[str, Any]:
+    """``dataclasses.asdict`` of a result without its ``optional`` fields that are None."""
+    return {k: v for k, v in asdict(result).items() if v is not None or k not in optional}
+
+
+# Results are typed; ``as_dict()`` gives the JSON form of ``fso analyze --json``.
 @dataclass(frozen=True)
 class Margin:
     """A power margin as a ratio, in dB and in the paper's 'dBm' (dB + 30); None where not computable."""
@@ -157,7 +129,7 @@ class Margin:
     dbm_paper: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return {"ratio": self.ratio, "db": self.db, "dbm_paper": self.dbm_paper}
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -172,11 +144,7 @@ class OutageRoute:
     unavailable: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"sigma2": self.sigma2, "margin_exact": self.margin_exact.as_dict(),
-                               "margin_chernoff": self.margin_chernoff.as_dict(), "note": self.note}
-        if self.unavailable is not None:
-            out["unavailable"] = self.unavailable
-        return out
+        return _fields(self, "unavailable")
 
 
 @dataclass(frozen=True)
@@ -186,23 +154,15 @@ class BerRoute:
     sigma2: float | None
     model: str
     snr_db_at_ber: Mapping[str, float | None]
+    #: Irradiance route only: the SNRs of the lognormal fit (None on the paper route).
+    snr_db_lognormal_fit_at_ber: Mapping[str, float | None] | None
     note: str
-    #: Irradiance route only: the SNRs of the lognormal fit.
-    snr_db_lognormal_fit_at_ber: Mapping[str, float | None] | None = None
     #: Irradiance route with zero samples: the BER no SNR can go below (Q(0) = 1/2 per zero sample).
     ber_floor: float | None = None
     unavailable: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"sigma2": self.sigma2, "model": self.model, "snr_db_at_ber": dict(self.snr_db_at_ber)}
-        if self.snr_db_lognormal_fit_at_ber is not None:
-            out["snr_db_lognormal_fit_at_ber"] = dict(self.snr_db_lognormal_fit_at_ber)
-        out["note"] = self.note
-        if self.ber_floor is not None:
-            out["ber_floor"] = self.ber_floor
-        if self.unavailable is not None:
-            out["unavailable"] = self.unavailable
-        return out
+        return _fields(self, "snr_db_lognormal_fit_at_ber", "ber_floor", "unavailable")
 
 
 @dataclass(frozen=True)
@@ -222,7 +182,7 @@ class IrradianceStats:
     zero_samples: int
 
     def as_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -260,31 +220,19 @@ class BagAnalysis:
     def as_dict(self) -> dict[str, Any]:
         """The JSON form (str keys, floats, None for what cannot be computed); see :func:`analyze_bag`."""
         return jsonable({
-            "bag": self.bag,
-            "steps": self.steps,
-            "messages": self.messages,
-            "topics": dict(self.topics),
-            "topic_roles": dict(self.topic_roles),
-            "duration_s": self.duration_s,
+            "bag": self.bag, "steps": self.steps, "messages": self.messages, "topics": self.topics,
+            "topic_roles": self.topic_roles, "duration_s": self.duration_s,
             "pointing_error_rate_hz": self.pointing_error_rate_hz,
             "units": {"pointing_error": "mm", "pointing_error_var": "mm^2", "irradiance": "normalised",
                       "margin": "ratio, dB, paper 'dBm' = dB + 30", "snr": "dB", "duration": "s"},
-            "pointing_error": self.pointing_error.as_dict(),
-            "irradiance": (self.irradiance.as_dict() if self.irradiance is not None
+            "pointing_error": self.pointing_error,
+            "irradiance": (self.irradiance if self.irradiance is not None
                            else {"topic": self.irradiance_topic, "unavailable": self.irradiance_unavailable}),
-            "outage": {
-                "p_outage": self.p_outage,
-                "note": MARGIN_NOTE,
-                "paper_route": self.outage_paper.as_dict(),
-                "irradiance_route": self.outage_irradiance.as_dict(),
-            },
-            "ber": {
-                "targets": list(self.ber_targets),
-                "snr_definition": SNR_DEFINITION,
-                "awgn_snr_db_at_ber": dict(self.awgn_snr_db_at_ber),
-                "paper_route": self.ber_paper.as_dict(),
-                "irradiance_route": self.ber_irradiance.as_dict(),
-            },
+            "outage": {"p_outage": self.p_outage, "note": MARGIN_NOTE, "paper_route": self.outage_paper,
+                       "irradiance_route": self.outage_irradiance},
+            "ber": {"targets": self.ber_targets, "snr_definition": SNR_DEFINITION,
+                    "awgn_snr_db_at_ber": self.awgn_snr_db_at_ber, "paper_route": self.ber_paper,
+                    "irradiance_route": self.ber_irradiance},
         })
 
 
@@ -301,10 +249,7 @@ class RouteGains:
     snr_gain_db_lognormal_fit_at_ber: Mapping[str, float | None] | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        if self.snr_gain_db_lognormal_fit_at_ber is None:
-            del out["snr_gain_db_lognormal_fit_at_ber"]
-        return out
+        return _fields(self, "snr_gain_db_lognormal_fit_at_ber")
 
 
 @dataclass(frozen=True)
@@ -322,33 +267,20 @@ class Comparison:
 
     def as_dict(self) -> dict[str, Any]:
         return jsonable({
-            "p_outage": self.p_outage,
-            "ber_targets": list(self.ber_targets),
+            "p_outage": self.p_outage, "ber_targets": self.ber_targets,
             "sign": "positive = the closed loop has the smaller variance / needs less margin or SNR",
-            "pointing_error": {
-                "var_open_loop": self.var_open_loop,
-                "var_closed_loop": self.var_closed_loop,
-                "variance_reduction_pct": self.variance_reduction_pct,
-                "std_reduction_pct": self.std_reduction_pct,
-            },
-            "paper_route": self.paper_route.as_dict(),
-            "irradiance_route": self.irradiance_route.as_dict(),
+            "pointing_error": {"var_open_loop": self.var_open_loop, "var_closed_loop": self.var_closed_loop,
+                               "variance_reduction_pct": self.variance_reduction_pct,
+                               "std_reduction_pct": self.std_reduction_pct},
+            "paper_route": self.paper_route, "irradiance_route": self.irradiance_route,
         })
 
 
-# --------------------------------------------------------------------------------------
-# Analysis
-# --------------------------------------------------------------------------------------
 _NUMERIC_FAILURES = (ParameterError, OverflowError, ZeroDivisionError, FloatingPointError, ValueError)
 
 
-def _finite(value: Any) -> float | None:
-    f = float(value)
-    return f if math.isfinite(f) else None
-
-
 def _safe(func: Callable[[], float]) -> float | None:
-    """``func()``, or None when it fails numerically (unreachable BER target, overflow)."""
+    """``func()``, or None when it fails numerically (unreachable BER target, overflow) or is not finite."""
     try:
         value = float(func())
     except _NUMERIC_FAILURES:
@@ -380,41 +312,31 @@ def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[floa
 
 
 def _snr_dict(targets: Sequence[float], values: Sequence[float | None]) -> dict[str, float | None]:
-    return {_ber_key(t): None if v is None else _finite(v) for t, v in zip(targets, values)}
+    return {_ber_key(t): None if v is None or not math.isfinite(v) else float(v) for t, v in zip(targets, values)}
 
 
-def _irradiance_stats(values: np.ndarray) -> tuple[IrradianceStats | None, np.ndarray | None, str | None]:
-    """Statistics of the irradiance record; (stats, usable samples, reason when unusable)."""
+def _irradiance_stats(metrics: Any, values: np.ndarray) -> tuple[IrradianceStats | None, str | None]:
+    """Statistics of the irradiance record, or (None, why it is unusable)."""
     if values.size == 0:
-        return None, None, "the irradiance topic has no messages"
+        return None, "the irradiance topic has no messages"
     finite = np.isfinite(values)
     if not finite.all():
-        return None, None, f"the irradiance topic has {int((~finite).sum())} non-finite values"
+        return None, f"the irradiance topic has {int((~finite).sum())} non-finite values"
     if (values < 0.0).any():
-        return None, None, f"the irradiance topic has negative values (minimum {float(values.min())!r})"
-    mean = float(values.mean())
-    if not mean > 0.0:
-        return None, None, "the irradiance record is zero everywhere"
-    var = float(np.var(values))
-    nonpositive = int(np.count_nonzero(values <= 0.0))
-    log_mean = log_var = None
-    if nonpositive == 0:
-        log_i = np.log(values)
-        log_mean = float(log_i.mean())
-        log_var = float(np.var(log_i))
-    stats = IrradianceStats(n=int(values.size), mean=mean, var=var, std=math.sqrt(var), min=float(values.min()),
-                            max=float(values.max()), scintillation_index=var / mean**2, log_mean=log_mean,
-                            log_variance=log_var, zero_samples=nonpositive)
-    return stats, values, None
+        return None, f"the irradiance topic has negative values (minimum {float(values.min())!r})"
+    if not float(values.mean()) > 0.0:
+        return None, "the irradiance record is zero everywhere"
+    stats = metrics.pointing_error_stats(values)  # mean, population variance, extremes: the same statistics
+    zeros = int(np.count_nonzero(values <= 0.0))
+    log_i = np.log(values) if zeros == 0 else None
+    return IrradianceStats(
+        **stats.as_dict(), scintillation_index=stats.var / stats.mean**2, zero_samples=zeros,
+        log_mean=None if log_i is None else float(log_i.mean()),
+        log_variance=None if log_i is None else float(np.var(log_i))), None
 
 
-def analyze_data(
-    data: Any,
-    p_outage: float = 1e-6,
-    ber_targets: Sequence[float] = (1e-1, 1e-3),
-    *,
-    info: Mapping[str, Any] | None = None,
-) -> BagAnalysis:
+def analyze_data(data: Any, p_outage: float = 1e-6, ber_targets: Sequence[float] = (1e-1, 1e-3), *,
+                 info: Mapping[str, Any] | None = None) -> BagAnalysis:
     """Analyse a :class:`fso_ros.bag.BagData` (see :func:`analyze_bag` for the result)."""
     from fso_ros import metrics
 
@@ -430,7 +352,6 @@ def analyze_data(
         raise BagError(f"{where}: topic {pe_topic.name!r} has no messages; nothing to analyse")
     if not np.isfinite(y).all():
         raise BagError(f"{where}: topic {pe_topic.name!r} has {int((~np.isfinite(y)).sum())} non-finite values")
-
     if info is not None:
         counts = {name: int(t["message_count"]) for name, t in info["topics"].items()}
         duration_s = int(info["duration_ns"]) * 1e-9
@@ -442,50 +363,40 @@ def analyze_data(
         total = sum(counts.values())
     pe_logs = pe_topic.log_time_ns
     pe_span = (int(pe_logs[-1]) - int(pe_logs[0])) * 1e-9 if len(pe_logs) > 1 else 0.0
-    rate = (len(pe_logs) - 1) / pe_span if pe_span > 0 else None
-
     pe = metrics.pointing_error_stats(y)
-    awgn = [metrics.snr_for_ber(t) for t in targets]
     none: list[float | None] = [None] * len(targets)
 
-    # ---- paper route: sigma^2 := var(y)
-    sigma2_paper = float(pe.var)
+    # paper route: sigma^2 := var(y)
+    s2_paper = float(pe.var)
     why: str | None
-    if sigma2_paper > 0.0:
+    if s2_paper > 0.0:
         exact, chernoff, snr_paper, why = _route_metrics(
-            metrics, sigma2_paper, p, targets,
-            lambda: metrics.link_metrics(sigma2_paper, p, targets),
-            lambda t: metrics.snr_for_ber(t, sigma2=sigma2_paper),
-        )
+            metrics, s2_paper, p, targets, lambda: metrics.link_metrics(s2_paper, p, targets),
+            lambda t: metrics.snr_for_ber(t, sigma2=s2_paper))
     else:
         why = "the pointing-error variance is 0 (constant record): sigma^2 must be > 0"
         exact, chernoff, snr_paper = Margin(), Margin(), list(none)
-    outage_paper = OutageRoute(sigma2_paper, exact, chernoff, PAPER_ROUTE_NOTE, why)
-    ber_paper = BerRoute(sigma2_paper, "eq. (24) with the lognormal eq. (1), Gauss-Hermite (30 nodes)",
-                         _snr_dict(targets, snr_paper), PAPER_ROUTE_NOTE, unavailable=why)
+    outage_paper = OutageRoute(s2_paper, exact, chernoff, PAPER_ROUTE_NOTE, why)
+    ber_paper = BerRoute(s2_paper, "eq. (24) with the lognormal eq. (1), Gauss-Hermite (30 nodes)",
+                         _snr_dict(targets, snr_paper), None, PAPER_ROUTE_NOTE, unavailable=why)
 
-    # ---- irradiance route: sigma^2 = var(ln I), empirical BER
-    irr_stats: IrradianceStats | None = None
-    samples: np.ndarray | None = None
+    # irradiance route: sigma^2 = var(ln I), empirical BER
+    irr: IrradianceStats | None = None
     irr_name: str | None = None
     if "irradiance" in roles:
-        irr_topic = data.topics[roles["irradiance"]]
-        irr_name = irr_topic.name
-        irr_stats, samples, irr_reason = _irradiance_stats(np.asarray(irr_topic.values, dtype=np.float64))
+        irr_name = data.topics[roles["irradiance"]].name
+        samples = np.asarray(data.topics[roles["irradiance"]].values, dtype=np.float64)
+        irr, irr_reason = _irradiance_stats(metrics, samples)
     else:
         irr_reason = f"the bag has no {TOPIC_SUFFIXES['irradiance']} topic"
-    s2_irr = irr_stats.log_variance if irr_stats is not None else None
+    s2_irr = irr.log_variance if irr is not None else None
     snr_fit: list[float | None] = list(none)
-    if irr_stats is not None and samples is not None:
-        arr = samples
-
-        def empirical(t: float) -> float:
-            return metrics.snr_for_ber(t, samples=arr)
-
+    if irr is not None:
+        empirical = functools.partial(metrics.snr_for_ber, samples=samples)
         if s2_irr is not None and s2_irr > 0.0:
             s2 = s2_irr
             exact, chernoff, snr_emp, why = _route_metrics(
-                metrics, s2, p, targets, lambda: metrics.link_metrics_from_irradiance(arr, p, targets), empirical)
+                metrics, s2, p, targets, lambda: metrics.link_metrics_from_irradiance(samples, p, targets), empirical)
             snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2)) for t in targets]
         else:
             why = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None
@@ -495,26 +406,22 @@ def analyze_data(
     else:
         why = irr_reason
         exact, chernoff, snr_emp = Margin(), Margin(), list(none)
-    outage_irr = OutageRoute(s2_irr, exact, chernoff, IRRADIANCE_OUTAGE_NOTE, why)
     # Q(0) = 1/2 for every zero sample at any SNR: targets below this floor are unreachable.
-    floor = (0.5 * irr_stats.zero_samples / irr_stats.n) if irr_stats is not None and irr_stats.zero_samples else None
-    ber_irr = BerRoute(s2_irr, "empirical mean of the conditional OOK BER over the recorded irradiance",
-                       _snr_dict(targets, snr_emp), IRRADIANCE_BER_NOTE,
-                       snr_db_lognormal_fit_at_ber=_snr_dict(targets, snr_fit), ber_floor=floor, unavailable=why)
+    floor = 0.5 * irr.zero_samples / irr.n if irr is not None and irr.zero_samples else None
     return BagAnalysis(
         bag=where, steps=int(y.size), messages=total, topics=counts, topic_roles=roles, duration_s=duration_s,
-        pointing_error_rate_hz=rate, pointing_error=pe, irradiance=irr_stats, irradiance_topic=irr_name,
-        irradiance_unavailable=irr_reason if irr_stats is None else None, p_outage=p, ber_targets=targets,
-        outage_paper=outage_paper, outage_irradiance=outage_irr, awgn_snr_db_at_ber=_snr_dict(targets, awgn),
-        ber_paper=ber_paper, ber_irradiance=ber_irr)
+        pointing_error_rate_hz=(len(pe_logs) - 1) / pe_span if pe_span > 0 else None, pointing_error=pe,
+        irradiance=irr, irradiance_topic=irr_name, irradiance_unavailable=irr_reason if irr is None else None,
+        p_outage=p, ber_targets=targets, outage_paper=outage_paper,
+        outage_irradiance=OutageRoute(s2_irr, exact, chernoff, IRRADIANCE_OUTAGE_NOTE, why),
+        awgn_snr_db_at_ber=_snr_dict(targets, [metrics.snr_for_ber(t) for t in targets]), ber_paper=ber_paper,
+        ber_irradiance=BerRoute(s2_irr, "empirical mean of the conditional OOK BER over the recorded irradiance",
+                                _snr_dict(targets, snr_emp), _snr_dict(targets, snr_fit), IRRADIANCE_BER_NOTE,
+                                ber_floor=floor, unavailable=why))
 
 
-def analyze_bag(
-    path: str | os.PathLike[str],
-    p_outage: float = 1e-6,
-    ber_targets: Sequence[float] = (1e-1, 1e-3),
-    progress: ProgressCallback | None = None,
-) -> BagAnalysis:
+def analyze_bag(path: str | os.PathLike[str], p_outage: float = 1e-6, ber_targets: Sequence[float] = (1e-1, 1e-3),
+                progress: ProgressCallback | None = None) -> BagAnalysis:
     """Pointing-error statistics, outage margins and required SNRs of one bag, by two routes.
 
     Parameters
@@ -564,13 +471,8 @@ def analyze_bag(
     return analyze_data(data, p, targets, info=info)
 
 
-# --------------------------------------------------------------------------------------
-# Comparison
-# --------------------------------------------------------------------------------------
 def _reduction_pct(open_v: float | None, closed_v: float | None) -> float | None:
-    if open_v is None or closed_v is None or not open_v > 0.0:
-        return None
-    return 100.0 * (1.0 - closed_v / open_v)
+    return None if open_v is None or closed_v is None or not open_v > 0.0 else 100.0 * (1.0 - closed_v / open_v)
 
 
 def _diff(a: float | None, b: float | None) -> float | None:
@@ -581,18 +483,18 @@ def _route_gains(open_result: BagAnalysis, closed_result: BagAnalysis, route: st
                  targets: Sequence[float]) -> RouteGains:
     o_out, c_out = open_result.outage(route), closed_result.outage(route)
     o_ber, c_ber = open_result.ber(route), closed_result.ber(route)
-    keys = [_ber_key(t) for t in targets]
-    fit = None
-    if o_ber.snr_db_lognormal_fit_at_ber is not None and c_ber.snr_db_lognormal_fit_at_ber is not None:
-        o_fit, c_fit = o_ber.snr_db_lognormal_fit_at_ber, c_ber.snr_db_lognormal_fit_at_ber
-        fit = {k: _diff(o_fit.get(k), c_fit.get(k)) for k in keys}
+    o_fit, c_fit = o_ber.snr_db_lognormal_fit_at_ber, c_ber.snr_db_lognormal_fit_at_ber
+
+    def gains(o: Mapping[str, float | None], c: Mapping[str, float | None]) -> dict[str, float | None]:
+        return {k: _diff(o.get(k), c.get(k)) for k in map(_ber_key, targets)}
+
     return RouteGains(
         sigma2_open_loop=o_out.sigma2, sigma2_closed_loop=c_out.sigma2,
         sigma2_reduction_pct=_reduction_pct(o_out.sigma2, c_out.sigma2),
         margin_gain_exact_db=_diff(o_out.margin_exact.db, c_out.margin_exact.db),
         margin_gain_chernoff_db=_diff(o_out.margin_chernoff.db, c_out.margin_chernoff.db),
-        snr_gain_db_at_ber={k: _diff(o_ber.snr_db_at_ber.get(k), c_ber.snr_db_at_ber.get(k)) for k in keys},
-        snr_gain_db_lognormal_fit_at_ber=fit)
+        snr_gain_db_at_ber=gains(o_ber.snr_db_at_ber, c_ber.snr_db_at_ber),
+        snr_gain_db_lognormal_fit_at_ber=None if o_fit is None or c_fit is None else gains(o_fit, c_fit))
 
 
 def compare(open_result: BagAnalysis, closed_result: BagAnalysis) -> Comparison:
@@ -618,29 +520,22 @@ def compare(open_result: BagAnalysis, closed_result: BagAnalysis) -> Comparison:
     t_o, t_c = list(open_result.ber_targets), list(closed_result.ber_targets)
     if t_o != t_c:
         raise ParameterError(f"BER targets differ: open loop {t_o!r}, closed loop {t_c!r}")
-    var_o, var_c = float(open_result.pointing_error.var), float(closed_result.pointing_error.var)
-    std_o, std_c = float(open_result.pointing_error.std), float(closed_result.pointing_error.std)
+    pe_o, pe_c = open_result.pointing_error, closed_result.pointing_error
+    var_o, var_c = float(pe_o.var), float(pe_c.var)
     return Comparison(
         p_outage=p_o, ber_targets=tuple(t_o), var_open_loop=var_o, var_closed_loop=var_c,
-        variance_reduction_pct=_reduction_pct(var_o, var_c), std_reduction_pct=_reduction_pct(std_o, std_c),
+        variance_reduction_pct=_reduction_pct(var_o, var_c),
+        std_reduction_pct=_reduction_pct(float(pe_o.std), float(pe_c.std)),
         paper_route=_route_gains(open_result, closed_result, "paper_route", t_o),
         irradiance_route=_route_gains(open_result, closed_result, "irradiance_route", t_o))
 
 
-# --------------------------------------------------------------------------------------
-# Command line
-# --------------------------------------------------------------------------------------
 class _Progress:
     """Progress of read_bag on stderr: a rewritten line on a TTY, a line per 10 % otherwise."""
 
     def __init__(self, label: str, stream: TextIO, tty: bool) -> None:
-        self.label = label
-        self.stream = stream
-        self.tty = tty
-        self._last = 0.0
-        self._bucket = -1
-        self._done = -1
-        self._written = False
+        self.label, self.stream, self.tty = label, stream, tty
+        self._last, self._bucket, self._done, self._written = 0.0, -1, -1, False
         self._start = time.perf_counter()
 
     def __call__(self, done: int, total: int) -> None:
@@ -657,10 +552,9 @@ class _Progress:
                               f"({done:,}/{total:,} messages, {now - self._start:.1f} s)")
             self._written = True
         else:
-            bucket = int(10 * frac)
-            if bucket == self._bucket:
+            if int(10 * frac) == self._bucket:
                 return
-            self._bucket = bucket
+            self._bucket = int(10 * frac)
             self.stream.write(f"fso analyze: reading {self.label}: {100 * frac:3.0f} % ({done:,}/{total:,} messages)\n")
         self.stream.flush()
 
@@ -679,74 +573,55 @@ class _Progress:
 def _fmt(value: Any, spec: str = ".6g") -> str:
     if value is None:
         return "n/a"
-    if isinstance(value, int):
-        return f"{value:,}"
-    return format(float(value), spec)
+    return f"{value:,}" if isinstance(value, int) else format(float(value), spec)
+
+
+def _get(result: Any, *keys: str) -> Any:
+    """``result[k1][k2]...``, None where a key is missing."""
+    for k in keys:
+        if not isinstance(result, Mapping) or k not in result:
+            return None
+        result = result[k]
+    return result
 
 
 def _table_rows(results: Sequence[Mapping[str, Any]], comparison: Mapping[str, Any] | None) -> list[list[str]]:
     """The table's rows from the JSON forms of the results (their keys name the rows)."""
-    targets = results[0]["ber"]["targets"]
-
-    def get(r: Mapping[str, Any], *keys: str) -> Any:
-        cur: Any = r
-        for k in keys:
-            if not isinstance(cur, Mapping) or k not in cur:
-                return None
-            cur = cur[k]
-        return cur
-
-    rows: list[tuple[str, list[Any], Any]] = []
     cmp = comparison or {}
-    rows.append(("steps (pointing-error messages)", [r["steps"] for r in results], None))
-    rows.append(("duration [s]", [r["duration_s"] for r in results], None))
+    rows: list[list[str]] = []
+
+    def add(label: str, *keys: str, gain: Any = None) -> None:
+        gains = [] if comparison is None else ["" if gain is None else _fmt(gain, ".4g")]
+        rows.append([label] + [_fmt(_get(r, *keys)) for r in results] + gains)
+
+    add("steps (pointing-error messages)", "steps")
+    add("duration [s]", "duration_s")
+    reductions = {"var": "variance_reduction_pct", "std": "std_reduction_pct"}
     for key, unit in (("mean", "mm"), ("var", "mm^2"), ("std", "mm"), ("min", "mm"), ("max", "mm")):
-        gain = None
-        if key == "var":
-            gain = get(cmp, "pointing_error", "variance_reduction_pct")
-        elif key == "std":
-            gain = get(cmp, "pointing_error", "std_reduction_pct")
-        rows.append((f"pointing error {key} [{unit}]", [r["pointing_error"][key] for r in results], gain))
-    rows.append(("irradiance mean", [get(r, "irradiance", "mean") for r in results], None))
-    rows.append(("irradiance scintillation index", [get(r, "irradiance", "scintillation_index") for r in results],
-                 None))
-    rows.append(("irradiance var(ln I)", [get(r, "irradiance", "log_variance") for r in results], None))
+        add(f"pointing error {key} [{unit}]", "pointing_error", key,
+            gain=_get(cmp, "pointing_error", reductions[key]) if key in reductions else None)
+    add("irradiance mean", "irradiance", "mean")
+    add("irradiance scintillation index", "irradiance", "scintillation_index")
+    add("irradiance var(ln I)", "irradiance", "log_variance")
     p = results[0]["outage"]["p_outage"]
+    keys = [_ber_key(t) for t in results[0]["ber"]["targets"]]
     for route, title in (("paper_route", "paper route, sigma^2 = var(y)"),
                          ("irradiance_route", "irradiance route, sigma^2 = var(ln I)")):
-        rows.append((f"[{title}]", [None] * len(results), None))
-        rows.append(("  sigma^2", [get(r, "outage", route, "sigma2") for r in results],
-                     get(cmp, route, "sigma2_reduction_pct")))
+        rows.append([f"[{title}]"] + [""] * len(results) + ([""] if comparison else []))
+        add("  sigma^2", "outage", route, "sigma2", gain=_get(cmp, route, "sigma2_reduction_pct"))
         for kind, label in (("exact", "exact"), ("chernoff", "Chernoff")):
-            rows.append((f"  margin {label} @ P_o={p:g} [dB]",
-                         [get(r, "outage", route, f"margin_{kind}", "db") for r in results],
-                         get(cmp, route, f"margin_gain_{kind}_db")))
-            rows.append((f"  margin {label} [paper 'dBm']",
-                         [get(r, "outage", route, f"margin_{kind}", "dbm_paper") for r in results], None))
-        for t in targets:
-            k = _ber_key(t)
-            label = "empirical " if route == "irradiance_route" else ""
-            rows.append((f"  SNR {label}@ BER {k} [dB]",
-                         [get(r, "ber", route, "snr_db_at_ber", k) for r in results],
-                         get(cmp, route, "snr_gain_db_at_ber", k)))
+            add(f"  margin {label} @ P_o={p:g} [dB]", "outage", route, f"margin_{kind}", "db",
+                gain=_get(cmp, route, f"margin_gain_{kind}_db"))
+            add(f"  margin {label} [paper 'dBm']", "outage", route, f"margin_{kind}", "dbm_paper")
+        for k in keys:
+            add(f"  SNR {'empirical ' if route == 'irradiance_route' else ''}@ BER {k} [dB]", "ber", route,
+                "snr_db_at_ber", k, gain=_get(cmp, route, "snr_gain_db_at_ber", k))
             if route == "irradiance_route":
-                rows.append((f"  SNR lognormal fit @ BER {k} [dB]",
-                             [get(r, "ber", route, "snr_db_lognormal_fit_at_ber", k) for r in results],
-                             get(cmp, route, "snr_gain_db_lognormal_fit_at_ber", k)))
-    for t in targets:
-        k = _ber_key(t)
-        rows.append((f"AWGN reference SNR @ BER {k} [dB]", [get(r, "ber", "awgn_snr_db_at_ber", k) for r in results],
-                     None))
-    table = []
-    for label, values, gain in rows:
-        if label.startswith("["):
-            table.append([label] + [""] * len(values) + ([""] if comparison else []))
-            continue
-        cells = [label] + [_fmt(v) for v in values]
-        if comparison is not None:
-            cells.append("" if gain is None else _fmt(gain, ".4g"))
-        table.append(cells)
-    return table
+                add(f"  SNR lognormal fit @ BER {k} [dB]", "ber", route, "snr_db_lognormal_fit_at_ber", k,
+                    gain=_get(cmp, route, "snr_gain_db_lognormal_fit_at_ber", k))
+    for k in keys:
+        add(f"AWGN reference SNR @ BER {k} [dB]", "ber", "awgn_snr_db_at_ber", k)
+    return rows
 
 
 def format_table(results: Sequence[BagAnalysis], labels: Sequence[str], comparison: Comparison | None = None) -> str:
@@ -765,19 +640,17 @@ def format_table(results: Sequence[BagAnalysis], labels: Sequence[str], comparis
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
+    from fso_ros import link_budget, link_cli  # issue 15: --turbulence, the h_a h_p budget of the recorded error
     from fso_ros.cliutil import print_json
 
     p = _check_p_outage(args.p_outage)
     targets = _check_ber_targets(args.ber_target or (1e-1, 1e-3))
-    from fso_ros import link_budget, link_cli  # issue 15: --turbulence, the h_a h_p budget of the recorded error
-
     link_args = link_cli.check_analyze_arguments(args) if link_cli.analyze_requested(args) else None
     paths = [args.bag] + ([args.bag2] if args.bag2 else [])
     labels = ["open loop", "closed loop"] if len(paths) == 2 else [Path(args.bag).name or "bag"]
     show = bool(args.progress) or sys.stderr.isatty()
-    plots_dir: Path | None = None
-    if args.plots:
-        plots_dir = Path(args.plots)
+    plots_dir = Path(args.plots) if args.plots else None
+    if plots_dir is not None:
         try:
             plots_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -810,11 +683,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             written += link_budget.write_link_plots(link_budget.link_plot_curves(*link_args, errors, labels),
                                                     plots_dir)
     if args.json:
-        out: dict[str, Any]
-        if comparison is not None:
-            out = {"open": results[0].as_dict(), "closed": results[1].as_dict(), "comparison": comparison.as_dict()}
-        else:
-            out = results[0].as_dict()
+        out: dict[str, Any] = (results[0].as_dict() if comparison is None else
+                               {"open": results[0].as_dict(), "closed": results[1].as_dict(),
+                                "comparison": comparison.as_dict()})
         if plots_dir is not None:
             out["plots"] = [str(f) for f in written]
         if link is not None:
@@ -824,21 +695,20 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     for r, label in zip(results, labels):
         print(f"{label}: {r.bag}  ({len(r.topics)} topics, {r.messages:,} messages, "
               f"{r.duration_s:.3f} s; {r.steps:,} samples on {r.topic_roles['pointing_error']})")
-    print()
-    print(format_table(results, labels, comparison))
-    print()
+    print(f"\n{format_table(results, labels, comparison)}\n")
     print(f"{PAPER_ROUTE_NOTE}.")
     print("irradiance route: sigma^2 = var(ln I) (lognormal fit) for the margins; SNRs against the empirical BER.")
     print(f"{SNR_DEFINITION}; margins as power ratios in dB, paper 'dBm' = dB + 30.")
     if link is not None:
-        print()
-        print(link_budget.format_link_table(link, labels))
+        print(f"\n{link_budget.format_link_table(link, labels)}")
     if written:
         print(f"wrote {len(written)} plots to {plots_dir}: " + ", ".join(f.name for f in written))
     return 0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from fso_ros.link_cli import add_analyze_arguments
+
     p.add_argument("bag", help="bag directory (the open-loop run when two are given)")
     p.add_argument("bag2", nargs="?", help="second bag directory: the closed-loop run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -849,8 +719,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="BER target (repeatable; default 1e-1 and 1e-3)")
     p.add_argument("--progress", action="store_true",
                    help="report reading progress on stderr even when it is not a terminal")
-    from fso_ros.link_cli import add_analyze_arguments
-
     add_analyze_arguments(p)  # issue 15: --turbulence and its options
 
 
