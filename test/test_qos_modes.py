@@ -32,6 +32,23 @@ def test_data_qos_by_mode() -> None:
         fso_data_qos("fast")
 
 
+def test_recorder_qos_is_the_data_profile_with_keep_all_and_its_former_depth() -> None:
+    """Reference: the recorder's profiles spelled out as rclpy builds them, as before the lockstep one was
+    derived from fso_qos: KEEP_ALL with rclpy's default depth 10 (lockstep), the real-time depth 5."""
+    from rclpy.duration import Infinite
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+    lossless = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL, liveliness=LivelinessPolicy.AUTOMATIC,
+                          deadline=Infinite, lifespan=Infinite, liveliness_lease_duration=Infinite)
+    assert qos_to_dict(fso_recorder_qos("lockstep")) == qos_to_dict(lossless)
+    assert qos_to_dict(fso_recorder_qos("lockstep"))["depth"] == 10
+    realtime = dict(qos_to_dict(fso_data_qos("realtime")), history="keep_all")
+    assert qos_to_dict(fso_recorder_qos("realtime")) == realtime and realtime["depth"] == 5
+    with pytest.raises(Exception, match="run.mode"):
+        fso_recorder_qos("fast")
+
+
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_bag_metadata_carries_the_offered_qos_and_the_recorder_counts_losses(no_leftovers: Path, mode: str) -> None:
     bag = no_leftovers / "bag"
