@@ -1,15 +1,14 @@
 """``FsoNode``, the base class of every fso_ros node: scenario parameters, topics with the mode's QoS,
 input sanitising, the graph's synchronisation on ``fso/sync``, real-time slots, run reports.
 
-Every node declares the whole scenario schema of :mod:`fso_ros.config` as read-only ROS
-parameters (typed descriptors with description, source and range), so one
-``--params-file config/paper.yaml`` configures the graph; a bad value or an override of a name
-no node declares stops the node with exit code 2 (:mod:`fso_ros.ros.args`).
-
-Data topics carry ``std_msgs/msg/Float64`` with the QoS of the mode (:func:`fso_ros.ros.qos.fso_data_qos`).
-On ``fso/sync`` (JSON, reliable + transient-local) every node announces its mode, sample period
-and epoch source; the epoch source also announces the epoch, the CLOCK_MONOTONIC instant of
-sample 0 (:mod:`fso_ros.ros.sync`). Nodes in different modes or periods stop with exit code 2.
+Every node declares the whole scenario schema of :mod:`fso_ros.config` as read-only ROS parameters
+(typed descriptors with description, source and range), so one ``--params-file config/paper.yaml``
+configures the graph; a bad value or an override of a name no node declares stops the node with
+exit code 2 (:mod:`fso_ros.ros.args`). Data topics carry ``std_msgs/msg/Float64`` with the QoS of
+the mode (:func:`fso_ros.ros.qos.fso_data_qos`). On ``fso/sync`` (JSON, reliable + transient-local)
+every node announces its mode, sample period and epoch source; the epoch source also announces the
+epoch, the CLOCK_MONOTONIC instant of sample 0 (:mod:`fso_ros.ros.sync`). Nodes in different modes
+or periods stop with exit code 2.
 
 * ``lockstep``: a node computes sample ``k`` once it has every input of sample ``k``; the graph
   is deterministic and equals the reference simulator number for number.
@@ -37,7 +36,9 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Float64, String
 
-from fso_ros import cdr, config
+from fso_ros import config
+from fso_ros.cdr import CDR_LE_HEADER as _CDR_HEADER  # Float64 in CDR: encapsulation header, then the double
+from fso_ros.cdr import FLOAT64 as _CDR_FLOAT64
 from fso_ros.errors import FsoError, GraphError, ParameterError
 from fso_ros.integrity import SequenceWatch, publisher_of
 from fso_ros.models.bounds import signal_ranges
@@ -55,17 +56,12 @@ from fso_ros.topology import NODE_TOPICS, SYNC_TOPIC, TOPICS
 #: longer run still counts late and missed periods.
 LATENESS_CAPACITY = 600_000
 
-#: std_msgs/msg/Float64 in CDR: little-endian encapsulation header, then the double (12 bytes).
-_CDR_HEADER = cdr.CDR_LE_HEADER
-_CDR_FLOAT64 = cdr.FLOAT64
-
-_ROS_TYPES = {
-    "float": ParameterType.PARAMETER_DOUBLE,
-    "int": ParameterType.PARAMETER_INTEGER,
-    "bool": ParameterType.PARAMETER_BOOL,
-    "str": ParameterType.PARAMETER_STRING,
-    "float_array": ParameterType.PARAMETER_DOUBLE_ARRAY,
-}
+_ROS_TYPES = {"float": ParameterType.PARAMETER_DOUBLE, "int": ParameterType.PARAMETER_INTEGER,
+              "bool": ParameterType.PARAMETER_BOOL, "str": ParameterType.PARAMETER_STRING,
+              "float_array": ParameterType.PARAMETER_DOUBLE_ARRAY}
+#: ROS type of a node-level parameter by its default's Python type (bool before int: a bool is an int).
+_DEFAULT_TYPES = ((bool, ParameterType.PARAMETER_BOOL), (int, ParameterType.PARAMETER_INTEGER),
+                  (float, ParameterType.PARAMETER_DOUBLE), (str, ParameterType.PARAMETER_STRING))
 
 #: Why every scenario parameter is read-only (shown by ``ros2 param describe``).
 READ_ONLY_REASON = ("read-only: fixed for the run; every node of the graph uses the same scenario (the "
@@ -74,11 +70,9 @@ READ_ONLY_REASON = ("read-only: fixed for the run; every node of the graph uses 
 
 def _descriptor(spec: config.ParameterSpec) -> ParameterDescriptor:
     descriptor = ParameterDescriptor(
-        name=spec.name, type=_ROS_TYPES[spec.kind],
+        name=spec.name, type=_ROS_TYPES[spec.kind], read_only=True,
         description=f"{spec.description} [{spec.unit or '-'}]; source: {spec.source}",
-        additional_constraints=f"allowed: {spec.range_text()}; {READ_ONLY_REASON}",
-        read_only=True,
-    )
+        additional_constraints=f"allowed: {spec.range_text()}; {READ_ONLY_REASON}")
     if spec.low is not None and spec.high is not None:
         if spec.kind == "float":
             descriptor.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
@@ -91,17 +85,16 @@ def _descriptor(spec: config.ParameterSpec) -> ParameterDescriptor:
 def _ros_type(param: NodeParameter) -> int:
     """The ROS parameter type of a node-level parameter's default."""
     value = param.default
-    if isinstance(value, bool):
-        return int(ParameterType.PARAMETER_BOOL)
-    if isinstance(value, int):
-        return int(ParameterType.PARAMETER_INTEGER)
-    if isinstance(value, float):
-        return int(ParameterType.PARAMETER_DOUBLE)
-    if isinstance(value, str):
-        return int(ParameterType.PARAMETER_STRING)
+    for kind, ros_type in _DEFAULT_TYPES:
+        if isinstance(value, kind):
+            return int(ros_type)
     if isinstance(value, list) and all(isinstance(v, str) for v in value):
         return int(ParameterType.PARAMETER_STRING_ARRAY)
     raise TypeError(f"parameter {param.name!r}: unsupported default {value!r}")
+
+
+def _steady_clock() -> Clock:
+    return Clock(clock_type=ClockType.STEADY_TIME)
 
 
 class FsoNode(Node):
@@ -120,6 +113,15 @@ class FsoNode(Node):
     #: Whether the node serves real-time slots of the shared schedule (False: it joins the graph's
     #: synchronisation but runs on its own timing, e.g. the replay).
     periodic = True
+    #: Where in the sample period this node's real-time slots start, as a fraction of dt (each
+    #: node class sets its own): the sources (channel, aperture) at 0 and each later stage after
+    #: the one it reads, so it reads what that one published in the same period and at most two
+    #: nodes compete for the two cores at once. The channel applies u_k at the next period's step.
+    period_phase = 0.0
+    #: Real time, for the stages that consume the sample in progress (photodetector, controller): the
+    #: phase of the sample (fraction of dt) until which a slot waits for its inputs of that sample
+    #: (:meth:`inputs_complete`); None: the slot runs on what has arrived at its start.
+    input_deadline_phase: float | None = None
 
     def __init__(self, node_name: str) -> None:
         super().__init__(node_name)
@@ -129,16 +131,21 @@ class FsoNode(Node):
         self.qos = fso_data_qos(self.scenario.mode)
         self._ranges = signal_ranges(self.scenario)
         for param in COMMON_PARAMETERS + self.node_parameters:
-            self._declare_node_parameter(param)
+            try:
+                self.declare_parameter(param.name, param.default, ParameterDescriptor(
+                    name=param.name, type=_ros_type(param), description=param.description,
+                    additional_constraints=READ_ONLY_REASON, read_only=True))
+            except Exception as exc:
+                raise ParameterError(f"parameter '{param.name}': {exc}") from None
         self.run_index = self.node_param("run_index")
         self.epoch_source = str(self.node_param("sync.epoch_source"))
         if not self.epoch_source:
             raise ParameterError("parameter 'sync.epoch_source' is empty: expected the name of the node that "
                                  f"announces the epoch (default '{DEFAULT_EPOCH_SOURCE}')")
         self.is_epoch_source = self.get_name() == self.epoch_source
-        # Real time: every node but the epoch source waits for the shared epoch; lockstep needs no
-        # epoch, a node waits only when the launcher asks it to (the start of a timed run).
-        #: Started by the launcher (which sets wait_for_start and stops the nodes itself).
+        #: Started by the launcher (which sets wait_for_start and stops the nodes itself). Real time:
+        #: every node but the epoch source waits for the shared epoch; lockstep needs no epoch, a node
+        #: waits only when the launcher asks it to (the start of a timed run).
         self.launched = bool(self.node_param("wait_for_start"))
         self.wait_for_start = self.launched or (self.scenario.mode == "realtime" and not self.is_epoch_source)
         self.stats_file = self.node_param("stats_file")
@@ -159,27 +166,23 @@ class FsoNode(Node):
         self._polled: list[tuple[PolledSubscription, Callable[..., None], bool]] = []
         #: Publication sequence numbers of the inputs taken with their message info (foreign writers).
         self.sequences = SequenceWatch()
+        #: (topic key, subscription) of every input.
         self._keyed_inputs: list[tuple[str, Any]] = []
-        self.done = False
+        self.done = self.started = self.ready = self.in_periodic_loop = False
         #: Set by run_node for the report written at shutdown: the launcher checks every node wrote one.
         self.final = False
         self.done_at: float | None = None
-        self.started = False
         self.run_clock: RunClock | None = None
         self.start_margin_ms: float | None = None
-        self.in_periodic_loop = False
         self.period_now = 0.0
         #: real time: slots that waited for their inputs, and those whose wait ended at the deadline
-        self.input_waits = 0
-        self.input_timeouts = 0
+        self.input_waits = self.input_timeouts = 0
         self._input_waiter: InputWaiter | None = None
         #: process CPU time (s) when the run began and when it was done (None: not yet)
         self.cpu_at_begin: float | None = None
         self.cpu_at_done: float | None = None
         self.extra_report: dict[str, Any] = {}
         self._report_writer: ReportWriter | None = None
-        self._inputs: list[Any] = []
-        self.ready = False
         #: An error found by a callback (e.g. a peer in another mode): run_node stops and raises it.
         self.fatal: FsoError | None = None
         self.epoch: float | None = None
@@ -193,40 +196,32 @@ class FsoNode(Node):
             # Ready (reported at once) when this node heard the epoch source and its own side of every
             # connection has matched: the ROS graph can list an endpoint well before the reader accepts
             # the writer's samples (measured: a start message arriving 0.43 s after it was sent).
-            self._ready_timer = self.create_timer(0.005, self._check_ready,
-                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._start_writer_watch()
+            self._ready_timer = self.create_timer(0.005, self._check_ready, clock=_steady_clock())
+        # Every 0.5 s (an executor timer, never per sample): a second writer matched to an input stops the
+        # node with exit 6 naming the publishers (fso_ros.graph_watch.InputWriterWatch).
+        from fso_ros.graph_watch import WRITER_CHECK_PERIOD_S
+
+        self._writer_watch: Any = None
+        self.create_timer(WRITER_CHECK_PERIOD_S, self._check_writers, clock=_steady_clock())
         if self.stats_file and self.progress_period_s is not None:
             # progress for the launcher (stall detection, soak monitoring): one small file write a second
-            self.create_timer(self.progress_period_s, lambda: self.write_report(progress=True),
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(self.progress_period_s, lambda: self.write_report(progress=True), clock=_steady_clock())
 
     # ----- parameters -------------------------------------------------------------------
     def _declare_scenario(self) -> None:
         values = {}
         for spec in config.PARAMETERS.values():
             try:
-                param = self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+                value = self.declare_parameter(spec.name, spec.default, _descriptor(spec)).value
             except Exception as exc:  # rclpy raises several types for a bad override
                 raise ParameterError(f"parameter '{spec.name}': {exc}; expected {spec.range_text()}") from None
-            value = param.value
-            if spec.kind == "float_array":
-                value = list(value)
-            values[spec.name] = value
+            values[spec.name] = list(value) if spec.kind == "float_array" else value
         self.scenario = config.scenario_from_values(values)
         self.steps_bounded = self.scenario.mode == "lockstep" or "run.steps" in command_line_parameters(node_args())
         if not self.steps_bounded:
             # Real time without -p run.steps (a node started by hand, `ros2 run`): run until stopped.
             # The launcher always passes run.steps; the value of a parameters file bounds lockstep only.
             self.scenario = self.scenario.with_values(**{"run.steps": int(config.PARAMETERS["run.steps"].high or 0)})
-
-    def _declare_node_parameter(self, param: NodeParameter) -> None:
-        try:
-            self.declare_parameter(param.name, param.default, ParameterDescriptor(
-                name=param.name, type=_ros_type(param), description=param.description,
-                additional_constraints=READ_ONLY_REASON, read_only=True))
-        except Exception as exc:
-            raise ParameterError(f"parameter '{param.name}': {exc}") from None
 
     def node_param(self, name: str) -> Any:
         """Value of a node-level parameter (declared from :data:`COMMON_PARAMETERS` or
@@ -236,10 +231,9 @@ class FsoNode(Node):
 
     def declare_outputs(self, values: Mapping[str, Any]) -> None:
         """Expose results of the node's start-up as read-only parameters (e.g. the controller's
-        ``control.gain``), readable with ``ros2 param get``. Overrides are ignored (and refused at
-        start-up by :func:`check_parameter_overrides`); ``None`` values are not declared.
-
-        Each name should be listed in :attr:`output_parameters` (its description there).
+        ``control.gain``), readable with ``ros2 param get``; ``None`` values are not declared.
+        Overrides are ignored (and refused at start-up by :func:`check_parameter_overrides`). Each
+        name should be listed, with its description, in :attr:`output_parameters`.
         """
         descriptions = dict(self.output_parameters)
         for name, value in values.items():
@@ -260,17 +254,13 @@ class FsoNode(Node):
         if not any(param.name in config.PARAMETERS for param in params):
             return SetParametersResult(successful=True)  # declarations of node and output parameters
         values = dict(self.scenario.values)
-        for param in params:
-            if param.name not in config.PARAMETERS:
-                continue
-            value = param.value
-            if config.PARAMETERS[param.name].kind == "float_array" and value is not None:
-                value = list(value)
-            try:
-                values[param.name] = config.validate_value(param.name, value)
-            except ParameterError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
         try:
+            for param in params:
+                if param.name in config.PARAMETERS:
+                    value = param.value
+                    if config.PARAMETERS[param.name].kind == "float_array" and value is not None:
+                        value = list(value)
+                    values[param.name] = config.validate_value(param.name, value)
             scenario = config.scenario_from_values(values)
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
@@ -305,11 +295,8 @@ class FsoNode(Node):
 
     def _outputs_matched(self) -> bool:
         """Every publisher has its expected matched subscriptions (writer side)."""
-        for key, need in self._expected_subscribers.items():
-            pub = self._fso_publishers.get(key)
-            if pub is not None and pub.get_subscription_count() < need:
-                return False
-        return True
+        return all(self._fso_publishers[key].get_subscription_count() >= need
+                   for key, need in self._expected_subscribers.items() if key in self._fso_publishers)
 
     def _flush_when_matched(self) -> None:
         """Publish the held samples, in order, once every publisher has its expected subscriptions."""
@@ -354,27 +341,16 @@ class FsoNode(Node):
         if self.scenario.mode == "realtime" or self.scenario.lockstep_inputs != "executor":
             # Taken by poll_inputs() (once per period in real time, in a polling loop in lockstep): no
             # executor wake-up per message.
-            polled = PolledSubscription(self, Float64, TOPICS[key], self.qos)
-            self._polled.append((polled, on_message, with_info))
-            self._inputs.append(polled)
-            self._keyed_inputs.append((key, polled))
-            return polled
-        sub = self.create_subscription(Float64, TOPICS[key], on_message, self.qos, raw=True)
-        self._inputs.append(sub)
+            sub: Any = PolledSubscription(self, Float64, TOPICS[key], self.qos)
+            self._polled.append((sub, on_message, with_info))
+        else:
+            sub = self.create_subscription(Float64, TOPICS[key], on_message, self.qos, raw=True)
         self._keyed_inputs.append((key, sub))
         return sub
 
     def writer_watch_inputs(self) -> list[tuple[str, Any]]:
         """(topic key, subscription) of every input whose writers :meth:`_check_writers` watches."""
         return list(self._keyed_inputs)
-
-    def _start_writer_watch(self) -> None:
-        """Every 0.5 s (an executor timer, never per sample): a second writer matched to an input stops the
-        node with exit 6 naming the publishers (:class:`fso_ros.graph_watch.InputWriterWatch`)."""
-        from fso_ros.graph_watch import WRITER_CHECK_PERIOD_S
-
-        self._writer_watch: Any = None
-        self.create_timer(WRITER_CHECK_PERIOD_S, self._check_writers, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _check_writers(self) -> None:
         if self.fatal is not None:
@@ -436,12 +412,10 @@ class FsoNode(Node):
     # ----- start, timing, reports -------------------------------------------------------
     def connections_matched(self) -> bool:
         """Every input has a matched publisher and every output its expected matched subscriptions."""
-        return all(sub.get_publisher_count() >= 1 for sub in self._inputs) and self._outputs_matched()
+        return all(sub.get_publisher_count() >= 1 for _, sub in self._keyed_inputs) and self._outputs_matched()
 
     def _check_ready(self) -> None:
-        if self.ready:
-            return
-        if self.heard_source and self.connections_matched():
+        if not self.ready and self.heard_source and self.connections_matched():
             self.ready = True
             self.destroy_timer(self._ready_timer)
             self.write_report()  # the launcher announces the epoch once every node reported ready
@@ -479,22 +453,17 @@ class FsoNode(Node):
         if info.get("pid") == os.getpid() and peer == self.get_name():
             return  # this node's own announcement
         self.peers[peer] = info
-        me = self.get_name()
-        if info.get("mode") != self.scenario.mode:
-            self.fail(ParameterError(
-                f"node '{peer}' runs in run.mode '{info.get('mode')}' but this node '{me}' in "
-                f"'{self.scenario.mode}': start every node of the graph with the same run.mode"))
-            return
-        if info.get("dt") != self.scenario.dt:
-            self.fail(ParameterError(
-                f"node '{peer}' samples with sampling.dt = {info.get('dt')!r} s but this node '{me}' with "
-                f"{self.scenario.dt!r} s: every node of the graph needs the same sample period"))
-            return
-        if info.get("epoch_source") != self.epoch_source:
-            self.fail(ParameterError(
-                f"node '{peer}' takes its epoch from '{info.get('epoch_source')}' but this node '{me}' from "
-                f"'{self.epoch_source}': set the same sync.epoch_source on every node"))
-            return
+        me, mode, dt, source = self.get_name(), self.scenario.mode, self.scenario.dt, self.epoch_source
+        for disagrees, text in (
+                (info.get("mode") != mode, f"runs in run.mode '{info.get('mode')}' but this node '{me}' in "
+                 f"'{mode}': start every node of the graph with the same run.mode"),
+                (info.get("dt") != dt, f"samples with sampling.dt = {info.get('dt')!r} s but this node '{me}' with "
+                 f"{dt!r} s: every node of the graph needs the same sample period"),
+                (info.get("epoch_source") != source, f"takes its epoch from '{info.get('epoch_source')}' but this "
+                 f"node '{me}' from '{source}': set the same sync.epoch_source on every node")):
+            if disagrees:
+                self.fail(ParameterError(f"node '{peer}' {text}"))
+                return
         if peer != self.epoch_source or self.is_epoch_source:
             return
         self.heard_source = True
@@ -517,13 +486,6 @@ class FsoNode(Node):
             self.epochs_followed += 1
             self.run_clock.rebase(epoch + self.period_phase * self.scenario.dt, time.monotonic())
             self.get_logger().info(f"new epoch from '{peer}': continuing at slot {self.run_clock.next_slot}")
-
-    #: Where in the sample period this node's real-time slots start, as a fraction of dt: the two
-    #: sources (channel, aperture) at 0, the photodetector at 0.3, the controller at 0.65, so each
-    #: stage reads what the previous one published in the same period (each serves its slot in
-    #: 0.05-0.25 ms, delivery between processes takes ~0.05-0.1 ms) and at most two nodes compete
-    #: for the two cores at once. The channel applies u_k at the next period's step.
-    period_phase = 0.0
 
     def begin(self, epoch: float | None = None) -> None:
         """Start the run (first sample of a source node, the periodic loop in real-time mode).
@@ -568,9 +530,7 @@ class FsoNode(Node):
         if self.run_clock is None or not info or not info.get("source_timestamp"):
             return None
         offset_ns = time.time_ns() - time.monotonic_ns()
-        published = (int(info["source_timestamp"]) - offset_ns) * 1e-9
-        epoch = self.run_clock.t0 - self.period_phase * self.run_clock.dt
-        return int(math.floor((published - epoch) / self.run_clock.dt))
+        return self.sample_in_progress((int(info["source_timestamp"]) - offset_ns) * 1e-9)
 
     @property
     def periodic_pending(self) -> bool:
@@ -607,11 +567,6 @@ class FsoNode(Node):
                             break
                 self.period_now = time.monotonic()
         self.on_period()
-
-    #: Real time, for the stages that consume the sample in progress (photodetector, controller): the
-    #: phase of the sample (fraction of dt) until which a slot waits for its inputs of that sample
-    #: (:meth:`inputs_complete`); None: the slot runs on what has arrived at its start.
-    input_deadline_phase: float | None = None
 
     def inputs_complete(self, sample: int) -> bool:
         """Hook (real time): whether the inputs the slot of ``sample`` needs have arrived."""
@@ -705,11 +660,10 @@ class FsoNode(Node):
         else:
             self._report_writer.write(text)
 
+
 def _parse_expected(entries: list[str]) -> dict[str, int]:
     out: dict[str, int] = {}
-    for entry in entries:
-        if not entry:
-            continue
+    for entry in filter(None, entries):
         key, _, count = entry.partition("=")
         if key not in TOPICS or not count.isdigit():
             raise ParameterError(f"parameter 'expected_subscribers': entry {entry!r} is invalid: expected "
