@@ -25,32 +25,27 @@ DOMAIN_ID_MAX = 101
 #: or ``"61,63,70-75"``. Unset: 1..101 (0 is the default domain of every other ROS user).
 DOMAIN_IDS_ENV = "FSO_ROS_DOMAIN_IDS"
 
+
 def _check_domain_id(domain_id: object, param: str = "domain_id") -> int:
-    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not (
-        DOMAIN_ID_MIN <= domain_id <= DOMAIN_ID_MAX
-    ):
+    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not DOMAIN_ID_MIN <= domain_id <= DOMAIN_ID_MAX:
         raise ParameterError(
-            f"parameter '{param}' must be an integer in {DOMAIN_ID_MIN}..{DOMAIN_ID_MAX}, got {domain_id!r}"
-        )
+            f"parameter '{param}' must be an integer in {DOMAIN_ID_MIN}..{DOMAIN_ID_MAX}, got {domain_id!r}")
     return domain_id
 
 
 def ros_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Environment for a child process of the ROS graph: a copy of ``base`` (default
-    ``os.environ``) with discovery restricted to this machine
-    (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``), ``ROS_DOMAIN_ID``, Fast DDS as RMW and
-    unbuffered Python output. The deprecated ``ROS_LOCALHOST_ONLY`` is removed so that it cannot
-    override the discovery range.
+    """Environment for a child process of the ROS graph: a copy of ``base`` (default ``os.environ``)
+    with discovery restricted to this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``),
+    ``ROS_DOMAIN_ID``, Fast DDS as RMW and unbuffered Python output. The deprecated
+    ``ROS_LOCALHOST_ONLY`` is removed so that it cannot override the discovery range.
 
     :raises ParameterError: if ``domain_id`` is not an integer in 0..101.
     """
     _check_domain_id(domain_id)
     env = dict(os.environ if base is None else base)
     env.pop("ROS_LOCALHOST_ONLY", None)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
-    env["PYTHONUNBUFFERED"] = "1"
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain_id),
+               RMW_IMPLEMENTATION="rmw_fastrtps_cpp", PYTHONUNBUFFERED="1")
     return env
 
 
@@ -60,20 +55,12 @@ def parse_domain_ids(spec: str) -> list[int]:
     :raises ParameterError: for malformed text or ids outside 0..101.
     """
     ids: set[int] = set()
-    for part in str(spec).split(","):
-        part = part.strip()
-        if not part:
-            continue
+    for part in filter(None, (p.strip() for p in str(spec).split(","))):
         try:
-            if "-" in part:
-                lo_text, hi_text = part.split("-", 1)
-                lo, hi = int(lo_text), int(hi_text)
-            else:
-                lo = hi = int(part)
+            lo_text, dash, hi_text = part.partition("-")
+            lo, hi = int(lo_text), int(hi_text if dash else lo_text)
         except ValueError:
-            raise ParameterError(
-                f"domain id list {spec!r}: {part!r} is neither an integer nor a range 'a-b'"
-            ) from None
+            raise ParameterError(f"domain id list {spec!r}: {part!r} is neither an integer nor a range 'a-b'") from None
         if lo > hi:
             raise ParameterError(f"domain id list {spec!r}: empty range {part!r}")
         for value in (lo, hi):
@@ -84,8 +71,8 @@ def parse_domain_ids(spec: str) -> list[int]:
     return sorted(ids)
 
 
-def _default_lock_dir() -> Path:
-    return Path(tempfile.gettempdir()) / "fso_ros-domain-locks"
+def _lock_dir(lock_dir: str | os.PathLike[str] | None) -> Path:
+    return Path(tempfile.gettempdir()) / "fso_ros-domain-locks" if lock_dir is None else Path(lock_dir)
 
 
 def _domain_in_use(domain_id: int, participants: int = 8) -> bool:
@@ -98,10 +85,15 @@ def _domain_in_use(domain_id: int, participants: int = 8) -> bool:
             try:
                 sock.bind(("0.0.0.0", base + 2 * p))
             except OSError as exc:
-                if exc.errno == errno.EADDRINUSE:
-                    return True
-                return False  # cannot tell (e.g. no IPv4): rely on the lock alone
+                return exc.errno == errno.EADDRINUSE  # otherwise cannot tell (e.g. no IPv4): rely on the lock
     return False
+
+
+def _open_lock(path: Path) -> int:
+    try:
+        return os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    except PermissionError:
+        return os.open(path, os.O_RDONLY | os.O_CLOEXEC)
 
 
 class DomainLease:
@@ -123,14 +115,8 @@ class DomainLease:
     :raises ParameterError: for invalid candidates or exclusions.
     """
 
-    def __init__(
-        self,
-        exclude: Iterable[int] = (),
-        *,
-        candidates: Iterable[int] | None = None,
-        lock_dir: str | os.PathLike[str] | None = None,
-        probe_ports: bool = True,
-    ) -> None:
+    def __init__(self, exclude: Iterable[int] = (), *, candidates: Iterable[int] | None = None,
+                 lock_dir: str | os.PathLike[str] | None = None, probe_ports: bool = True) -> None:
         excluded = {_check_domain_id(i, param="exclude") for i in exclude}
         if candidates is None:
             spec = os.environ.get(DOMAIN_IDS_ENV)
@@ -139,16 +125,20 @@ class DomainLease:
             pool = sorted({_check_domain_id(i, param="candidates") for i in candidates})
         pool = [i for i in pool if i not in excluded]
         random.SystemRandom().shuffle(pool)
-        self.lock_dir = Path(lock_dir) if lock_dir is not None else _default_lock_dir()
+        self.lock_dir = _lock_dir(lock_dir)
         self._fd: int | None = None
         self.domain_id: int = -1
         self.lock_path: Path | None = None
-
-        self._make_lock_dir()
+        try:
+            self.lock_dir.mkdir(mode=0o777, exist_ok=True)
+            if self.lock_dir.stat().st_uid == os.getuid():
+                os.chmod(self.lock_dir, 0o1777)  # shared between users, like /tmp
+        except OSError as exc:
+            raise GraphError(f"cannot create the domain lock directory {self.lock_dir}: {exc}") from exc
         busy: list[int] = []
         for domain_id in pool:
             path = self.lock_dir / f"domain-{domain_id}.lock"
-            fd = self._open(path)
+            fd = _open_lock(path)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -169,27 +159,9 @@ class DomainLease:
             except OSError:  # read-only lock file of another user: the lock alone matters
                 pass
             return
-        raise GraphError(
-            f"no free ROS domain id: all {len(pool)} candidate(s) are leased or in use"
-            + (f" (e.g. {sorted(busy)[:10]})" if busy else "")
-            + f"; set {DOMAIN_IDS_ENV} to another range or end the runs holding them"
-        )
-
-    def _make_lock_dir(self) -> None:
-        try:
-            self.lock_dir.mkdir(mode=0o777, exist_ok=True)
-            if self.lock_dir.stat().st_uid == os.getuid():
-                os.chmod(self.lock_dir, 0o1777)  # shared between users, like /tmp
-        except OSError as exc:
-            raise GraphError(f"cannot create the domain lock directory {self.lock_dir}: {exc}") from exc
-
-    @staticmethod
-    def _open(path: Path) -> int:
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
-        except PermissionError:
-            fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
-        return fd
+        raise GraphError(f"no free ROS domain id: all {len(pool)} candidate(s) are leased or in use"
+                         + (f" (e.g. {sorted(busy)[:10]})" if busy else "")
+                         + f"; set {DOMAIN_IDS_ENV} to another range or end the runs holding them")
 
     @property
     def held(self) -> bool:
@@ -227,8 +199,7 @@ class DomainLease:
             pass
 
     def __repr__(self) -> str:
-        state = "held" if self.held else "released"
-        return f"DomainLease(domain_id={self.domain_id}, {state})"
+        return f"DomainLease(domain_id={self.domain_id}, {'held' if self.held else 'released'})"
 
 
 def choose_free_domain_id(exclude: Iterable[int] = (), **kwargs: Any) -> DomainLease:
@@ -239,18 +210,8 @@ def choose_free_domain_id(exclude: Iterable[int] = (), **kwargs: Any) -> DomainL
 
         with choose_free_domain_id() as lease:
             env = ros_environment(lease.domain_id)
-            ...
     """
     return DomainLease(exclude, **kwargs)
-
-
-def _lock_holder(path: Path) -> str:
-    """The pid a lease wrote into its lock file, as text ('' if unknown)."""
-    try:
-        text = path.read_text(encoding="ascii", errors="replace").strip()
-    except OSError:
-        return ""
-    return text if text.isdigit() else ""
 
 
 def lease_domain_id(domain_id: int, *, lock_dir: str | os.PathLike[str] | None = None,
@@ -266,11 +227,15 @@ def lease_domain_id(domain_id: int, *, lock_dir: str | os.PathLike[str] | None =
         return DomainLease(candidates=[domain_id], lock_dir=lock_dir)
     except GraphError:
         pass
-    path = (Path(lock_dir) if lock_dir is not None else _default_lock_dir()) / f"domain-{domain_id}.lock"
-    holder = _lock_holder(path)
+    path = _lock_dir(lock_dir) / f"domain-{domain_id}.lock"
+    try:  # the pid a lease wrote into its lock file ('' if unknown)
+        holder = path.read_text(encoding="ascii", errors="replace").strip()
+    except OSError:
+        holder = ""
+    holder = holder if holder.isdigit() else ""
     locked = False
     try:
-        fd = DomainLease._open(path)
+        fd: int | None = _open_lock(path)
     except OSError:
         fd = None
     if fd is not None:

@@ -31,43 +31,35 @@ _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class _SigactionSnapshot:
-    """The process's C-level action for one signal, saved and restored as opaque bytes with
-    libc's ``sigaction`` (Linux/glibc). This is the only way to put rclpy's C++ handler back:
-    it is installed with ``sigaction`` behind Python's ``signal`` module, which can only
-    install its own trampoline."""
+    """The process's C-level action for one signal, saved and restored as opaque bytes with libc's
+    ``sigaction`` (Linux/glibc): the only way to put rclpy's C++ handler back, since it is installed
+    with ``sigaction`` behind Python's ``signal`` module, which can only install its own trampoline."""
 
     _libc: Any = None
     _size = 1024  # >= sizeof(struct sigaction) on every Linux ABI (152 bytes on x86_64)
-    signum: int
-    buf: Any
 
-    @classmethod
-    def _lib(cls) -> Any:
-        if cls._libc is None:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.sigaction.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
-            libc.sigaction.restype = ctypes.c_int
-            cls._libc = libc
-        return cls._libc
+    def __init__(self, signum: int, buf: Any) -> None:
+        self.signum, self.buf = signum, buf
 
     @classmethod
     def take(cls, signum: int) -> _SigactionSnapshot | None:
         try:
             import ctypes
 
+            if cls._libc is None:
+                libc = ctypes.CDLL(None, use_errno=True)
+                libc.sigaction.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+                libc.sigaction.restype = ctypes.c_int
+                cls._libc = libc
             buf = ctypes.create_string_buffer(cls._size)
-            if cls._lib().sigaction(signum, None, buf) != 0:
+            if cls._libc.sigaction(signum, None, buf) != 0:
                 return None
         except (OSError, AttributeError, ImportError):
             return None
-        snap = cls()
-        snap.signum, snap.buf = signum, buf
-        return snap
+        return cls(signum, buf)
 
     def restore(self) -> bool:
-        return self._lib().sigaction(self.signum, self.buf, None) == 0
+        return bool(self._libc.sigaction(self.signum, self.buf, None) == 0)
 
 
 class _StopSignal:
@@ -82,6 +74,14 @@ class _StopSignal:
 
 
 _STOP = _StopSignal()
+
+
+def _install(sig: int) -> Any:
+    """Put the recording handler in Python's table for ``sig``; return (and remember) the one it replaced."""
+    previous = signal.signal(sig, _on_stop_signal)
+    if previous is not _on_stop_signal:
+        _STOP.forward[sig] = previous
+    return previous
 
 
 def _on_stop_signal(signum: int, frame: Any) -> None:
@@ -128,9 +128,7 @@ def install_stop_handlers() -> None:
     if _STOP.persistent:
         return
     for sig in _STOP_SIGNALS:
-        previous = signal.signal(sig, _on_stop_signal)
-        if previous is not _on_stop_signal:
-            _STOP.forward[sig] = previous
+        _install(sig)
     _STOP.persistent = True
 
 
@@ -158,18 +156,12 @@ class SignalGuard:
     def __enter__(self) -> SignalGuard:
         if not self.enabled or _STOP.persistent:  # persistent: our handler is already in place
             return self
-        snaps = {sig: _SigactionSnapshot.take(sig) for sig in _STOP_SIGNALS}
-        if any(snap is None for snap in snaps.values()):
+        snaps = [snap for sig in _STOP_SIGNALS if (snap := _SigactionSnapshot.take(sig)) is not None]
+        if len(snaps) < len(_STOP_SIGNALS):
             self.enabled = False
             return self
         _STOP.active += 1
-        for sig in _STOP_SIGNALS:
-            previous = signal.signal(sig, _on_stop_signal)
-            if previous is not _on_stop_signal:
-                _STOP.forward[sig] = previous
-            snap = snaps[sig]
-            assert snap is not None  # checked above
-            self._saved.append((int(sig), previous, snap))
+        self._saved = [(int(snap.signum), _install(snap.signum), snap) for snap in snaps]
         return self
 
     def __exit__(self, *_exc: object) -> None:

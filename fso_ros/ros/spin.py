@@ -23,7 +23,6 @@ from fso_ros.ros.signals import SignalGuard, StopRequested, handlers_persistent,
 
 RCLError = _rclpy_impl.RCLError
 
-
 #: Executor kinds accepted by :func:`make_executor` (first one is the default).
 EXECUTORS = ("events", "single")
 
@@ -36,14 +35,12 @@ def make_executor(kind: str = "events", *, context: Any = None, param: str = "ex
     never call it without a timeout, see :mod:`fso_ros.ros.signals`).
     ``"single"``: ``rclpy.executors.SingleThreadedExecutor``.
 
-    :param context: rclpy context (default: the default context; it must be initialised for
-        ``"events"``).
+    :param context: rclpy context (default: the default one; it must be initialised for ``"events"``).
     :param param: name of the user-facing parameter, used in the error message.
     :raises ParameterError: for an unknown kind.
     """
     if not isinstance(kind, str) or kind not in EXECUTORS:
-        allowed = ", ".join(repr(k) for k in EXECUTORS)
-        raise ParameterError(f"parameter '{param}' must be one of {allowed}, got {kind!r}")
+        raise ParameterError(f"parameter '{param}' must be one of {', '.join(map(repr, EXECUTORS))}, got {kind!r}")
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
@@ -57,16 +54,9 @@ def _check_positive(value: object, param: str) -> float:
     return float(value)
 
 
-def spin_until_shutdown(
-    node: Any,
-    executor_kind: str = "events",
-    period_s: float = 0.05,
-    should_stop: Callable[[], bool] | None = None,
-    *,
-    executor: Any = None,
-    handle_signals: bool = True,
-    shutdown_on_signal: bool = True,
-) -> None:
+def spin_until_shutdown(node: Any, executor_kind: str = "events", period_s: float = 0.05,
+                        should_stop: Callable[[], bool] | None = None, *, executor: Any = None,
+                        handle_signals: bool = True, shutdown_on_signal: bool = True) -> None:
     """Spin ``node`` until SIGINT/SIGTERM, ``should_stop()`` or the shutdown of its context.
 
     The loop calls ``executor.spin_once(timeout_sec=period_s)`` (never an untimed call, which
@@ -81,14 +71,12 @@ def spin_until_shutdown(
     called. Otherwise rclpy's ``KeyboardInterrupt``/``ExternalShutdownException`` end the loop.
 
     On exit (normal or by exception) the node is removed from the executor and, unless the
-    executor was passed in by the caller, the executor is shut down. The node itself and the
-    rclpy context are left to the caller (``node.destroy_node()``, ``rclpy.try_shutdown()``).
-    Exceptions raised by callbacks or by ``should_stop`` propagate.
+    executor was passed in by the caller (``executor``; else a new one of ``executor_kind``, one
+    of :data:`EXECUTORS`), the executor is shut down. The node itself and the rclpy context are
+    left to the caller (``node.destroy_node()``, ``rclpy.try_shutdown()``). Exceptions raised by
+    callbacks or by ``should_stop`` propagate. ``period_s`` (the timeout of each ``spin_once``)
+    bounds the reaction time to signals and to ``should_stop``.
 
-    :param executor_kind: one of :data:`EXECUTORS`, used when ``executor`` is None.
-    :param period_s: timeout of each ``spin_once``; bounds the reaction time to signals and to
-        ``should_stop``.
-    :param executor: an existing executor to use (owned by the caller: not shut down here).
     :raises ParameterError: for an unknown executor kind or a non-positive period.
     """
     period = _check_positive(period_s, "period_s")
@@ -109,9 +97,7 @@ def spin_until_shutdown(
                     if shutdown_on_signal:
                         context.try_shutdown()
                     break
-                if not context.ok():
-                    break
-                if should_stop is not None and should_stop():
+                if not context.ok() or (should_stop is not None and should_stop()):
                     break
                 try:
                     if batch is not None:
@@ -124,9 +110,8 @@ def spin_until_shutdown(
                 except (ExternalShutdownException, KeyboardInterrupt):
                     break
                 except RCLError:
-                    # e.g. "failed to initialize wait set: the given context is not valid": the
-                    # context was shut down (rclpy's signal handler runs in its own thread)
-                    # between the ok() check and spin_once.
+                    # e.g. "failed to initialize wait set: the given context is not valid": the context was
+                    # shut down (rclpy's signal handler runs in its own thread) between ok() and spin_once.
                     if context.ok():
                         raise
                     break
@@ -137,8 +122,11 @@ def spin_until_shutdown(
             if owned:
                 executor.shutdown(timeout_sec=1.0)
 
+
 def _required(endpoint: Any, min_count: int | Mapping[Any, int]) -> int:
+    value: Any = min_count
     if isinstance(min_count, Mapping):
+        value = 1
         for key in (endpoint, endpoint.topic_name):
             try:
                 if key in min_count:
@@ -146,25 +134,14 @@ def _required(endpoint: Any, min_count: int | Mapping[Any, int]) -> int:
                     break
             except TypeError:  # unhashable key type in a user mapping
                 continue
-        else:
-            value = 1
-    else:
-        value = min_count
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise ParameterError(f"parameter 'min_count' must be an integer >= 0, got {value!r}")
     return value
 
 
-def wait_for_matches(
-    node: Any,
-    publishers: Iterable[Any] = (),
-    subscriptions: Iterable[Any] = (),
-    min_count: int | Mapping[Any, int] = 1,
-    timeout_s: float = 10.0,
-    executor: Any = None,
-    *,
-    poll_s: float = 0.01,
-) -> None:
+def wait_for_matches(node: Any, publishers: Iterable[Any] = (), subscriptions: Iterable[Any] = (),
+                     min_count: int | Mapping[Any, int] = 1, timeout_s: float = 10.0, executor: Any = None, *,
+                     poll_s: float = 0.01) -> None:
     """Wait until every publisher has at least n matched subscriptions and every subscription
     at least n matched publishers.
 
@@ -186,59 +163,46 @@ def wait_for_matches(
     """
     timeout = _check_positive(timeout_s, "timeout_s")
     poll = _check_positive(poll_s, "poll_s")
-    checks: list[tuple[str, Any, Callable[[], int], int]] = []
-    for pub in publishers:
-        checks.append(("publisher", pub, pub.get_subscription_count, _required(pub, min_count)))
-    for sub in subscriptions:
-        checks.append(("subscription", sub, sub.get_publisher_count, _required(sub, min_count)))
-
-    added = False
-    if executor is not None and node not in executor.get_nodes():
+    checks = [("publisher", pub, pub.get_subscription_count, _required(pub, min_count)) for pub in publishers]
+    checks += [("subscription", sub, sub.get_publisher_count, _required(sub, min_count)) for sub in subscriptions]
+    added = executor is not None and node not in executor.get_nodes()
+    if added:
         executor.add_node(node)
-        added = True
     deadline = time.monotonic() + timeout
+    name = node.get_fully_qualified_name()
     try:
         while True:
             signum = stop_signal()
             if not node.context.ok() or signum is not None:
-                raise StopRequested(
-                    f"node '{node.get_fully_qualified_name()}': "
-                    + ("the ROS context was shut down" if signum is None
-                       else f"stop signal {signal.Signals(signum).name} received")
-                    + " while waiting for matching endpoints"
-                )
+                raise StopRequested(f"node '{name}': " + ("the ROS context was shut down" if signum is None else
+                                                          f"stop signal {signal.Signals(signum).name} received")
+                                    + " while waiting for matching endpoints")
             try:
-                short = [(kind, ep, count(), need) for kind, ep, count, need in checks]
+                short = [(kind, ep, seen, need) for kind, ep, count, need in checks if (seen := count()) < need]
             except RCLError:
                 if node.context.ok():
                     raise
                 continue  # context shut down meanwhile: reported by the check above
-            short = [item for item in short if item[2] < item[3]]
             if not short:
                 return
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                details = "; ".join(
-                    f"{kind} '{ep.topic_name}' has {seen} matched "
-                    f"{'subscription' if kind == 'publisher' else 'publisher'}(s), needs {need}"
-                    for kind, ep, seen, need in short
-                )
+                details = "; ".join(f"{kind} '{ep.topic_name}' has {seen} matched "
+                                    f"{'subscription' if kind == 'publisher' else 'publisher'}(s), needs {need}"
+                                    for kind, ep, seen, need in short)
                 topics = ", ".join(sorted({ep.topic_name for _, ep, _, _ in short}))
-                raise GraphError(
-                    f"node '{node.get_fully_qualified_name()}': topics not matched within "
-                    f"{timeout:g} s: {topics} ({details}). Is the peer running, on the same "
-                    f"ROS_DOMAIN_ID ({os.environ.get('ROS_DOMAIN_ID', 'unset')}), with compatible QoS?"
-                )
+                raise GraphError(f"node '{name}': topics not matched within {timeout:g} s: {topics} ({details}). "
+                                 f"Is the peer running, on the same ROS_DOMAIN_ID "
+                                 f"({os.environ.get('ROS_DOMAIN_ID', 'unset')}), with compatible QoS?")
             step = min(poll, remaining)
-            if executor is not None:
-                try:
-                    executor.spin_once(timeout_sec=step)
-                except (ExternalShutdownException, RCLError):
-                    if node.context.ok():
-                        raise
-                    continue  # reported by the context check above
-            else:
+            if executor is None:
                 time.sleep(step)
+                continue
+            try:
+                executor.spin_once(timeout_sec=step)
+            except (ExternalShutdownException, RCLError):
+                if node.context.ok():
+                    raise  # else: reported by the context check above
     finally:
         if added:
             executor.remove_node(node)
