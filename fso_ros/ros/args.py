@@ -71,8 +71,8 @@ def check_ros_arguments(argv: list[str]) -> None:
             if name in config.PARAMETERS:
                 config.validate_value(name, value)
 
-def _ros_arg_sections(argv: Iterable[str]) -> list[list[str]]:
-    """The ``--ros-args ... [--]`` sections of a command line."""
+def _ros_arg_pairs(argv: Iterable[str], flags: tuple[str, ...]) -> list[str]:
+    """The values of ``flags`` (e.g. ``-p``) inside the ``--ros-args ... [--]`` sections of a command line."""
     sections: list[list[str]] = []
     current: list[str] | None = None
     for token in argv:
@@ -83,73 +83,43 @@ def _ros_arg_sections(argv: Iterable[str]) -> list[list[str]]:
             current = None
         elif current is not None:
             current.append(token)
-    return sections
+    return [value for section in sections for flag, value in zip(section, section[1:]) if flag in flags]
 
 
 def command_line_parameters(argv: Iterable[str]) -> set[str]:
     """Names set with ``-p NAME:=VALUE`` / ``--param NAME:=VALUE`` on a ROS command line."""
-    names: set[str] = set()
-    for section in _ros_arg_sections(argv):
-        for flag, value in zip(section, section[1:]):
-            if flag in ("-p", "--param") and ":=" in value:
-                names.add(value.split(":=", 1)[0])
-    return names
-
-
-def parameter_files(argv: Iterable[str]) -> list[str]:
-    """Paths given with ``--params-file`` on a ROS command line."""
-    files: list[str] = []
-    for section in _ros_arg_sections(argv):
-        files += [value for flag, value in zip(section, section[1:]) if flag == "--params-file"]
-    return files
+    return {value.split(":=", 1)[0] for value in _ros_arg_pairs(argv, ("-p", "--param")) if ":=" in value}
 
 
 def file_parameter_sections(argv: Iterable[str], node_name: str) -> tuple[set[str], set[str]]:
     """(names in wildcard sections such as ``/**``, names in this node's own sections) of the
-    parameter files on the command line. rcl has already parsed them (inside ``rclpy.init``); this
-    only tells where a name came from. An unreadable file contributes nothing."""
+    parameter files (``--params-file``) on the command line. rcl has already parsed them (inside
+    ``rclpy.init``); this only tells where a name came from. An unreadable file contributes nothing."""
     import yaml
 
     shared: set[str] = set()
     own: set[str] = set()
-    for path in parameter_files(argv):
+    for path in _ros_arg_pairs(argv, ("--params-file",)):
         try:
             document = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
         except (OSError, yaml.YAMLError):
             continue
-        if not isinstance(document, Mapping):
-            continue
-        for section, body in document.items():
+        for section, body in document.items() if isinstance(document, Mapping) else ():
             params = body.get("ros__parameters") if isinstance(body, Mapping) else None
             if not isinstance(params, Mapping):
                 continue
             names = set(config.flatten(params))
-            key = str(section)
-            if "*" in key:
+            if "*" in str(section):
                 shared |= names
-            elif key.rsplit("/", 1)[-1] == node_name:
+            elif str(section).rsplit("/", 1)[-1] == node_name:
                 own |= names
     return shared, own
-
-
-def _is_ros_own(name: str) -> bool:
-    return name in ROS_OWN_PARAMETERS or name.startswith(QOS_OVERRIDES_PREFIX)
-
-
-def node_parameter_names(cls: type[FsoNode]) -> set[str]:
-    """Every parameter name a node of class ``cls`` declares (outputs excluded)."""
-    return set(config.PARAMETERS) | {p.name for p in COMMON_PARAMETERS + cls.node_parameters}
 
 
 def graph_parameter_names() -> set[str]:
     """The union of every fso_ros node's parameters: what a shared ``/**`` section may hold."""
     return (set(ROS_OWN_PARAMETERS) | set(config.PARAMETERS)
             | {p.name for p in COMMON_PARAMETERS + RECORDER_PARAMETERS + REPLAY_PARAMETERS})
-
-
-def nearest_name(name: str, candidates: Iterable[str]) -> str | None:
-    """The valid name a misspelled ``name`` most likely meant (:func:`fso_ros.config.nearest_parameter`)."""
-    return config.nearest_parameter(name, candidates)
 
 
 def check_parameter_overrides(cls: type[FsoNode], node_name: str, overrides: Iterable[str],
@@ -164,9 +134,10 @@ def check_parameter_overrides(cls: type[FsoNode], node_name: str, overrides: Ite
     :raises ParameterError: naming the parameter and the nearest valid name.
     """
     argv = list(argv)
-    declared = node_parameter_names(cls)
+    declared = set(config.PARAMETERS) | {p.name for p in COMMON_PARAMETERS + cls.node_parameters}
     outputs = {name for name, _ in cls.output_parameters}
-    unknown = sorted(n for n in overrides if n not in declared and not _is_ros_own(n))
+    unknown = sorted(n for n in overrides if n not in declared and n not in ROS_OWN_PARAMETERS
+                     and not n.startswith(QOS_OVERRIDES_PREFIX))
     if not unknown:
         return
     cli = command_line_parameters(argv)
@@ -185,7 +156,7 @@ def check_parameter_overrides(cls: type[FsoNode], node_name: str, overrides: Ite
         else:
             candidates = declared
         where = "the shared '/**' section" if from_shared else ("-p" if name in cli else "the parameters")
-        hint = nearest_name(name, candidates)
+        hint = config.nearest_parameter(name, candidates)
         raise ParameterError(
             f"node '{node_name}': unknown parameter '{name}' (from {where})"
             + (f"; did you mean '{hint}'?" if hint else "")

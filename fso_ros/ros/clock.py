@@ -13,11 +13,7 @@ class RunningStats:
     """Mean, population variance (Welford), min and max of a stream of floats."""
 
     def __init__(self) -> None:
-        self.n = 0
-        self.mean = 0.0
-        self.m2 = 0.0
-        self.min = math.inf
-        self.max = -math.inf
+        self.n, self.mean, self.m2, self.min, self.max = 0, 0.0, 0.0, math.inf, -math.inf
 
     def add(self, value: float) -> None:
         self.n += 1
@@ -29,10 +25,9 @@ class RunningStats:
 
     def as_dict(self) -> dict[str, float | int | None]:
         if not self.n:
-            return {"n": 0, "mean": None, "var": None, "std": None, "min": None, "max": None}
+            return {"n": 0, **dict.fromkeys(("mean", "var", "std", "min", "max"))}
         var = self.m2 / self.n
-        return {"n": self.n, "mean": self.mean, "var": var, "std": math.sqrt(var), "min": self.min,
-                "max": self.max}
+        return {"n": self.n, "mean": self.mean, "var": var, "std": math.sqrt(var), "min": self.min, "max": self.max}
 
 
 class RunClock:
@@ -51,13 +46,8 @@ class RunClock:
     MAX_GAPS = 20
 
     def __init__(self, dt: float, capacity: int, t0: float, first_slot: int = 0) -> None:
-        self.dt = dt
-        self.t0 = t0
-        self.first_slot = first_slot
-        self.next_slot = first_slot
-        self.late = 0
-        self.missed = 0
-        self.served = 0
+        self.dt, self.t0, self.first_slot, self.next_slot = dt, t0, first_slot, first_slot
+        self.late = self.missed = self.served = 0
         #: (first missed slot, slots missed) of the first MAX_GAPS gaps: where the time went.
         self.gaps: list[tuple[int, int]] = []
         self.lateness = np.empty(max(capacity, 1))
@@ -99,17 +89,11 @@ class RunClock:
         percentiles."""
         slots = self.served + self.missed
         counts: dict[str, Any] = {
-            "first_slot": self.first_slot,
-            "periods_served": self.served, "late_periods": self.late, "missed_periods": self.missed,
-            "on_time_fraction": (self.served - self.late) / slots if slots else None,
-            "missed_gaps": [list(gap) for gap in self.gaps],
-        }
-        if not percentiles:
-            return counts
-        samples = self.lateness[: min(self.served, self.lateness.size)]
-        return {
-            **counts,
-            "lateness_p50_ms": float(np.percentile(samples, 50) * 1e3) if samples.size else None,
-            "lateness_p99_ms": float(np.percentile(samples, 99) * 1e3) if samples.size else None,
-            "lateness_max_ms": float(samples.max() * 1e3) if samples.size else None,
-        }
+            "first_slot": self.first_slot, "periods_served": self.served, "late_periods": self.late,
+            "missed_periods": self.missed, "on_time_fraction": (self.served - self.late) / slots if slots else None,
+            "missed_gaps": [list(gap) for gap in self.gaps]}
+        if percentiles:
+            samples = self.lateness[: min(self.served, self.lateness.size)]
+            ms = [float(v * 1e3) for v in (*np.percentile(samples, [50, 99]), samples.max())] if samples.size else [None] * 3
+            counts.update(zip(("lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms"), ms))
+        return counts

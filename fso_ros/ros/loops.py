@@ -36,11 +36,10 @@ def run_periodic(node: FsoNode, executor: Any) -> None:
     written after the loop, under normal scheduling again, so that a node finishing first does
     not hold a core while the others serve their last slots.
     """
-    assert node.run_clock is not None
     clock = node.run_clock
+    assert clock is not None
     set_timer_slack(1)
-    priority = node.scenario.realtime_priority
-    context = node.context
+    priority, context = node.scenario.realtime_priority, node.context
     ready = Future()  # never completed: spin_until_future_complete(timeout 0) only drains ready work
     executor.add_node(node)
     node.in_periodic_loop = True
@@ -82,8 +81,7 @@ def run_lockstep_polling(node: FsoNode, executor: Any) -> None:
     """
     ready = Future()  # never completed: spin_until_future_complete(timeout 0) only drains ready work
     context = node.context
-    busy = node.scenario.lockstep_inputs == "yield"
-    waiter = None if busy else InputWaiter(context, node.polled_inputs())
+    waiter = None if node.scenario.lockstep_inputs == "yield" else InputWaiter(context, node.polled_inputs())
     executor.add_node(node)
     next_serve = 0.0
     try:

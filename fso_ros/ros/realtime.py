@@ -55,10 +55,7 @@ def set_fifo_priority(priority: int, param: str = "run.realtime_priority") -> No
     if not hasattr(os, "sched_setscheduler"):
         raise ParameterError(f"parameter '{param}' = {priority}: this platform has no SCHED_FIFO; use 0")
     try:
-        if priority > 0:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        else:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER, os.sched_param(max(priority, 0)))
     except PermissionError:
         import resource
 
@@ -74,12 +71,11 @@ def set_fifo_priority(priority: int, param: str = "run.realtime_priority") -> No
 def check_fifo_priority(priority: int, param: str = "run.realtime_priority") -> None:
     """Raise :class:`ParameterError` now if ``priority`` could not be used (tried on the calling
     thread, which is put back under its previous policy at once)."""
-    if priority <= 0:
-        return
-    policy = os.sched_getscheduler(0)
-    previous = os.sched_getparam(0)
-    set_fifo_priority(priority, param)
-    os.sched_setscheduler(0, policy, previous)
+    if priority > 0:
+        policy, previous = os.sched_getscheduler(0), os.sched_getparam(0)
+        set_fifo_priority(priority, param)
+        os.sched_setscheduler(0, policy, previous)
+
 
 def renice_other_threads(niceness: int) -> int:
     """Raise the niceness of every thread of this process but the calling one (Linux; unprivileged).
@@ -96,12 +92,10 @@ def renice_other_threads(niceness: int) -> int:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
         return 0
-    for tid in tids:
-        if tid == me:
-            continue
+    for tid in (t for t in tids if t != me):
         try:
             os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), niceness))
             changed += 1
         except OSError:  # the thread ended meanwhile
-            continue
+            pass
     return changed

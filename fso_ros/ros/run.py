@@ -46,11 +46,9 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
         check_ros_arguments(argv)
         rclpy.init(args=args)
     except FsoError as exc:
-        print(f"{program}: error: {exc}", file=sys.stderr)
-        return exc.exit_code
+        return _report_error(exc, program)
     except (RCLError, RuntimeError) as exc:  # rcl parses the --ros-args (and every --params-file) itself
-        print(f"{program}: error: invalid ROS arguments: {_one_line(str(exc))}", file=sys.stderr)
-        return ParameterError.exit_code
+        return _report_error(ParameterError(f"invalid ROS arguments: {_one_line(str(exc))}"), program)
     install_stop_handlers()  # a signal during start-up is a clean stop too, not a traceback
     node: FsoNode | None = None
     executor: Any = None
@@ -89,8 +87,7 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
                 node.let_peers_hear()
                 raise node.fatal
     except FsoError as exc:
-        print(f"{program}: error: {exc}", file=sys.stderr)
-        code = exc.exit_code
+        code = _report_error(exc, program)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -114,6 +111,7 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
     return code
 
 
-def _report_error(exc: FsoError) -> int:
-    print(f"{sys.argv[0].rsplit('/', 1)[-1]}: error: {exc}", file=sys.stderr)
+def _report_error(exc: FsoError, program: str | None = None) -> int:
+    """Print ``exc`` as the node's one-line error (``program`` default: this process's name); its exit code."""
+    print(f"{sys.argv[0].rsplit('/', 1)[-1] if program is None else program}: error: {exc}", file=sys.stderr)
     return exc.exit_code

@@ -9,7 +9,8 @@ import pytest
 pytest.importorskip("rclpy")
 
 from fso_ros.errors import ParameterError  # noqa: E402
-from fso_ros.ros.args import check_parameter_overrides, command_line_parameters, file_parameter_sections, graph_parameter_names, nearest_name, wants_help  # noqa: E402
+from fso_ros.config import nearest_parameter as nearest_name  # noqa: E402
+from fso_ros.ros.args import check_parameter_overrides, command_line_parameters, file_parameter_sections, graph_parameter_names, wants_help  # noqa: E402
 from fso_ros.ros.node import FsoNode  # noqa: E402
 
 
