@@ -121,19 +121,9 @@ def outage_probability(margin: ArrayLike, sigma2: float) -> FloatArray:
     .. math::
         P_o(m) = \int_0^{I_0/m} p(I)\, dI = \Phi\left(\frac{\ln(1/m) + \sigma^2/2}{\sigma}\right),
 
-    evaluated with :func:`scipy.special.ndtr` (accurate far into the tail).
-
-    Parameters
-    ----------
-    margin : array_like
-        Power margin ``m`` as a ratio (not dB), ``> 0``.
-    sigma2 : float
-        Log-irradiance variance :math:`\sigma^2 > 0`.
-
-    Returns
-    -------
-    ndarray
-        :math:`P_o(m)`, same shape as ``margin``.
+    evaluated with :func:`scipy.special.ndtr` (accurate far into the tail), for a power margin
+    ``margin`` as a ratio (not dB) ``> 0`` and a log-irradiance variance ``sigma2 > 0``; same shape
+    as ``margin``.
 
     Raises
     ------
@@ -265,21 +255,8 @@ def ber_ook_lognormal(snr_db: ArrayLike, sigma2: float, n_nodes: int = 30) -> Fl
     (nodes/weights from :func:`numpy.polynomial.hermite.hermgauss`), summed in the log domain so
     that very small BERs do not underflow. Accuracy: with 30 nodes and :math:`\sigma^2 \le 0.06`,
     relative error below ``1e-9`` for BER down to ~``1e-7``; the quadrature degrades at very high
-    SNR (BER far below that) — raise ``n_nodes``.
-
-    Parameters
-    ----------
-    snr_db : array_like
-        Electrical SNR in dB.
-    sigma2 : float
-        Log-irradiance variance :math:`\sigma^2 > 0` of eq. (1).
-    n_nodes : int, optional
-        Number of Gauss–Hermite nodes, in [1, 500]. Default 30.
-
-    Returns
-    -------
-    ndarray
-        Average BER, same shape as ``snr_db``.
+    SNR (BER far below that) — raise ``n_nodes`` (in [1, 500]). ``snr_db``: electrical SNR in dB (the
+    BER has its shape); ``sigma2 > 0``: the log-irradiance variance of eq. (1).
     """
     s2 = _check_sigma2(sigma2)
     n = _check_n_nodes(n_nodes)
@@ -435,16 +412,8 @@ def link_metrics(sigma2: float, p_outage: float = 1e-6, ber_targets: Sequence[fl
         m_{Chernoff} = e^{\sqrt{-2\sigma^2 \ln(2P_o)} + \sigma^2/2},
 
     and :math:`\mathrm{SNR_{dB}}` solves :math:`\mathrm{BER}(\mathrm{SNR}) = ` target for each
-    target (:func:`snr_for_ber` with ``sigma2`` and ``n_nodes`` Gauss–Hermite nodes).
-
-    Parameters
-    ----------
-    sigma2 : float
-        Variance, ``> 0``.
-    p_outage : float, optional
-        Target outage probability in (0, 0.5). Default ``1e-6`` (the paper's example).
-    ber_targets : sequence of float, optional
-        BER targets in (0, 0.5). Default ``(1e-1, 1e-3)``.
+    target (:func:`snr_for_ber` with ``sigma2`` and ``n_nodes`` Gauss–Hermite nodes). ``sigma2 > 0``;
+    ``p_outage`` in (0, 0.5), default ``1e-6`` (the paper's example); ``ber_targets`` each in (0, 0.5).
     """
     s2 = _check_sigma2(sigma2)
     p = _check_p_outage(p_outage)

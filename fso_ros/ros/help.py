@@ -44,17 +44,15 @@ def node_help(factory: Any) -> str:
               " mode, sample period and the epoch", ""]
     lines += ["Parameters (all read-only at run time; unknown names stop the node with exit code 2):",
               "  scenario (the same on every node, e.g. config/paper.yaml's '/**' section):"]
-    for spec in config.PARAMETERS.values():
-        lines.append(f"    {spec.name} ({spec.kind}, default {spec.default!r}): {spec.description}"
-                     + (f" [{spec.unit}]" if spec.unit else "") + f"; allowed: {spec.range_text()}")
-    lines.append("    (real time: run.steps bounds a run only when given with -p, as the launcher does; a node "
-                 "started by hand runs until stopped)")
-    lines.append("  node:")
-    for param in COMMON_PARAMETERS + cls.node_parameters:
-        lines.append(f"    {param.name} (default {param.default!r}): {param.description}")
+    lines += [f"    {spec.name} ({spec.kind}, default {spec.default!r}): {spec.description}"
+              + (f" [{spec.unit}]" if spec.unit else "") + f"; allowed: {spec.range_text()}"
+              for spec in config.PARAMETERS.values()]
+    lines += ["    (real time: run.steps bounds a run only when given with -p, as the launcher does; a node "
+              "started by hand runs until stopped)", "  node:"]
+    lines += [f"    {param.name} (default {param.default!r}): {param.description}"
+              for param in COMMON_PARAMETERS + cls.node_parameters]
     if cls.output_parameters:
         lines.append("  outputs (read-only, set at start-up; ros2 param get):")
-        for out_name, description in cls.output_parameters:
-            lines.append(f"    {out_name}: {description}")
+        lines += [f"    {out_name}: {description}" for out_name, description in cls.output_parameters]
     lines.append("  also rclpy's own: " + ", ".join(ROS_OWN_PARAMETERS) + f", {QOS_OVERRIDES_PREFIX}*")
     return "\n".join(lines)
