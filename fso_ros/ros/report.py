@@ -20,8 +20,7 @@ class ReportWriter:
         self._lock = threading.Lock()  # one writer of the file at a time; guards _written
         self._wake = threading.Condition()  # guards _pending and _made
         self._pending: tuple[int, str] | None = None
-        self._made = 0
-        self._written = 0
+        self._made = self._written = 0
         self._thread: threading.Thread | None = None
 
     def _number(self) -> int:
