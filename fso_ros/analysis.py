@@ -9,11 +9,10 @@ The bag's ``custom_data`` is not used.
 
 :func:`analyze_bag` computes, from the messages alone, the pointing-error statistics and the
 outage margins (exact and "Chernoff") and required SNRs by the two routes of
-:mod:`fso_ros.metrics`: ``paper_route`` (:math:`\sigma^2 :=` the pointing-error variance, as the
-paper's Section 5.2 does) and ``irradiance_route`` (from the recorded ``/fso/irradiance``:
-:math:`\sigma^2 = \operatorname{var}(\ln I)` and the empirical BER over the samples).
-:func:`compare` turns an open-loop and a closed-loop result into the paper's comparison
-(variance reduction, margin and SNR gains). Nothing here imports rclpy.
+:mod:`fso_ros.metrics`: ``paper_route`` (:math:`\sigma^2 :=` the pointing-error variance) and
+``irradiance_route`` (from the recorded ``/fso/irradiance``). :func:`compare` turns an open-loop
+and a closed-loop result into the paper's comparison (variance reduction, margin and SNR gains).
+Nothing here imports rclpy.
 
 SNR convention: :math:`\mathrm{SNR} = (\eta\,\mathrm E[I])^2 / N_0` (see :mod:`fso_ros.metrics`).
 """

@@ -64,11 +64,10 @@ def spin_until_shutdown(node: Any, executor_kind: str = "events", period_s: floa
     signal, ``context.ok()``, ``should_stop()``.
 
     Signals (main thread, ``handle_signals`` true): while the loop runs, SIGINT and SIGTERM only
-    record the signal (:mod:`fso_ros.ros.signals`); the loop ends when the current ``spin_once``
+    record the signal (:class:`~.signals.SignalGuard`); the loop ends when the current ``spin_once``
     returns (1-10 ms with traffic, <= ``period_s`` idle) and, if ``shutdown_on_signal``, shuts the
-    node's context down as rclpy's handler would. The previous C-level handlers are put back on
-    return, so between two loops rclpy's handling applies unless :func:`~.signals.install_stop_handlers` was
-    called. Otherwise rclpy's ``KeyboardInterrupt``/``ExternalShutdownException`` end the loop.
+    node's context down as rclpy's handler would. Otherwise rclpy's ``KeyboardInterrupt`` /
+    ``ExternalShutdownException`` end the loop.
 
     On exit (normal or by exception) the node is removed from the executor and, unless the
     executor was passed in by the caller (``executor``; else a new one of ``executor_kind``, one
