@@ -369,13 +369,18 @@ class FsoNode(Node):
         taken_count = 0
         for polled, on_message, with_info in self._polled:
             if with_info:
-                for taken in iter(polled.take_raw_with_info, None):
+                taken = polled.take_raw_with_info()
+                while taken is not None:
                     on_message(*taken)
                     taken_count += 1
-            else:
-                for raw in iter(polled.take_raw, None):
-                    on_message(raw)
-                    taken_count += 1
+                    taken = polled.take_raw_with_info()
+                continue
+            take = polled.take_raw
+            raw = take()
+            while raw is not None:
+                on_message(raw)
+                taken_count += 1
+                raw = take()
         return taken_count
 
     @property
