@@ -142,19 +142,14 @@ def check_parameter_overrides(cls: type[FsoNode], node_name: str, overrides: Ite
         return
     cli = command_line_parameters(argv)
     shared, own = file_parameter_sections(argv, node_name)
-    union: set[str] | None = None
     for name in unknown:
         if name in outputs:
             raise ParameterError(f"node '{node_name}': parameter '{name}' is a read-only output (the node sets it "
                                  "at start-up); it cannot be overridden")
         from_shared = name in shared and name not in cli and name not in own
-        if from_shared:
-            union = graph_parameter_names() if union is None else union
-            if name in union:
-                continue  # another node's parameter in the shared section
-            candidates = union
-        else:
-            candidates = declared
+        candidates = graph_parameter_names() if from_shared else declared
+        if from_shared and name in candidates:
+            continue  # another node's parameter in the shared section
         where = "the shared '/**' section" if from_shared else ("-p" if name in cli else "the parameters")
         hint = config.nearest_parameter(name, candidates)
         raise ParameterError(
