@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit
 
 from fso_ros import control_law as _law
+from fso_ros import numerics as _numerics
 from fso_ros.models import channel_step as _channel
 from fso_ros.models import feedback_link as _link
 from fso_ros.models import newton as _newton
@@ -44,7 +45,7 @@ from fso_ros.models import newton as _newton
 NOT_CONVERGED = -1
 
 _PLAIN = (_channel.explicit_step, _channel.implicit_step, _law.control_at, _law.advance_base, _law.deviation,
-          _law.law_output, _law.law_step, _link.link_transmit)
+          _law.law_output, _law.law_step, _link.link_transmit, _numerics.chan_merge)
 
 
 def _digest() -> int:
@@ -83,6 +84,7 @@ law_output = _jit(_law.law_output, control_at=control_at)
 law_step = _jit(_law.law_step, control_at=control_at, advance_base=advance_base, deviation=deviation,
                 law_output=law_output)
 link_transmit = _jit(_link.link_transmit)
+chan_merge = _jit(_numerics.chan_merge)
 
 
 def _steps(digest: int) -> Callable[..., Any]:
@@ -105,6 +107,12 @@ def _steps(digest: int) -> Callable[..., Any]:
 steps = njit(cache=True, nogil=True)(_steps(_DIGEST))
 
 
+#: Runs one call of :func:`run_block` advances side by side (lanes): their channel steps are written
+#: out one after the other in straight-line code, so that the processor overlaps the ``log`` and the
+#: divisions of independent runs instead of waiting on one run's chain (each step needs the last).
+LANES = 4
+
+
 def _run_block(digest: int) -> Callable[..., Any]:
     def run_block(n: int, k0: int, x_p: np.ndarray, x_l: np.ndarray, w_p: np.ndarray, w_l: np.ndarray,
                   drops: np.ndarray, channel: np.ndarray, implicit: bool, aperture: np.ndarray,
@@ -113,7 +121,8 @@ def _run_block(digest: int) -> Callable[..., Any]:
                   closed: bool, predict: bool, law_latency: int, law: np.ndarray, K_u: np.ndarray,
                   base_p: np.ndarray, base_l: np.ndarray, base_sample: np.ndarray, base_at: np.ndarray,
                   history: np.ndarray, output: np.ndarray, first: int, outside: np.ndarray, bad_value: np.ndarray,
-                  xp_out: np.ndarray, xl_out: np.ndarray, u_out: np.ndarray, y_out: np.ndarray) -> int:  # pragma: no cover - compiled
+                  moments: np.ndarray, record: bool, xp_out: np.ndarray, xl_out: np.ndarray, u_out: np.ndarray,
+                  y_out: np.ndarray) -> int:  # pragma: no cover - compiled
         """Advance every run over steps ``k0 .. k0 + n - 1``; the state arrays are updated in place.
 
         Parameters (arrays over runs unless stated)
@@ -124,7 +133,7 @@ def _run_block(digest: int) -> Callable[..., Any]:
             ``(runs, >= n)``: row ``j`` holds the next normals of run ``j``'s channel and aperture
             streams and uniforms of its link stream (``drops`` is read only when ``q > 0``).
         channel
-            ``(a_p, b_p, r_p, drift_gain, log_center, c_p)``; ``aperture``: ``(a_l, r_l, c_l)``.
+            ``(a_p, b_p, r_p, drift_gain, log_center, c_p, ln I0)``; ``aperture``: ``(a_l, r_l, c_l)``.
         ideal, link_latency, q
             The feedback link (ideal: the controller sees sample ``k`` at ``k``, no bookkeeping).
         queue_theta, queue_alpha, queue_lost
@@ -140,14 +149,17 @@ def _run_block(digest: int) -> Callable[..., Any]:
             ``(runs * (law_latency + 1),)``, run ``j``'s ring at offset ``j * (law_latency + 1)``).
         output, first, outside
             ``output = (d, theta_star, x_star, region_p, region_l)``: the pointing error
-            :math:`y = d(c^p x^p - c^l x^l - \\theta^*)` of every step goes to ``y_out``, and
-            ``outside[0]`` counts the samples of rows ``first ..`` outside the region where H holds
-            (deviation state recovered from the positions as :func:`~fso_ros.models.plant.deviation_state`).
+            :math:`y = d(c^p x^p - c^l x^l - \\theta^*)`; the steps of rows ``first ..`` are counted:
+            ``outside[0]`` counts those outside the region where H holds (deviation state recovered
+            from the positions as :func:`~fso_ros.models.plant.deviation_state`), and
+        moments
+            ``(2, 5)``: ``(n, mean, M2, min, max)`` of :math:`y` (row 0) and of
+            :math:`\\ln x^p - \\ln I_0` (row 1) over the counted steps, merged into in place run by run.
         bad_value
             ``bad_value[0]`` receives the offending ``x^p`` when the block stops early.
-        xp_out, xl_out, u_out, y_out
-            ``(runs, >= n)``: columns ``0 .. n - 1`` of row ``j`` receive run ``j``'s states at each
-            step, the control applied at it and its pointing error.
+        record, xp_out, xl_out, u_out, y_out
+            If ``record``, ``(runs, >= n)``: columns ``0 .. n - 1`` of row ``j`` receive run ``j``'s
+            states at each step, the control applied at it and its pointing error (else unused).
 
         Returns
         -------
@@ -160,6 +172,7 @@ def _run_block(digest: int) -> Callable[..., Any]:
         if digest < 0:  # never: keeps the sources' digest in numba's cache key
             return NOT_CONVERGED
         a_p, b_p, r_p, c, m, c_p = channel[0], channel[1], channel[2], channel[3], channel[4], channel[5]
+        log_i0 = channel[6]
         a_l, r_l, c_l = aperture[0], aperture[1], aperture[2]
         # by value: the compiler keeps them in registers across the stores to the state arrays
         law_t = (law[0], law[1], law[2], law[3], law[4], law[5], law[6], law[7], law[8], law[9], law[10], law[11])
@@ -169,71 +182,156 @@ def _run_block(digest: int) -> Callable[..., Any]:
         size = law_latency + 1
         lossy = q > 0.0
         fail = n  # the earliest step (in the block) after which some x^p is not > 0
-        for j in range(runs):
-            # run j over the block (runs are independent: only the first failing step couples them)
-            xp = x_p[j]
-            xl = x_l[j]
-            bp = base_p[j]
-            bl = base_l[j]
-            bs = base_sample[j]
-            ba = base_at[j]
+        # per lane: the control of the step, the next channel state, ln x^p, and the moments' sums
+        u_lane = np.zeros(LANES)
+        z_lane = np.zeros(LANES)
+        log_lane = np.zeros(LANES)
+        # per lane, for y (0 .. 4) and ln x^p - ln I0 (5 .. 9): a shift (the block's first counted
+        # value: no cancellation in the sums), the sum and the sum of squares of value - shift, min, max
+        sums = np.zeros((LANES, 10))
+        for j0 in range(0, runs, LANES):
+            # runs j0 .. j0 + lanes - 1 side by side (runs are independent: only the first failing step
+            # couples them); a group of fewer runs repeats run j0 in its empty lanes and discards them
+            lanes = min(LANES, runs - j0)
+            ja, jb = j0, j0 + (1 if lanes > 1 else 0)
+            jc, jd = j0 + (2 if lanes > 2 else 0), j0 + (3 if lanes > 3 else 0)
+            stop = False
             for i in range(min(n, fail)):
                 k = k0 + i
-                xp_out[j, i] = xp
-                xl_out[j, i] = xl
-                theta = c_p * xp
-                alpha = c_l * xl
-                y_out[j, i] = d * (theta - alpha - theta_star)
-                if i >= first:
-                    # x / 1.0 is x exactly: the division is skipped for the paper's unit gains
-                    dev_p = (theta if unit_p else theta / c_p) - x_op
-                    dev_l = alpha if unit_l else alpha / c_l
-                    if not (abs(dev_p) <= region_p and abs(dev_l) <= region_l):
-                        outside[0] += 1
-                delivered = True
-                if not ideal:
-                    # ScalarFeedbackLink.transmit for run j
-                    dropped = lossy and drops[j, i] < q
-                    if dropped:
-                        lost[j] += 1
-                    delivered, theta, alpha = link_transmit(k, theta, alpha, dropped, link_latency, queue_theta,
-                                                            queue_alpha, queue_lost, j * ring)
-                    if not delivered:
-                        held[j] += 1
-                u = 0.0
-                if closed:
-                    # ScalarControlLaw.step(delivered, theta, alpha) for run j: law_step's case of a
-                    # measurement of sample k - L or none (its own functions; law_step's branches for
-                    # the ages of real time compile to slower code)
-                    off = j * size
-                    if delivered:
-                        bp, bl = deviation(theta, alpha, law_t)
-                        if predict:
-                            bs = k - law_latency
-                            ba = k - law_latency
-                    elif predict:
-                        bp, bl, ba = advance_base(k, law_latency, bp, bl, ba, history, off, size, law_t)
-                    u = law_output(k, law_latency, bp, bl, history, off, size, law_t, K_u)
-                u_out[j, i] = u
+                for g in range(lanes):
+                    j = j0 + g
+                    xp = x_p[j]
+                    theta = c_p * xp
+                    alpha = c_l * x_l[j]
+                    y = d * (theta - alpha - theta_star)
+                    if record:
+                        xp_out[j, i] = xp
+                        xl_out[j, i] = x_l[j]
+                        y_out[j, i] = y
+                    if i >= first:
+                        # x / 1.0 is x exactly: the division is skipped for the paper's unit gains
+                        dev_p = (theta if unit_p else theta / c_p) - x_op
+                        dev_l = alpha if unit_l else alpha / c_l
+                        if not (abs(dev_p) <= region_p and abs(dev_l) <= region_l):
+                            outside[0] += 1
+                        if i == first:
+                            sums[g, 0] = y
+                            sums[g, 1] = 0.0
+                            sums[g, 2] = 0.0
+                            sums[g, 3] = y
+                            sums[g, 4] = y
+                        dy = y - sums[g, 0]
+                        sums[g, 1] += dy
+                        sums[g, 2] += dy * dy
+                        if y < sums[g, 3]:
+                            sums[g, 3] = y
+                        if y > sums[g, 4]:
+                            sums[g, 4] = y
+                    delivered = True
+                    if not ideal:
+                        # ScalarFeedbackLink.transmit for run j
+                        dropped = lossy and drops[j, i] < q
+                        if dropped:
+                            lost[j] += 1
+                        delivered, theta, alpha = link_transmit(k, theta, alpha, dropped, link_latency, queue_theta,
+                                                                queue_alpha, queue_lost, j * ring)
+                        if not delivered:
+                            held[j] += 1
+                    u = 0.0
+                    if closed:
+                        # ScalarControlLaw.step(delivered, theta, alpha) for run j: law_step's case of a
+                        # measurement of sample k - L or none (its own functions; law_step's branches for
+                        # the ages of real time compile to slower code)
+                        off = j * size
+                        if delivered:
+                            bp, bl = deviation(theta, alpha, law_t)
+                            if predict:
+                                base_sample[j] = k - law_latency
+                                base_at[j] = k - law_latency
+                        elif predict:
+                            bp, bl, ba = advance_base(k, law_latency, base_p[j], base_l[j], base_at[j], history,
+                                                      off, size, law_t)
+                            base_at[j] = ba
+                        else:
+                            bp, bl = base_p[j], base_l[j]
+                        base_p[j] = bp
+                        base_l[j] = bl
+                        u = law_output(k, law_latency, bp, bl, history, off, size, law_t, K_u)
+                    if record:
+                        u_out[j, i] = u
+                    u_lane[g] = u
+                # the lanes' channel steps in straight-line code (each computes ln x^p first: the
+                # compiler shares that log with the moments' ln x^p below)
+                xa, xb, xc, xd = x_p[ja], x_p[jb], x_p[jc], x_p[jd]
                 if implicit:
-                    z = implicit_step(xp, u, w_p[j, i], a_p, b_p, r_p, c, m)
-                    if math.isnan(z):
-                        return NOT_CONVERGED
+                    ea = 1e-300 if 1e-300 > xa else xa
+                    eb = 1e-300 if 1e-300 > xb else xb
+                    ec = 1e-300 if 1e-300 > xc else xc
+                    ed = 1e-300 if 1e-300 > xd else xd
+                    log_lane[0], log_lane[1] = math.log(ea), math.log(eb)
+                    log_lane[2], log_lane[3] = math.log(ec), math.log(ed)
+                    z_lane[0] = implicit_step(xa, u_lane[0], w_p[ja, i], a_p, b_p, r_p, c, m)
+                    z_lane[1] = implicit_step(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p, c, m)
+                    z_lane[2] = implicit_step(xc, u_lane[2], w_p[jc, i], a_p, b_p, r_p, c, m)
+                    z_lane[3] = implicit_step(xd, u_lane[3], w_p[jd, i], a_p, b_p, r_p, c, m)
                 else:
-                    z = explicit_step(xp, u, w_p[j, i], a_p, b_p, r_p, c, m)
-                xp = z
-                xl = a_l * xl + r_l * w_l[j, i]
-                if not z > 0.0:
-                    # earliest failing step; at a tie the lowest run (processed first) names the value
-                    fail = i
-                    bad_value[0] = z
+                    log_lane[0], log_lane[1] = math.log(xa), math.log(xb)
+                    log_lane[2], log_lane[3] = math.log(xc), math.log(xd)
+                    z_lane[0] = explicit_step(xa, u_lane[0], w_p[ja, i], a_p, b_p, r_p, c, m)
+                    z_lane[1] = explicit_step(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p, c, m)
+                    z_lane[2] = explicit_step(xc, u_lane[2], w_p[jc, i], a_p, b_p, r_p, c, m)
+                    z_lane[3] = explicit_step(xd, u_lane[3], w_p[jd, i], a_p, b_p, r_p, c, m)
+                for g in range(lanes):
+                    j = j0 + g
+                    if i >= first:
+                        xp = x_p[j]
+                        # ln x^p itself below the solver's floor of 1e-300 (never on a loop in its domain)
+                        lx = (log_lane[g] if xp >= 1e-300 else math.log(xp)) - log_i0
+                        if i == first:
+                            sums[g, 5] = lx
+                            sums[g, 6] = 0.0
+                            sums[g, 7] = 0.0
+                            sums[g, 8] = lx
+                            sums[g, 9] = lx
+                        dl = lx - sums[g, 5]
+                        sums[g, 6] += dl
+                        sums[g, 7] += dl * dl
+                        if lx < sums[g, 8]:
+                            sums[g, 8] = lx
+                        if lx > sums[g, 9]:
+                            sums[g, 9] = lx
+                    z = z_lane[g]
+                    x_l[j] = a_l * x_l[j] + r_l * w_l[j, i]
+                    if implicit and math.isnan(z):
+                        return NOT_CONVERGED
+                    x_p[j] = z
+                    if not z > 0.0:
+                        # earliest failing step; at a tie the lowest run (processed first) names the value
+                        fail = i
+                        bad_value[0] = z
+                        stop = True
+                        break
+                if stop:
                     break
-            x_p[j] = xp
-            x_l[j] = xl
-            base_p[j] = bp
-            base_l[j] = bl
-            base_sample[j] = bs
-            base_at[j] = ba
+            if not stop and first < n:
+                # each run's block into moments[row] = (n, mean, M2, min, max), run by run
+                count = float(n - first)
+                for g in range(lanes):
+                    for row in range(2):
+                        col = 5 * row
+                        total, total_sq = sums[g, col + 1], sums[g, col + 2]
+                        mean_b = sums[g, col] + total / count
+                        m2_b = total_sq - total * (total / count)
+                        m2_b = 0.0 if m2_b < 0.0 else m2_b
+                        if moments[row, 0] == 0.0:
+                            moments[row, 1], moments[row, 2] = mean_b, m2_b
+                            moments[row, 3], moments[row, 4] = sums[g, col + 3], sums[g, col + 4]
+                        else:
+                            moments[row, 1], moments[row, 2] = chan_merge(moments[row, 0], moments[row, 1],
+                                                                          moments[row, 2], count, mean_b, m2_b)
+                            moments[row, 3] = min(moments[row, 3], sums[g, col + 3])
+                            moments[row, 4] = max(moments[row, 4], sums[g, col + 4])
+                        moments[row, 0] += count
         return 0 if fail == n else fail + 1
 
     return run_block

@@ -68,3 +68,16 @@ def refine_maxima(f: Callable[[FloatArray], FloatArray], lo: FloatArray, hi: Flo
         centre = xs[rows, index]
         lo, hi = np.maximum(centre - step, lo), np.minimum(centre + step, hi)
     return best
+
+
+def chan_merge(n_a: float, mean_a: float, m2_a: float, n_b: float, mean_b: float,
+               m2_b: float) -> tuple[float, float]:
+    r"""Mean and :math:`M_2 = \sum (v - \bar v)^2` of two sets of values merged (Chan, Golub and LeVeque's
+    parallel combination), from their counts (``n_a + n_b > 0``), means and :math:`M_2`.
+
+    The one writing of the merge, in plain floats: :class:`fso_ros.simulation._Moments` calls it, and
+    the simulator's kernel (:mod:`fso_ros.loop_kernel`) compiles it to merge each run's block.
+    """
+    delta = mean_b - mean_a
+    total = n_a + n_b
+    return mean_a + delta * n_b / total, m2_a + (m2_b + delta * delta * n_a * n_b / total)

@@ -37,6 +37,7 @@ from fso_ros import loop_kernel
 from fso_ros.control_law import LawSpec
 from fso_ros.models.channel import check_positive, newton_failure, stationary_log_moments
 from fso_ros.models.plant import AugmentedPlant, augmented_plant
+from fso_ros.numerics import chan_merge
 
 FloatArray = NDArray[np.float64]
 
@@ -76,11 +77,8 @@ class _Moments:
         nb = values.size
         mb = float(values.mean())
         m2b = float(np.sum((values - mb) ** 2))
-        delta = mb - self.mean
-        total = self.n + nb
-        self.mean += delta * nb / total
-        self.m2 += m2b + delta**2 * self.n * nb / total
-        self.n = total
+        self.mean, self.m2 = chan_merge(float(self.n), self.mean, self.m2, float(nb), mb, m2b)
+        self.n += nb
         self.min = min(self.min, float(values.min()))
         self.max = max(self.max, float(values.max()))
 
@@ -90,11 +88,8 @@ class _Moments:
         if self.n == 0:
             self.n, self.mean, self.m2, self.min, self.max = other.n, other.mean, other.m2, other.min, other.max
             return
-        delta = other.mean - self.mean
-        total = self.n + other.n
-        self.mean += delta * other.n / total
-        self.m2 += other.m2 + delta**2 * self.n * other.n / total
-        self.n = total
+        self.mean, self.m2 = chan_merge(float(self.n), self.mean, self.m2, float(other.n), other.mean, other.m2)
+        self.n += other.n
         self.min = min(self.min, other.min)
         self.max = max(self.max, other.max)
 
@@ -343,18 +338,18 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     base_sample = np.full(runs, -1, dtype=np.int64)
     base_at = np.full(runs, -1 - law_latency, dtype=np.int64)
     history = np.zeros((law_latency + 1) * runs)
-    channel = np.array([ch.a_p, ch.b_p, ch.r_p, ch.drift_gain, ch.log_center, ch.c_p], dtype=float)
+    channel = np.array([ch.a_p, ch.b_p, ch.r_p, ch.drift_gain, ch.log_center, ch.c_p, math.log(ch.I0)], dtype=float)
     aperture = np.array([ap.a_l, ap.r_l, ap.c_l], dtype=float)
     w_p, w_l = np.empty((runs, _BLOCK)), np.empty((runs, _BLOCK))
     drops = np.empty((runs, _BLOCK)) if lossy else np.empty((0, 0))
     output = np.array([scenario.d, theta_star, ch.operating_point, scenario.region_p, scenario.region_l])
     outside_count = np.zeros(1, dtype=np.int64)
+    # (n, mean, M2, min, max) of y and of ln(x^p / I0), merged run by run by the kernel
+    moments = np.zeros((2, 5))
 
-    y_moments, log_moments = _Moments(), _Moments()
-    counted = 0
     traces = {name: np.empty((steps, runs)) for name in TRACE_COLUMNS[1:]} if record else None
-    # blocks are (runs, steps): each run's row is contiguous for the kernel
-    y_block, log_block, xp_block, xl_block, u_block = (np.empty((runs, _BLOCK)) for _ in range(5))
+    # blocks are (runs, steps): each run's row is contiguous for the kernel; written only when recording
+    xp_block, xl_block, u_block, y_block = (np.empty((runs, _BLOCK) if record else (0, 0)) for _ in range(4))
     bad_value = np.zeros(1)
     c_p, c_l = ch.c_p, ap.c_l
 
@@ -373,23 +368,22 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
             n, block_start, x_p, x_l, w_p, w_l, drops, channel, ch.scheme == "implicit", aperture,
             fb.ideal, fb.latency_steps, fb.drop_probability, queue_theta, queue_alpha, queue_lost, lost, held,
             gain is not None, predict, law_latency, law_params, K_u, base_p, base_l, base_sample, base_at,
-            history, output, first, outside_count, bad_value, xp_block, xl_block, u_block, y_block)
+            history, output, first, outside_count, bad_value, moments, record, xp_block, xl_block, u_block,
+            y_block)
         if status == loop_kernel.NOT_CONVERGED:
             raise newton_failure(ch)
         if status > 0:
             check_positive(bad_value, block_start + status, ch)
         check_positive(x_p, block_start + n, ch)
-        if first < n:
-            y_moments.add(y_block[:, first:n])
-            log_x = np.divide(xp_block[:, first:n], ch.I0, out=log_block[:, first:n])
-            log_moments.add(np.log(log_x, out=log_x))
-            counted += (n - first) * runs
         if traces is not None:
             rows = slice(block_start, block_start + n)
             traces["beam_position"][rows] = c_p * xp_block[:, :n].T
             traces["aperture_position"][rows] = c_l * xl_block[:, :n].T
             traces["pointing_error"][rows] = y_block[:, :n].T
             traces["control"][rows] = u_block[:, :n].T
+    y_moments, log_moments = (_Moments(int(row[0]), float(row[1]), float(row[2]), float(row[3]), float(row[4]))
+                              if row[0] > 0 else _Moments() for row in moments)
+    counted = y_moments.n
     if traces is not None:
         from fso_ros.models.photodetector import received_irradiance
 
