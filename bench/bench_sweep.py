@@ -10,6 +10,10 @@ the first submit to the last result (what ``fso sweep --json`` reports as ``time
 is one task (200 runs fit in one chunk of CHUNK_RUNS), so 8 tasks share the workers. Both runs
 must give the same rows; the script checks that too.
 
+The timed window does not include the cluster's start (``cluster_start_s``: the LocalCluster, the
+workers' simulator check and their warm-up, ``warm_up_s``, which loads the compiled kernel on every
+worker; fso_ros.sweep_worker), which ``fso sweep`` does before the first task as well.
+
 What the machine itself allows at that moment (it is shared): the same two tasks run in one process one
 after the other, and in two forked processes at once, without Dask (``machine_parallel_speedup``);
 Dask's speedup is to be read against it.
@@ -77,14 +81,15 @@ def run(runs: int = 200, steps: int = 10_000) -> dict[str, Any]:
     rows = {}
     for workers in (1, 2):
         t0 = time.perf_counter()
-        client, cluster, n = connect(None, workers)
+        client, cluster, n, warm_up = connect(None, workers)
         startup = time.perf_counter() - t0
         try:
             outcome = run_sweep(points, runs=runs, steps=steps, seed=1, client=client, workers=n,
                                 scheduler=client.scheduler.address, progress=False)
             rows[workers] = _rows(outcome)
             entry: dict[str, Any] = {"time_s": outcome.time_s, "tasks": outcome.tasks,
-                                     "msteps_per_s": outcome.sample_steps_per_s / 1e6, "cluster_start_s": startup}
+                                     "msteps_per_s": outcome.sample_steps_per_s / 1e6, "cluster_start_s": startup,
+                                     "warm_up_s": warm_up}
             if workers == 2:
                 client.submit(_noop, -1, pure=False).result()  # warm: the function is shipped once
                 lat = []

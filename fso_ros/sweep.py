@@ -223,7 +223,8 @@ def simulator_fingerprint() -> str:
 
 def _worker_ready() -> str:
     """Run on every worker before the first task: import the simulator (so that no task pays for the
-    import: seconds on a loaded machine), and return its :func:`simulator_fingerprint`."""
+    import: seconds on a loaded machine), and return its :func:`simulator_fingerprint` (the compiled
+    kernel is loaded afterwards, by :class:`fso_ros.sweep_worker.KernelWarmUp`)."""
     import fso_ros.simulation  # noqa: F401
 
     return simulator_fingerprint()
@@ -241,11 +242,16 @@ def _check_scheduler_address(address: str) -> None:
         raise ParameterError(f"--scheduler {address!r}: expected tcp://HOST:PORT (or tls://HOST:PORT)")
 
 
-def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int]:
+def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int, float]:
     """A Dask client: on a new LocalCluster of ``workers`` processes (default one per core; one
-    thread each, BLAS threads 1), or on the running scheduler at ``scheduler``.
+    thread each, BLAS threads 1), or on the running scheduler at ``scheduler``; its workers warmed.
 
-    Returns ``(client, cluster or None, number of workers)``.
+    Every worker is checked (:func:`simulator_fingerprint`) and then warmed: the client registers
+    :class:`fso_ros.sweep_worker.KernelWarmUp`, which loads the compiled kernel on every worker before
+    this returns, and on a worker that joins later before its first task. The warm-up is part of
+    the cluster's start, not of a sweep's ``time_s``.
+
+    Returns ``(client, cluster or None, number of workers, seconds of the warm-up)``.
 
     Raises
     ------
@@ -287,13 +293,22 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int]:
         if other:
             raise ParameterError(f"--scheduler {client.scheduler.address}: worker(s) {', '.join(other)} run another "
                                  "fso_ros simulator or numpy than this client; install the same version there")
+        from fso_ros.sweep_worker import PLUGIN_NAME, KernelWarmUp
+
+        start = time.perf_counter()
+        try:
+            client.register_plugin(KernelWarmUp(), name=PLUGIN_NAME)
+        except Exception as exc:  # noqa: BLE001 - a worker that cannot run the kernel cannot run a task
+            raise ClusterError(f"warming the workers up failed: {type(exc).__name__}: "
+                               f"{' '.join(str(exc).split())}") from None
+        warm_up_s = time.perf_counter() - start
         count = len(client.scheduler_info(n_workers=-1)["workers"])
     except BaseException:
         client.close()
         if cluster is not None:
             cluster.close()
         raise
-    return client, cluster, count
+    return client, cluster, count, warm_up_s
 
 
 # ----------------------------------------------------------------------------------------------
@@ -618,7 +633,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     points = grid_points(base, axes, controllers)
     log = None if args.json else (lambda line: print(line, file=sys.stderr, flush=True))
-    client, cluster, workers = connect(args.scheduler, args.workers)
+    start = time.perf_counter()
+    client, cluster, workers, warm_up_s = connect(args.scheduler, args.workers)
+    cluster_start_s = time.perf_counter() - start
     try:
         address = client.scheduler.address
         if log is not None:
@@ -633,13 +650,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     outcome.files = write_outputs(outcome, axes, out, str(params_path(args)), controllers)
     summary = {"points": len(points), "runs": outcome.runs, "steps": outcome.steps, "time_s": outcome.time_s,
                "workers": outcome.workers, "scheduler": outcome.scheduler,
-               "sample_steps_per_s": outcome.sample_steps_per_s, "out": str(out)}
+               "sample_steps_per_s": outcome.sample_steps_per_s, "cluster_start_s": cluster_start_s,
+               "warm_up_s": warm_up_s, "out": str(out)}
     if args.json:
         print_json(summary)
     else:
         print(f"sweep: {len(points)} point(s) x {outcome.runs} run(s) x {outcome.steps} steps in {outcome.time_s:.2f} s "
               f"on {outcome.workers} worker(s) ({outcome.sample_steps_per_s / 1e6:.2f} M sample-steps/s; design "
-              f"{outcome.design_s:.2f} s before)")
+              f"{outcome.design_s:.2f} s before; cluster start {cluster_start_s:.2f} s, of which warming the workers "
+              f"up {warm_up_s:.2f} s)")
         print(f"  wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {len(outcome.files) - 2} figure(s) in "
               f"{out / 'figures'}")
     return 0

@@ -115,11 +115,45 @@ def external_sweep(cluster: tuple[str, Any], tmp_path_factory: pytest.TempPathFa
     proc = fso("sweep", *GRID, "--scheduler", address, "--out", str(out), "--json")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    assert set(summary) == {"points", "runs", "steps", "time_s", "workers", "scheduler", "sample_steps_per_s", "out"}
+    assert set(summary) == {"points", "runs", "steps", "time_s", "workers", "scheduler", "sample_steps_per_s",
+                            "cluster_start_s", "warm_up_s", "out"}
     assert (summary["points"], summary["runs"], summary["steps"], summary["workers"]) == (4, 600, 100, 2)
+    assert 0.0 < summary["warm_up_s"] < summary["cluster_start_s"]
     assert summary["scheduler"] == address
     assert proc.stderr == ""                     # --json: no progress line
     return out
+
+
+def test_workers_are_warmed_before_their_first_task(external_sweep: Path, cluster: tuple[str, Any],
+                                                     tmp_path: Path) -> None:
+    """The sweep registered the warm-up plugin on the external scheduler: a worker that joins afterwards
+    has the compiled kernel loaded before it was given any task (and its first task's time does not
+    include loading it)."""
+    from fso_ros.sweep_worker import PLUGIN_NAME
+
+    def _kernel_loaded() -> int:
+        """On a worker (shipped by value): the compiled kernel's loaded signatures (0 unless loaded)."""
+        from fso_ros import loop_kernel
+
+        return len(loop_kernel.run_block.signatures)
+
+    address, client = cluster
+    assert client.run_on_scheduler(lambda dask_scheduler: PLUGIN_NAME in dask_scheduler.worker_plugins)
+    before = set(client.scheduler_info(n_workers=-1)["workers"])
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "dask"), "worker", address, "--nthreads", "1",
+                             "--host", "127.0.0.1", "--no-dashboard", "--no-nanny"], env=ENV, cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        client.wait_for_workers(len(before) + 1, timeout=60)
+        (new,) = set(client.scheduler_info(n_workers=-1)["workers"]) - before
+        assert client.run(_kernel_loaded, workers=[new])[new] >= 1
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while len(client.scheduler_info(n_workers=-1)["workers"]) > len(before) and time.monotonic() < deadline:
+            time.sleep(0.1)
+    assert len(client.scheduler_info(n_workers=-1)["workers"]) == len(before)
 
 
 def test_external_cluster_rows_equal_simulate(external_sweep: Path, cluster: tuple[str, Any]) -> None:
