@@ -11,6 +11,17 @@ once, in the pure modules, in plain values; the nodes call them through
 functions with ``numba.njit``. The noise is drawn by numpy from the run's own streams before the
 call (:mod:`fso_ros.noise`): the kernel only reads it, so the streams are those of the nodes.
 
+Speed: a step of one run waits on the last (the channel step's ``log`` and divisions form a chain of
+latencies), so the kernel advances :data:`LANES` runs side by side: their channel steps are written
+one after the other, and the drift-implicit solves run their Newton iterations interleaved
+(:func:`~fso_ros.models.channel_step.implicit_start`, then iteration ``t`` of each run in turn,
+:func:`~fso_ros.models.channel_step.implicit_iteration`, the functions
+:func:`~fso_ros.models.channel_step.implicit_step` is made of), so that the processor overlaps
+independent runs. Each run still performs its own operations in its own order: the lanes change
+the bits of nothing. The moments of the pointing error and of :math:`\ln x^p` are taken in the kernel
+as well, per run and block (two passes over the block, then Chan et al.'s merge,
+:func:`fso_ros.numerics.chan_merge`), so that no block of states is written unless it is recorded.
+
 Floating-point fidelity: compiled without fast-math (no reassociation, no fused multiply-add), with
 the C library's ``math.log``/``math.exp`` as in Python's :mod:`math`, the functions give the
 interpreter's bits; test/test_loop_kernel.py checks them against the nodes' scalar paths.
@@ -40,11 +51,13 @@ from fso_ros import numerics as _numerics
 from fso_ros.models import channel_step as _channel
 from fso_ros.models import feedback_link as _link
 from fso_ros.models import newton as _newton
+from fso_ros.models.newton import NEWTON_MAX_ITERATIONS
 
 #: :func:`run_block` status: a run's drift-implicit Newton solve did not converge.
 NOT_CONVERGED = -1
 
-_PLAIN = (_channel.explicit_step, _channel.implicit_step, _law.control_at, _law.advance_base, _law.deviation,
+_PLAIN = (_channel.explicit_step, _channel.implicit_start, _channel.implicit_iteration, _channel.implicit_step,
+          _law.control_at, _law.advance_base, _law.deviation,
           _law.law_output, _law.law_step, _link.link_transmit, _numerics.chan_merge)
 
 
@@ -76,7 +89,9 @@ def _jit(fn: Callable[..., Any], **calls: Any) -> Any:
 
 # the pure modules' functions, compiled
 explicit_step = _jit(_channel.explicit_step)
-implicit_step = _jit(_channel.implicit_step)
+implicit_start = _jit(_channel.implicit_start)
+implicit_iteration = _jit(_channel.implicit_iteration)
+implicit_step = _jit(_channel.implicit_step, implicit_start=implicit_start, implicit_iteration=implicit_iteration)
 control_at = _jit(_law.control_at)
 advance_base = _jit(_law.advance_base, control_at=control_at)
 deviation = _jit(_law.deviation)
@@ -186,9 +201,9 @@ def _run_block(digest: int) -> Callable[..., Any]:
         u_lane = np.zeros(LANES)
         z_lane = np.zeros(LANES)
         log_lane = np.zeros(LANES)
-        # per lane, for y (0 .. 4) and ln x^p - ln I0 (5 .. 9): a shift (the block's first counted
-        # value: no cancellation in the sums), the sum and the sum of squares of value - shift, min, max
-        sums = np.zeros((LANES, 10))
+        # per lane, the counted steps' y and ln x^p - ln I0 of the block (their moments are taken after it)
+        y_lane = np.empty((LANES, n))
+        lx_lane = np.empty((LANES, n))
         for j0 in range(0, runs, LANES):
             # runs j0 .. j0 + lanes - 1 side by side (runs are independent: only the first failing step
             # couples them); a group of fewer runs repeats run j0 in its empty lanes and discards them
@@ -214,19 +229,7 @@ def _run_block(digest: int) -> Callable[..., Any]:
                         dev_l = alpha if unit_l else alpha / c_l
                         if not (abs(dev_p) <= region_p and abs(dev_l) <= region_l):
                             outside[0] += 1
-                        if i == first:
-                            sums[g, 0] = y
-                            sums[g, 1] = 0.0
-                            sums[g, 2] = 0.0
-                            sums[g, 3] = y
-                            sums[g, 4] = y
-                        dy = y - sums[g, 0]
-                        sums[g, 1] += dy
-                        sums[g, 2] += dy * dy
-                        if y < sums[g, 3]:
-                            sums[g, 3] = y
-                        if y > sums[g, 4]:
-                            sums[g, 4] = y
+                        y_lane[g, i] = y
                     delivered = True
                     if not ideal:
                         # ScalarFeedbackLink.transmit for run j
@@ -264,16 +267,29 @@ def _run_block(digest: int) -> Callable[..., Any]:
                 # compiler shares that log with the moments' ln x^p below)
                 xa, xb, xc, xd = x_p[ja], x_p[jb], x_p[jc], x_p[jd]
                 if implicit:
-                    ea = 1e-300 if 1e-300 > xa else xa
-                    eb = 1e-300 if 1e-300 > xb else xb
-                    ec = 1e-300 if 1e-300 > xc else xc
-                    ed = 1e-300 if 1e-300 > xd else xd
-                    log_lane[0], log_lane[1] = math.log(ea), math.log(eb)
-                    log_lane[2], log_lane[3] = math.log(ec), math.log(ed)
-                    z_lane[0] = implicit_step(xa, u_lane[0], w_p[ja, i], a_p, b_p, r_p, c, m)
-                    z_lane[1] = implicit_step(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p, c, m)
-                    z_lane[2] = implicit_step(xc, u_lane[2], w_p[jc, i], a_p, b_p, r_p, c, m)
-                    z_lane[3] = implicit_step(xd, u_lane[3], w_p[jd, i], a_p, b_p, r_p, c, m)
+                    # implicit_step of each lane, its Newton iterations interleaved: iteration t of
+                    # the four runs one after the other (the same operations per run as implicit_step)
+                    rhs_a, sa, za = implicit_start(xa, u_lane[0], w_p[ja, i], a_p, b_p, r_p)
+                    rhs_b, sb, zb = implicit_start(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p)
+                    rhs_c, sc, zc = implicit_start(xc, u_lane[2], w_p[jc, i], a_p, b_p, r_p)
+                    rhs_d, sd, zd = implicit_start(xd, u_lane[3], w_p[jd, i], a_p, b_p, r_p)
+                    log_lane[0], log_lane[1], log_lane[2], log_lane[3] = sa, sb, sc, sd
+                    done_a = done_b = done_c = done_d = False
+                    for _ in range(NEWTON_MAX_ITERATIONS):
+                        if not done_a:
+                            sa, za, done_a = implicit_iteration(sa, za, rhs_a, c, m)
+                        if not done_b:
+                            sb, zb, done_b = implicit_iteration(sb, zb, rhs_b, c, m)
+                        if not done_c:
+                            sc, zc, done_c = implicit_iteration(sc, zc, rhs_c, c, m)
+                        if not done_d:
+                            sd, zd, done_d = implicit_iteration(sd, zd, rhs_d, c, m)
+                        if done_a and done_b and done_c and done_d:
+                            break
+                    z_lane[0] = za if done_a else math.nan
+                    z_lane[1] = zb if done_b else math.nan
+                    z_lane[2] = zc if done_c else math.nan
+                    z_lane[3] = zd if done_d else math.nan
                 else:
                     log_lane[0], log_lane[1] = math.log(xa), math.log(xb)
                     log_lane[2], log_lane[3] = math.log(xc), math.log(xd)
@@ -286,20 +302,7 @@ def _run_block(digest: int) -> Callable[..., Any]:
                     if i >= first:
                         xp = x_p[j]
                         # ln x^p itself below the solver's floor of 1e-300 (never on a loop in its domain)
-                        lx = (log_lane[g] if xp >= 1e-300 else math.log(xp)) - log_i0
-                        if i == first:
-                            sums[g, 5] = lx
-                            sums[g, 6] = 0.0
-                            sums[g, 7] = 0.0
-                            sums[g, 8] = lx
-                            sums[g, 9] = lx
-                        dl = lx - sums[g, 5]
-                        sums[g, 6] += dl
-                        sums[g, 7] += dl * dl
-                        if lx < sums[g, 8]:
-                            sums[g, 8] = lx
-                        if lx > sums[g, 9]:
-                            sums[g, 9] = lx
+                        lx_lane[g, i] = (log_lane[g] if xp >= 1e-300 else math.log(xp)) - log_i0
                     z = z_lane[g]
                     x_l[j] = a_l * x_l[j] + r_l * w_l[j, i]
                     if implicit and math.isnan(z):
@@ -314,23 +317,47 @@ def _run_block(digest: int) -> Callable[..., Any]:
                 if stop:
                     break
             if not stop and first < n:
-                # each run's block into moments[row] = (n, mean, M2, min, max), run by run
+                # each run's block into moments[row] = (n, mean, M2, min, max), run by run: its mean,
+                # then M2 about it (two passes, as numpy; four partial sums, which the processor
+                # adds in parallel), then merged
                 count = float(n - first)
                 for g in range(lanes):
                     for row in range(2):
-                        col = 5 * row
-                        total, total_sq = sums[g, col + 1], sums[g, col + 2]
-                        mean_b = sums[g, col] + total / count
-                        m2_b = total_sq - total * (total / count)
-                        m2_b = 0.0 if m2_b < 0.0 else m2_b
+                        values = y_lane if row == 0 else lx_lane
+                        s0 = s1 = s2 = s3 = 0.0
+                        low = high = values[g, first]
+                        i = first
+                        while i + 4 <= n:
+                            v0, v1, v2, v3 = values[g, i], values[g, i + 1], values[g, i + 2], values[g, i + 3]
+                            s0, s1, s2, s3 = s0 + v0, s1 + v1, s2 + v2, s3 + v3
+                            low = min(low, min(min(v0, v1), min(v2, v3)))
+                            high = max(high, max(max(v0, v1), max(v2, v3)))
+                            i += 4
+                        while i < n:
+                            s0 += values[g, i]
+                            low = min(low, values[g, i])
+                            high = max(high, values[g, i])
+                            i += 1
+                        mean_b = ((s0 + s1) + (s2 + s3)) / count
+                        s0 = s1 = s2 = s3 = 0.0
+                        i = first
+                        while i + 4 <= n:
+                            v0, v1 = values[g, i] - mean_b, values[g, i + 1] - mean_b
+                            v2, v3 = values[g, i + 2] - mean_b, values[g, i + 3] - mean_b
+                            s0, s1, s2, s3 = s0 + v0 * v0, s1 + v1 * v1, s2 + v2 * v2, s3 + v3 * v3
+                            i += 4
+                        while i < n:
+                            v0 = values[g, i] - mean_b
+                            s0 += v0 * v0
+                            i += 1
+                        m2_b = (s0 + s1) + (s2 + s3)
                         if moments[row, 0] == 0.0:
-                            moments[row, 1], moments[row, 2] = mean_b, m2_b
-                            moments[row, 3], moments[row, 4] = sums[g, col + 3], sums[g, col + 4]
+                            moments[row, 1], moments[row, 2], moments[row, 3], moments[row, 4] = mean_b, m2_b, low, high
                         else:
                             moments[row, 1], moments[row, 2] = chan_merge(moments[row, 0], moments[row, 1],
                                                                           moments[row, 2], count, mean_b, m2_b)
-                            moments[row, 3] = min(moments[row, 3], sums[g, col + 3])
-                            moments[row, 4] = max(moments[row, 4], sums[g, col + 4])
+                            moments[row, 3] = min(moments[row, 3], low)
+                            moments[row, 4] = max(moments[row, 4], high)
                         moments[row, 0] += count
         return 0 if fail == n else fail + 1
 

@@ -43,8 +43,9 @@ FloatArray = NDArray[np.float64]
 
 #: Most sample-steps (steps x runs) of one simulation: about 17 minutes at 10 M sample-steps/s.
 MAX_SAMPLE_STEPS = 10**10
-#: Most runs of one simulation. A process holds one chunk at a time: 8 blocks of 2048 steps for each of its
-#: runs (128 KB a run, 64 MB for a chunk of 500 runs; computed) and its runs' generators.
+#: Most runs of one simulation. A process holds one chunk at a time: 2 blocks of 2048 steps for each of its
+#: runs (the noise; 3 with a lossy link, 7 when recording: 32-112 KB a run, 16-56 MB for a chunk of 500 runs;
+#: computed) and its runs' generators.
 MAX_RUNS = 20_000
 #: Most steps x runs kept as traces (record=True): 6 doubles a step, 48 MB; a CSV of about 110 MB (measured
 #: 109 bytes a step).

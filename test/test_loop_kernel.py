@@ -85,6 +85,47 @@ def test_simulation_gives_the_bits_of_the_nodes_scalar_paths(case: str) -> None:
         assert lost > 0
 
 
+@pytest.mark.parametrize("case", ["ideal-implicit", "ideal-explicit", "lossy-predicting"])
+def test_runs_side_by_side_give_the_bits_of_the_nodes_scalar_paths(case: str) -> None:
+    """The kernel advances LANES runs side by side (interleaved Newton iterations): 9 runs are two full
+    groups of 4 and a group of 1; every run must still be the nodes' scalar run of its index."""
+    from fso_ros.loop_kernel import LANES
+
+    overrides, K, predict = CASES[case]
+    scenario = PAPER.with_values(**overrides)
+    spec = spec_from_gain(scenario, augmented_plant(scenario), np.array(K), predict=predict)
+    steps, runs, seed, offset = 300, 2 * LANES + 1, 4, 5
+    result = simulate(scenario, steps=steps, runs=runs, seed=seed, record=True, K=spec, run_offset=offset)
+    for j in range(runs):
+        beam, aperture, control, _, _ = _scalar_run(scenario, spec, seed, offset + j, steps)
+        assert np.array_equal(result.traces["beam_position"][:, j], beam), (case, j)
+        assert np.array_equal(result.traces["aperture_position"][:, j], aperture), (case, j)
+        assert np.array_equal(result.traces["control"][:, j], control), (case, j)
+
+
+def test_the_earliest_failing_step_over_the_runs_is_reported() -> None:
+    """Explicit scheme at dt = 0.1 s, open loop, 9 runs (side by side in groups of LANES): the error names
+    the earliest step at which some run's x^p is not > 0, and the value of the lowest such run, as the
+    nodes' scalar steps on each run's own stream find them."""
+    scenario = PAPER.with_values(**{"sampling.dt": 0.1, "channel.scheme": "explicit"})
+    ch, runs, seed, limit = scenario.channel, 9, 3, 3000
+    first_bad: list[tuple[int, int, float]] = []
+    for j in range(runs):
+        g_p = noise.stream(seed, noise.CHANNEL_STREAM, j)
+        x = ch.operating_point
+        for k in range(limit):
+            x = ch_mod.step_scalar(x, 0.0, float(g_p.standard_normal()), ch)
+            if not x > 0.0:
+                first_bad.append((k + 1, j, x))
+                break
+    assert len(first_bad) >= 2                        # several runs fail: the earliest must be chosen
+    step, _, value = min(first_bad)
+    with pytest.raises(SimulationError) as info:
+        simulate(scenario, steps=limit, runs=runs, seed=seed, open_loop=True, workers=1)
+    assert f"x^p = {value:.6g} <= 0" in str(info.value) and f"at step {step} " in str(info.value), \
+        (str(info.value), sorted(first_bad)[:3])
+
+
 @pytest.mark.parametrize("scheme", ["explicit", "implicit"])
 @pytest.mark.parametrize("drift, dt", [("paper", 1e-3), ("lognormal", 1e-3), ("paper", 5e-2), ("lognormal", 0.5)])
 def test_array_steps_give_the_bits_of_step_scalar(scheme: str, drift: str, dt: float) -> None:

@@ -114,11 +114,16 @@ def test_workers_do_not_change_the_statistics(K: np.ndarray) -> None:
     assert (two.dropped_feedback, two.held_measurements) == (one.dropped_feedback, one.held_measurements)
 
 
-def test_statistics_equal_numpy_on_the_traces(K: np.ndarray) -> None:
+@pytest.mark.parametrize("steps, runs, warm, scheme", [(2500, 3, 300, "implicit"), (4500, 10, 2100, "implicit"),
+                                                      (4500, 10, 2100, "explicit")])
+def test_statistics_equal_numpy_on_the_traces(K: np.ndarray, steps: int, runs: int, warm: int, scheme: str) -> None:
+    """The kernel's moments (per run and block, merged) against numpy on the recorded traces; 10 runs are
+    groups of 4, 4 and 2 side by side, and a warm-up of 2100 steps leaves out the first block of 2048
+    entirely and part of the second."""
     _photodetector()
-    warm = 300
-    scenario = PAPER.with_values(**{"synthesis.region_p": 0.25})    # narrow: some samples leave the region
-    result = simulate(scenario, steps=2500, runs=3, K=K, record=True, seed=8, warmup_steps=warm)
+    scenario = PAPER.with_values(**{"synthesis.region_p": 0.25,    # narrow: some samples leave the region
+                                    "channel.scheme": scheme})
+    result = simulate(scenario, steps=steps, runs=runs, K=K, record=True, seed=8, warmup_steps=warm)
     y = result.traces["pointing_error"][warm:]
     assert_allclose(result.pointing_error["mean"], y.mean(), rtol=1e-12, atol=1e-15)
     assert_allclose(result.pointing_error["var"], y.var(), rtol=1e-12)
