@@ -197,10 +197,9 @@ def _run_block(digest: int) -> Callable[..., Any]:
         size = law_latency + 1
         lossy = q > 0.0
         fail = n  # the earliest step (in the block) after which some x^p is not > 0
-        # per lane: the control of the step, the next channel state, ln x^p, and the moments' sums
+        # per lane: the control of the step, the next channel state (on the failure path)
         u_lane = np.zeros(LANES)
         z_lane = np.zeros(LANES)
-        log_lane = np.zeros(LANES)
         # per lane, the counted steps' y and ln x^p - ln I0 of the block (their moments are taken after it)
         y_lane = np.empty((LANES, n))
         lx_lane = np.empty((LANES, n))
@@ -216,13 +215,15 @@ def _run_block(digest: int) -> Callable[..., Any]:
                 for g in range(lanes):
                     j = j0 + g
                     xp = x_p[j]
+                    xl = x_l[j]
                     theta = c_p * xp
-                    alpha = c_l * x_l[j]
+                    alpha = c_l * xl
                     y = d * (theta - alpha - theta_star)
                     if record:
                         xp_out[j, i] = xp
-                        xl_out[j, i] = x_l[j]
+                        xl_out[j, i] = xl
                         y_out[j, i] = y
+                    x_l[j] = a_l * xl + r_l * w_l[j, i]
                     if i >= first:
                         # x / 1.0 is x exactly: the division is skipped for the paper's unit gains
                         dev_p = (theta if unit_p else theta / c_p) - x_op
@@ -273,7 +274,7 @@ def _run_block(digest: int) -> Callable[..., Any]:
                     rhs_b, sb, zb = implicit_start(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p)
                     rhs_c, sc, zc = implicit_start(xc, u_lane[2], w_p[jc, i], a_p, b_p, r_p)
                     rhs_d, sd, zd = implicit_start(xd, u_lane[3], w_p[jd, i], a_p, b_p, r_p)
-                    log_lane[0], log_lane[1], log_lane[2], log_lane[3] = sa, sb, sc, sd
+                    la, lb, lc, ld = sa, sb, sc, sd  # ln x^p (the start's floor of 1e-300 aside)
                     done_a = done_b = done_c = done_d = False
                     for _ in range(NEWTON_MAX_ITERATIONS):
                         if not done_a:
@@ -286,36 +287,43 @@ def _run_block(digest: int) -> Callable[..., Any]:
                             sd, zd, done_d = implicit_iteration(sd, zd, rhs_d, c, m)
                         if done_a and done_b and done_c and done_d:
                             break
-                    z_lane[0] = za if done_a else math.nan
-                    z_lane[1] = zb if done_b else math.nan
-                    z_lane[2] = zc if done_c else math.nan
-                    z_lane[3] = zd if done_d else math.nan
+                    za = za if done_a else math.nan
+                    zb = zb if done_b else math.nan
+                    zc = zc if done_c else math.nan
+                    zd = zd if done_d else math.nan
                 else:
-                    log_lane[0], log_lane[1] = math.log(xa), math.log(xb)
-                    log_lane[2], log_lane[3] = math.log(xc), math.log(xd)
-                    z_lane[0] = explicit_step(xa, u_lane[0], w_p[ja, i], a_p, b_p, r_p, c, m)
-                    z_lane[1] = explicit_step(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p, c, m)
-                    z_lane[2] = explicit_step(xc, u_lane[2], w_p[jc, i], a_p, b_p, r_p, c, m)
-                    z_lane[3] = explicit_step(xd, u_lane[3], w_p[jd, i], a_p, b_p, r_p, c, m)
-                for g in range(lanes):
-                    j = j0 + g
-                    if i >= first:
-                        xp = x_p[j]
-                        # ln x^p itself below the solver's floor of 1e-300 (never on a loop in its domain)
-                        lx_lane[g, i] = (log_lane[g] if xp >= 1e-300 else math.log(xp)) - log_i0
-                    z = z_lane[g]
-                    x_l[j] = a_l * x_l[j] + r_l * w_l[j, i]
-                    if implicit and math.isnan(z):
-                        return NOT_CONVERGED
-                    x_p[j] = z
-                    if not z > 0.0:
-                        # earliest failing step; at a tie the lowest run (processed first) names the value
-                        fail = i
-                        bad_value[0] = z
-                        stop = True
+                    la, lb, lc, ld = math.log(xa), math.log(xb), math.log(xc), math.log(xd)
+                    za = explicit_step(xa, u_lane[0], w_p[ja, i], a_p, b_p, r_p, c, m)
+                    zb = explicit_step(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p, c, m)
+                    zc = explicit_step(xc, u_lane[2], w_p[jc, i], a_p, b_p, r_p, c, m)
+                    zd = explicit_step(xd, u_lane[3], w_p[jd, i], a_p, b_p, r_p, c, m)
+                if i >= first:
+                    # (ln x^p itself below the solver's floor of 1e-300: never on a loop in its domain)
+                    lx_lane[0, i] = (la if xa >= 1e-300 else math.log(xa)) - log_i0
+                    lx_lane[1, i] = (lb if xb >= 1e-300 else math.log(xb)) - log_i0
+                    lx_lane[2, i] = (lc if xc >= 1e-300 else math.log(xc)) - log_i0
+                    lx_lane[3, i] = (ld if xd >= 1e-300 else math.log(xd)) - log_i0
+                if za > 0.0 and zb > 0.0 and zc > 0.0 and zd > 0.0:
+                    # the next states (an empty lane's index is j0's: lane a is stored last)
+                    x_p[jd] = zd
+                    x_p[jc] = zc
+                    x_p[jb] = zb
+                    x_p[ja] = za
+                else:
+                    z_lane[0], z_lane[1], z_lane[2], z_lane[3] = za, zb, zc, zd
+                    for g in range(lanes):
+                        z = z_lane[g]
+                        if implicit and math.isnan(z):
+                            return NOT_CONVERGED
+                        x_p[j0 + g] = z
+                        if not z > 0.0:
+                            # earliest failing step; at a tie the lowest run (processed first) names the value
+                            fail = i
+                            bad_value[0] = z
+                            stop = True
+                            break
+                    if stop:
                         break
-                if stop:
-                    break
             if not stop and first < n:
                 # each run's block into moments[row] = (n, mean, M2, min, max), run by run: its mean,
                 # then M2 about it (two passes, as numpy; four partial sums, which the processor
