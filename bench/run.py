@@ -230,6 +230,9 @@ def sweep_markdown(r: dict[str, Any]) -> list[str]:
     return ["", "## fso sweep (Dask)", "",
             f"Command `.venv/bin/python {r['command']} --save` on {r['date']}: {r['points']} points x {r['runs']} runs x "
             f"{r['steps']} steps (one task a point), local cluster, timed from the first submit to the last result. "
+            "The timed window does not include the cluster's start, which `fso sweep` also does before the first "
+            "task: the LocalCluster, the workers' simulator check and, where the results report it, the workers' "
+            "warm-up (a Dask worker plugin loads the compiled kernel on every worker; docs/sweep.md). "
             "The machine is shared: its own speedup of two forked processes running two of the tasks at once, "
             "without Dask, was measured in the same run.", "",
             "| figure | measured | goal |", "|---|---|---|",
@@ -240,7 +243,8 @@ def sweep_markdown(r: dict[str, Any]) -> list[str]:
             f"| rows identical, 1 and 2 workers | {r['identical_rows']} | True |",
             f"| per-task overhead: round trip of one no-op task | {two['task_round_trip_ms_median']:.1f} ms |  |",
             f"| per-task overhead: 400 no-op tasks at once, per task | {two['task_throughput_overhead_ms']:.2f} ms |  |",
-            f"| local cluster start (2 workers) | {two['cluster_start_s']:.2f} s |  |"]
+            f"| local cluster start (2 workers) | {two['cluster_start_s']:.2f} s |  |"] + (
+            [f"| of which the workers' warm-up (2 workers) | {two['warm_up_s']:.2f} s |  |"] if "warm_up_s" in two else [])
 
 
 if __name__ == "__main__":
