@@ -640,7 +640,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         address = client.scheduler.address
         if log is not None:
             log(f"[sweep] {len(points)} point(s) x {args.runs} run(s) x {steps} steps on {workers} worker(s) at "
-                f"{address}" + (" (local cluster)" if cluster is not None else ""))
+                f"{address}" + (" (local cluster)" if cluster is not None else "") +
+                f", ready in {cluster_start_s:.2f} s (warming the workers up: {warm_up_s:.2f} s)")
         outcome = run_sweep(points, runs=args.runs, steps=steps, seed=seed, client=client, workers=workers,
                             scheduler=address, progress=not args.json, log=log)
     finally:
@@ -657,8 +658,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     else:
         print(f"sweep: {len(points)} point(s) x {outcome.runs} run(s) x {outcome.steps} steps in {outcome.time_s:.2f} s "
               f"on {outcome.workers} worker(s) ({outcome.sample_steps_per_s / 1e6:.2f} M sample-steps/s; design "
-              f"{outcome.design_s:.2f} s before; cluster start {cluster_start_s:.2f} s, of which warming the workers "
-              f"up {warm_up_s:.2f} s)")
+              f"{outcome.design_s:.2f} s before)")
         print(f"  wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {len(outcome.files) - 2} figure(s) in "
               f"{out / 'figures'}")
     return 0
