@@ -203,42 +203,47 @@ def validate_value(name: str, value: Any) -> Any:
         hint = nearest_parameter(name)
         raise ParameterError(f"unknown parameter {shown(name)}" + (f"; did you mean '{hint}'?" if hint else "")
                              + f" (known parameters: {', '.join(sorted(PARAMETERS))})")
-    bad = f"parameter '{name}' = {shown(value)} is invalid: expected {spec.range_text()}"
+    given, expected = value, spec.range_text
+
+    def bad(hint: str = "") -> ParameterError:
+        # built only on failure: loading a scenario validates about 130 values
+        return ParameterError(f"parameter '{name}' = {shown(given)} is invalid: expected {expected()}{hint}")
+
     if spec.kind == "bool":
         if not isinstance(value, bool):
-            raise ParameterError(bad)
+            raise bad()
         return value
     if spec.kind == "str":
         if not isinstance(value, str) or value not in spec.choices:
-            raise ParameterError(bad)
+            raise bad()
         return value
     if spec.kind == "float_array":
         if not isinstance(value, (list, tuple)) or len(value) != spec.length:
-            raise ParameterError(bad)
+            raise bad()
         out = []
         for item in value:
             if not isinstance(item, float) or not math.isfinite(item):
-                raise ParameterError(bad)
+                raise bad()
             out.append(float(item))
         return out
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(bad)
+        raise bad()
     if spec.kind == "int":
         # A float, even 2.0, is refused: ROS 2 refuses a double for an integer parameter, so the nodes
         # would reject a file that the command-line tools accepted.
         if isinstance(value, float):
-            raise ParameterError(bad)
+            raise bad()
     else:
         if isinstance(value, int):
             # ROS 2 refuses an integer for a double parameter: say so here rather than in a node.
-            raise ParameterError(bad + f" (write {value}.0: ROS 2 parameters are typed)")
+            raise bad(f" (write {value}.0: ROS 2 parameters are typed)")
         value = float(value)
         if not math.isfinite(value):
-            raise ParameterError(bad)
+            raise bad()
     if spec.low is not None and (value < spec.low or (spec.low_open and value == spec.low)):
-        raise ParameterError(bad)
+        raise bad()
     if spec.high is not None and (value > spec.high or (spec.high_open and value == spec.high)):
-        raise ParameterError(bad)
+        raise bad()
     return value
 
 

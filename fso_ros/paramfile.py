@@ -40,11 +40,12 @@ import os
 import stat
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Union
-
-import yaml
+from typing import TYPE_CHECKING, Any, Iterator, Union
 
 from fso_ros.errors import ParameterError
+
+if TYPE_CHECKING:
+    import yaml  # imported where a file is parsed: a node gets its parameters from rcl, not from here
 
 #: A parameter file is a few kilobytes (config/paper.yaml: 3 KB); this bounds the parse to well under a second.
 MAX_FILE_BYTES = 1 << 20
@@ -128,6 +129,8 @@ def scalar_value(text: str, quoted: bool = False, tag: str | None = None) -> Sca
 
 def _yaml_error_text(exc: yaml.YAMLError, data: bytes) -> str:
     """One line for a PyYAML/libyaml error (their own text spans several lines)."""
+    import yaml
+
     if isinstance(exc, yaml.reader.ReaderError):
         line = data[: max(exc.position, 0)].count(b"\n") + 1
         return f"{exc.reason} at line {line} (byte {exc.position})"
@@ -141,6 +144,8 @@ def _yaml_error_text(exc: yaml.YAMLError, data: bytes) -> str:
 
 
 def _events(data: bytes, origin: str) -> Iterator[Any]:
+    import yaml  # about 15 ms (its pure-Python reader compiles large regular expressions): only when parsing
+
     loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     try:
         for count, event in enumerate(yaml.parse(data, Loader=loader)):
@@ -162,6 +167,8 @@ class _Builder:
         return ParameterError(f"{self.origin}, line {line}: {text}")
 
     def build(self, events: Iterator[Any]) -> Any:
+        import yaml
+
         documents = 0
         root: Any = None
         have_root = False

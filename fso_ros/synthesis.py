@@ -16,7 +16,8 @@ in :math:`\delta`; docs/model.md Sec. 4). With :math:`t = \varepsilon^2` and
     \end{bmatrix} \prec 0, \quad Y \succ 0, \quad K = S Y^{-1},
 
 so minimising :math:`t` is one SDP and :math:`\varepsilon^* = \sqrt{t^*}` is the global
-optimum of the theorem's condition (:func:`synthesize`). The paper's six-block
+optimum of the theorem's condition (:func:`synthesize`; with Clarabel its conic data are assembled
+in numpy, :class:`_ClarabelJointProblem`, the other solvers get the parametrised cvxpy problem). The paper's six-block
 form, typos fixed, is an LMI for fixed :math:`\delta`; :func:`synthesize_line_search`
 minimises it over :math:`\delta` as the cross-check.
 
@@ -155,6 +156,130 @@ class _JointProblem:
                                           self.C, self.H, self.EEt)
 
 
+class _ClarabelJointProblem:
+    r"""The joint LMI of :class:`_JointProblem` handed to Clarabel directly, without cvxpy's re-canonicalisation.
+
+    A warm re-solve through cvxpy spends about three times Clarabel's own time re-applying the
+    parameters and recovering duals through scipy.sparse. Here the conic data are assembled in numpy:
+    with :math:`x = (y, s, t, \mu)`, ``y`` the upper triangle of ``Y`` (``Y = sum_k y_k E_k``) and
+    ``s`` the entries of ``S`` row by row, the LMI matrix is :math:`M(x) = M_0 + \sum_k x_k M_k`, and
+
+    * ``[t, mu] >= 0`` (nonnegative cone);
+    * ``-M(x) - LMI_MARGIN I`` and ``Y - LMI_MARGIN I`` positive semidefinite (Clarabel's triangle
+      cones: the upper triangle column by column, off-diagonal entries times :math:`\sqrt 2`).
+
+    The same problem as :class:`_JointProblem` (the same variables, constraints, margins and Clarabel
+    with its default settings, as cvxpy calls it); ``test_synthesis.py`` solves both and compares.
+    """
+
+    def __init__(self, n: int, m: int, nw: int, nphi: int, ny: int, nh: int) -> None:
+        del nphi
+        self.n, self.m, self.nw, self.ny, self.nh = n, m, nw, ny, nh
+        #: offsets of the block rows/columns Y, w, AY - BS, C Y, H Y of M
+        self.offsets = (0, n, n + nw, 2 * n + nw, 2 * n + nw + ny)
+        self.size = 2 * n + nw + ny + nh
+        rows, cols = np.triu_indices(n)
+        self.y_index = (rows, cols)
+        self.n_y = rows.size
+        self.n_x = self.n_y + m * n + 2
+        E = np.zeros((self.n_y, n, n))
+        E[np.arange(self.n_y), rows, cols] = 1.0
+        E[np.arange(self.n_y), cols, rows] = 1.0
+        self.E = E  # Y = sum_k y_k E[k]
+        F = np.zeros((m * n, m, n))
+        F[np.arange(m * n), np.arange(m * n) // n, np.arange(m * n) % n] = 1.0
+        self.F = F  # S = sum_l s_l F[l]
+        self.svec_big = self._svec_pattern(self.size)
+        self.svec_y = self._svec_pattern(n)
+        # the rows of the Y >= LMI_MARGIN I and [t, mu] >= 0 constraints do not depend on the plant
+        idx_i, idx_j, scale = self.svec_y
+        lower = np.zeros((2 + idx_i.size, self.n_x))
+        lower[0, self.n_x - 2] = lower[1, self.n_x - 1] = -1.0
+        lower[2:, : self.n_y] = -(E[:, idx_i, idx_j] * scale).T
+        self.fixed_rows = lower
+        self.fixed_b = np.concatenate([np.zeros(2), (-LMI_MARGIN * np.eye(n))[idx_i, idx_j] * scale])
+
+    @staticmethod
+    def _svec_pattern(size: int) -> tuple[Any, Any, FloatArray]:
+        # column-major upper triangle: for column j the rows i <= j, i.e. numpy's row-major lower triangle
+        lower_rows, lower_cols = np.tril_indices(size)
+        idx_i, idx_j = lower_cols, lower_rows
+        scale = np.where(idx_i == idx_j, 1.0, math.sqrt(2.0))
+        return idx_i, idx_j, scale
+
+    def conic_data(self, plant: AugmentedPlant) -> tuple[FloatArray, FloatArray]:
+        """``(A, b)`` (dense) of Clarabel's ``A x + s = b``, ``s`` in the cones [nonneg 2, PSD size, PSD n]."""
+        n, m, nw, ny, nh = self.n, self.m, self.nw, self.ny, self.nh
+        o0, o1, o2, o3, o4 = self.offsets
+        k_y, k_s = self.n_y, m * n
+        A, B, R, C, H = plant.A, plant.B, plant.R, plant.C, plant.H
+        T = np.zeros((self.n_x, self.size, self.size))  # M_k, one per entry of x
+        AE, CE, HE, BF = A @ self.E, C @ self.E, H @ self.E, B @ self.F
+        T[:k_y, o0:o0 + n, o0:o0 + n] = -self.E
+        T[:k_y, o2:o2 + n, o2:o2 + n] = -self.E
+        T[:k_y, o2:o2 + n, o0:o0 + n] = AE
+        T[:k_y, o0:o0 + n, o2:o2 + n] = AE.transpose(0, 2, 1)
+        T[:k_y, o3:o3 + ny, o0:o0 + n] = CE
+        T[:k_y, o0:o0 + n, o3:o3 + ny] = CE.transpose(0, 2, 1)
+        T[:k_y, o4:o4 + nh, o0:o0 + n] = HE
+        T[:k_y, o0:o0 + n, o4:o4 + nh] = HE.transpose(0, 2, 1)
+        T[k_y:k_y + k_s, o2:o2 + n, o0:o0 + n] = -BF
+        T[k_y:k_y + k_s, o0:o0 + n, o2:o2 + n] = -BF.transpose(0, 2, 1)
+        T[-2, o1:o1 + nw, o1:o1 + nw] = -np.eye(nw)
+        T[-1, o2:o2 + n, o2:o2 + n] = plant.E @ plant.E.T
+        T[-1, o4:o4 + nh, o4:o4 + nh] = -np.eye(nh)
+        M0 = np.zeros((self.size, self.size))
+        M0[o2:o2 + n, o1:o1 + nw] = R
+        M0[o1:o1 + nw, o2:o2 + n] = R.T
+        M0[o3:o3 + ny, o3:o3 + ny] = -np.eye(ny)
+        idx_i, idx_j, scale = self.svec_big
+        # -M(x) - margin I in the cone: s = svec(-M0 - margin I) - sum_k x_k svec(M_k) = b - A x
+        A_lmi = (T[:, idx_i, idx_j] * scale).T
+        b_lmi = (-M0 - LMI_MARGIN * np.eye(self.size))[idx_i, idx_j] * scale
+        return (np.vstack([self.fixed_rows[:2], A_lmi, self.fixed_rows[2:]]),
+                np.concatenate([self.fixed_b[:2], b_lmi, self.fixed_b[2:]]))
+
+    def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
+        """``(Y, S, t, mu)`` of a point ``x``."""
+        n, k_y = self.n, self.n_y
+        Y = np.zeros((n, n))
+        Y[self.y_index] = x[:k_y]
+        Y = Y + np.triu(Y, 1).T
+        return Y, x[k_y:k_y + self.m * n].reshape(self.m, n), float(x[-2]), float(x[-1])
+
+    def solve(self, plant: AugmentedPlant) -> tuple[str, FloatArray | None, FloatArray | None, float, float]:
+        """``(status, Y, S, t, mu)`` with cvxpy's status names; raises :class:`SynthesisError` where cvxpy
+        would raise its SolverError (Clarabel stopped on a numerical error or without progress)."""
+        import clarabel
+        import scipy.sparse as sp
+
+        A, b = self.conic_data(plant)
+        q = np.zeros(self.n_x)
+        q[-2] = 1.0  # min t
+        P = sp.csc_matrix((self.n_x, self.n_x))
+        cones = [clarabel.NonnegativeConeT(2), clarabel.PSDTriangleConeT(self.size),
+                 clarabel.PSDTriangleConeT(self.n)]
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        solution = clarabel.DefaultSolver(P, q, sp.csc_matrix(A), b, cones, settings).solve()
+        status = _CLARABEL_STATUS.get(str(solution.status), "solver_error")
+        if status == "solver_error":
+            raise SynthesisError(f"solver CLARABEL failed on the LMI: Clarabel stopped with status "
+                                 f"'{solution.status}'")
+        if status not in ("optimal", "optimal_inaccurate"):
+            return status, None, None, math.nan, math.nan
+        Y, S, t, mu = self.unpack(np.asarray(solution.x, dtype=float))
+        # cvxpy projects the values of nonneg variables onto t, mu >= 0 (a collapsed multiplier reads 0, not -1e-6)
+        return status, Y, S, max(t, 0.0), max(mu, 0.0)
+
+
+#: Clarabel's statuses as cvxpy names them (its CLARABEL interface); the rest are solver errors.
+_CLARABEL_STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
+                    "DualInfeasible": "unbounded", "AlmostPrimalInfeasible": "infeasible_inaccurate",
+                    "AlmostDualInfeasible": "unbounded_inaccurate", "MaxIterations": "user_limit",
+                    "MaxTime": "user_limit"}
+
+
 class _FixedDeltaProblem:
     """The paper's six-block eq. (10) with its typos fixed, an LMI for fixed delta."""
 
@@ -240,8 +365,37 @@ def _status_error(status: str, plant: AugmentedPlant, solver: str) -> SynthesisE
     if status in ("optimal_inaccurate", "infeasible_inaccurate", "unbounded_inaccurate"):
         cause = "the solver stopped without the requested accuracy (the problem is badly conditioned)"
         hint = "hint: rescale the scenario (I0, r_l, region) so the matrices have comparable magnitudes"
+        if h >= 1.0:
+            # then the region is the cause: the multiplier collapses (check_certificate) or the solve degenerates
+            cause += (f"; the sector bound |phi| <= {h:.4g} |x| of the region |x^p - x*| <= {plant.region.p:g} mm "
+                      "is at least 1")
+            hint = "hint: shrink synthesis.region_p so that H stays well below 1"
     return SynthesisError(f"H-infinity synthesis failed: solver {solver} returned status '{status}'; {cause}; "
                           f"{hint}")
+
+
+def _solve_joint(plant: AugmentedPlant, solver: str, via_cvxpy: bool = False) -> tuple[
+        str, FloatArray | None, FloatArray | None, float, float]:
+    """``(status, Y, S, t, mu)`` of the joint LMI: Clarabel directly (:class:`_ClarabelJointProblem`), the other
+    solvers (or ``via_cvxpy``) through the parametrised cvxpy problem (:class:`_JointProblem`)."""
+    if solver == "CLARABEL" and not via_cvxpy:
+        key = ("joint-clarabel", _shape(plant))
+        if key not in _CACHE:
+            _CACHE[key] = _ClarabelJointProblem(*_shape(plant))
+        direct: _ClarabelJointProblem = _CACHE[key]
+        return direct.solve(plant)
+    key = ("joint", _shape(plant))
+    if key not in _CACHE:
+        _CACHE[key] = _JointProblem(*_shape(plant))
+    lmi: _JointProblem = _CACHE[key]
+    lmi.A.value, lmi.B.value, lmi.R.value = plant.A, plant.B, plant.R
+    lmi.EEt.value = plant.E @ plant.E.T
+    lmi.C.value, lmi.H.value = plant.C, plant.H
+    status = _solve(lmi.problem, solver)
+    if lmi.Y.value is None or lmi.S.value is None:
+        return status, None, None, math.nan, math.nan
+    return (status, np.asarray(lmi.Y.value), np.asarray(lmi.S.value), float(np.asarray(lmi.t.value)),
+            float(np.asarray(lmi.mu.value)))
 
 
 def synthesize(plant: AugmentedPlant, solver: str = "CLARABEL", verify_result: bool = True) -> HinfResult:
@@ -256,26 +410,15 @@ def synthesize(plant: AugmentedPlant, solver: str = "CLARABEL", verify_result: b
     start = time.perf_counter()
     _require_solver(solver)
     check_stabilisable(plant)
-    key = ("joint", _shape(plant))
-    if key not in _CACHE:
-        _CACHE[key] = _JointProblem(*_shape(plant))
-    lmi: _JointProblem = _CACHE[key]
-    lmi.A.value, lmi.B.value, lmi.R.value = plant.A, plant.B, plant.R
-    lmi.EEt.value = plant.E @ plant.E.T
-    lmi.C.value, lmi.H.value = plant.C, plant.H
     try:
-        status = _solve(lmi.problem, solver)
+        status, Y, S, t, mu = _solve_joint(plant, solver)
     except SynthesisError as exc:
         h = float(np.abs(plant.H).max())
         raise SynthesisError(f"{exc} The LMI is badly conditioned (H = {h:.4g} on |x^p - x*| <= {plant.region.p:g} "
                              "mm); hint: shrink synthesis.region_p, or try --solver CVXOPT") from None
-    if status != "optimal":
+    if status != "optimal" or Y is None or S is None:
         raise _status_error(status, plant, solver)
-    Y = np.asarray(lmi.Y.value)
-    S = np.asarray(lmi.S.value)
-    t = float(np.asarray(lmi.t.value))
-    mu = float(np.asarray(lmi.mu.value))
-    K = np.linalg.solve(Y.T, S.T).T
+    K = np.asarray(np.linalg.solve(Y.T, S.T).T, dtype=np.float64)
     epsilon = math.sqrt(t)
     delta = 1.0 / mu if mu > 0 else math.inf
     return _finish(plant, K, epsilon, delta, Y, status, solver, start, verify_result)
@@ -472,7 +615,16 @@ def synthesize_line_search(plant: AugmentedPlant, solver: str = "CLARABEL", mu_b
 MODAL_CONDITION_LIMIT = 1e6
 
 
-def frequency_response(A: FloatArray, B: FloatArray, C: FloatArray) -> Any:
+def _modal_basis(A: FloatArray) -> tuple[Any, Any] | None:
+    """``(lambda, V)`` of ``A = V diag(lambda) V^-1`` when ``V`` is well conditioned (:data:`MODAL_CONDITION_LIMIT`),
+    else None."""
+    with np.errstate(all="ignore"):
+        lam, V = np.linalg.eig(A)
+        modal = bool(np.all(np.isfinite(V))) and float(np.linalg.cond(V)) <= MODAL_CONDITION_LIMIT
+    return (lam, V) if modal else None
+
+
+def frequency_response(A: FloatArray, B: FloatArray, C: FloatArray, basis: Any = False) -> Any:
     r"""``theta -> C (e^{j theta} I - A)^{-1} B`` for a 1-D array of ``theta``, stacked ``(N, p, q)``.
 
     When ``A`` is diagonalisable with a well-conditioned eigenvector matrix
@@ -480,19 +632,22 @@ def frequency_response(A: FloatArray, B: FloatArray, C: FloatArray) -> Any:
     :math:`G(z) = (CV)\,\mathrm{diag}(1/(z - \lambda_i))\,(V^{-1}B)`, a few array products per
     frequency grid (relative error about ``cond(V)`` times the machine epsilon); otherwise (e.g.
     the Jordan blocks at 0 of a dead-beat predictor loop) each frequency is one linear solve.
+    ``basis`` is :func:`_modal_basis` of ``A`` when the caller has it (:func:`verify` evaluates two
+    responses of one closed loop); the default computes it.
     """
     n = A.shape[0]
-    with np.errstate(all="ignore"):
-        lam, V = np.linalg.eig(A)
-        modal = bool(np.all(np.isfinite(V))) and float(np.linalg.cond(V)) <= MODAL_CONDITION_LIMIT
-    if modal:
+    modal = _modal_basis(A) if basis is False else basis
+    if modal is not None:
+        lam, V = modal
         W = np.linalg.solve(V, B.astype(complex))
         CV = C @ V
+        p, q = CV.shape[0], W.shape[1]
+        # G(z) = sum_i (CV)[:, i] (W)[i, :] / (z - lambda_i): row i of ``modes`` is mode i's rank-one p x q term
+        modes = (CV[:, :, None] * W[None, :, :]).transpose(1, 0, 2).reshape(n, p * q)
 
         def modal_response(theta: FloatArray) -> NDArray[np.complex128]:
             resolvent = 1.0 / (np.exp(1j * theta)[:, None] - lam[None, :])  # (N, n)
-            scaled = (resolvent[:, None, :] * CV[None, :, :]).reshape(-1, n)  # (N p, n): one 2-D product
-            return np.asarray(scaled @ W).reshape(theta.size, CV.shape[0], W.shape[1])
+            return np.asarray(resolvent @ modes).reshape(theta.size, p, q)  # one 2-D product
 
         return modal_response
     eye = np.eye(n)
@@ -514,8 +669,8 @@ def largest_singular_values(G: NDArray[np.complex128]) -> FloatArray:
     if p == 2:
         # largest eigenvalue of G G^H = [[a, b], [b*, d]]: (a + d)/2 + sqrt(((a - d)/2)^2 + |b|^2)
         g0, g1 = G[:, 0, :], G[:, 1, :]
-        a = np.sum(g0.real**2 + g0.imag**2, axis=1)
-        d = np.sum(g1.real**2 + g1.imag**2, axis=1)
+        row_norms = np.sum(G.real**2 + G.imag**2, axis=2)  # |g0|^2, |g1|^2 (in one pass over G)
+        a, d = row_norms[:, 0], row_norms[:, 1]
         b = np.sum(g0 * np.conj(g1), axis=1)
         top = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b.real**2 + b.imag**2)
         return np.asarray(np.sqrt(np.maximum(top, 0.0)), dtype=np.float64)
@@ -523,25 +678,33 @@ def largest_singular_values(G: NDArray[np.complex128]) -> FloatArray:
     return np.asarray(np.sqrt(np.maximum(np.linalg.eigvalsh(GGh)[:, -1], 0.0)), dtype=np.float64)
 
 
-def hinf_norm(A: FloatArray, B: FloatArray, C: FloatArray, points: int = 2048) -> float:
+@functools.lru_cache(maxsize=4)
+def _frequency_grid(points: int) -> FloatArray:
+    """The sweep of :func:`hinf_norm` (read-only: shared by every call)."""
+    thetas = np.sort(np.concatenate([np.linspace(0.0, math.pi, points), np.geomspace(1e-7, 0.2, points // 4)]))
+    thetas = thetas[np.concatenate(([True], np.diff(thetas) > 0.0))]  # np.unique without numpy.ma's import
+    thetas.setflags(write=False)
+    return thetas
+
+
+def hinf_norm(A: FloatArray, B: FloatArray, C: FloatArray, points: int = 2048, basis: Any = False) -> float:
     r"""H-infinity norm :math:`\sup_\theta \sigma_{max}(C(e^{j\theta}I - A)^{-1}B)` of a stable discrete system.
 
     A dense sweep of :math:`\theta \in [0, \pi]` (real system: the spectrum is
     symmetric), linear plus geometric near :math:`\theta = 0` where lightly damped
     poles near :math:`z = 1` peak, followed by a bracketed refinement around
     the three best grid points (:func:`fso_ros.numerics.refine_maxima`). Numpy only:
-    :func:`frequency_response` and :func:`largest_singular_values`.
+    :func:`frequency_response` (``basis`` as there) and :func:`largest_singular_values`.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     C = np.asarray(C, dtype=float)
-    response = frequency_response(A, B, C)
+    response = frequency_response(A, B, C, basis)
 
     def gain(theta: NDArray[np.float64]) -> NDArray[np.float64]:
         return largest_singular_values(response(theta))
 
-    thetas = np.sort(np.concatenate([np.linspace(0.0, math.pi, points), np.geomspace(1e-7, 0.2, points // 4)]))
-    thetas = thetas[np.concatenate(([True], np.diff(thetas) > 0.0))]  # np.unique without numpy.ma's import
+    thetas = _frequency_grid(points)
     gains = gain(thetas)
     best = float(gains.max())
     top = np.argsort(gains)[-3:]
@@ -564,12 +727,13 @@ def verify(plant: AugmentedPlant, K: FloatArray, epsilon: float, delta: float,
     radius = float(np.max(np.abs(np.linalg.eigvals(Acl))))
     if radius >= 1.0:
         return Verification(math.nan, math.inf, radius, math.inf)
-    closed_norm = hinf_norm(Acl, R, C)
+    basis = _modal_basis(Acl)  # one decomposition for both norms of the closed loop
+    closed_norm = hinf_norm(Acl, R, C, basis=basis)
     finite_delta = math.isfinite(delta) and delta > 0
     if finite_delta:
         Bz = np.hstack([R / epsilon, E / math.sqrt(delta)])
         Cz = np.vstack([C, math.sqrt(delta) * H])
-        scaled = hinf_norm(Acl, Bz, Cz)
+        scaled = hinf_norm(Acl, Bz, Cz, basis=basis)
     else:
         scaled = closed_norm / epsilon if not np.any(H) else math.inf
     max_eig = math.nan

@@ -323,3 +323,57 @@ def test_results_do_not_depend_on_call_history(paper_result) -> None:
     again = synthesize(plant)
     assert_allclose(again.epsilon, reference.epsilon, rtol=1e-9)
     assert_allclose(again.K, reference.K, atol=1e-8)
+
+
+# ------------------------------------------------------------------------------------------------
+# (7) Clarabel called directly: the same LMI as the cvxpy problem
+# ------------------------------------------------------------------------------------------------
+def _svec_loops(M: np.ndarray) -> np.ndarray:
+    """Clarabel's triangle vector, written out: column by column, rows 0..j, off-diagonals times sqrt 2."""
+    return np.array([M[i, j] * (1.0 if i == j else math.sqrt(2.0)) for j in range(M.shape[0]) for i in range(j + 1)])
+
+
+@pytest.mark.parametrize("latency", [0, 2])
+def test_direct_clarabel_data_is_the_joint_lmi(latency: int) -> None:
+    # b - A x must be (t, mu, svec(-M(x) - margin I), svec(Y - margin I)) for any x, with M(x) the joint LMI
+    # matrix of the module docstring assembled here block by block
+    from fso_ros.models.plant import delay_augmented
+    from fso_ros.synthesis import LMI_MARGIN, _ClarabelJointProblem, _shape
+
+    plant = delay_augmented(augmented_plant(PAPER), latency)
+    direct = _ClarabelJointProblem(*_shape(plant))
+    A_data, b_data = direct.conic_data(plant)
+    rng = np.random.default_rng(latency)
+    x = rng.normal(size=direct.n_x)
+    Y, S, t, mu = direct.unpack(x)
+    assert_allclose(Y, Y.T, rtol=0, atol=0)
+    A, B, E, R, C, H = plant.A, plant.B, plant.E, plant.R, plant.C, plant.H
+    n, nw, ny, nh = A.shape[0], R.shape[1], C.shape[0], H.shape[0]
+    Z = np.zeros
+    AYBS = A @ Y - B @ S
+    M = np.block([
+        [-Y, Z((n, nw)), AYBS.T, (C @ Y).T, (H @ Y).T],
+        [Z((nw, n)), -t * np.eye(nw), R.T, Z((nw, ny)), Z((nw, nh))],
+        [AYBS, R, -Y + mu * E @ E.T, Z((n, ny)), Z((n, nh))],
+        [C @ Y, Z((ny, nw)), Z((ny, n)), -np.eye(ny), Z((ny, nh))],
+        [H @ Y, Z((nh, nw)), Z((nh, n)), Z((nh, ny)), -mu * np.eye(nh)],
+    ])
+    expected = np.concatenate([[t, mu], _svec_loops(-M - LMI_MARGIN * np.eye(M.shape[0])),
+                               _svec_loops(Y - LMI_MARGIN * np.eye(n))])
+    assert_allclose(b_data - A_data @ x, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(("overrides", "latency"), [({}, 0), ({"synthesis.region_p": 3.0}, 0), ({}, 3)],
+                         ids=["paper", "region=3", "L=3"])
+def test_direct_clarabel_agrees_with_the_cvxpy_problem(overrides: dict[str, float], latency: int) -> None:
+    from fso_ros.models.plant import delay_augmented
+    from fso_ros.synthesis import _solve_joint
+
+    plant = delay_augmented(augmented_plant(PAPER.with_values(**overrides)), latency)
+    status, Y, S, t, mu = _solve_joint(plant, "CLARABEL")
+    status_cvxpy, Y_cvxpy, S_cvxpy, t_cvxpy, mu_cvxpy = _solve_joint(plant, "CLARABEL", via_cvxpy=True)
+    assert status == status_cvxpy == "optimal"
+    # measured: epsilon within 2e-9 relative, mu within 1e-8 (both are Clarabel at its default tolerances)
+    assert_allclose(math.sqrt(t), math.sqrt(t_cvxpy), rtol=1e-6)
+    assert_allclose(mu, mu_cvxpy, rtol=1e-5)
+    assert_allclose(Y, Y_cvxpy, rtol=1e-4, atol=1e-6 * np.abs(Y_cvxpy).max())

@@ -25,6 +25,7 @@ The bound of eq. (8), :math:`\tilde\varphi^T\tilde\varphi \le \tilde x^T
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,6 +93,14 @@ def lipschitz_bound(params: ChannelParams, region_p: float, grid_points: int = 4
     SynthesisError
         If the region reaches :math:`x^p \le 0`, where the bound is infinite.
     """
+    return _lipschitz_bound(params, float(region_p), int(grid_points))
+
+
+@functools.lru_cache(maxsize=32)
+def _lipschitz_bound(params: ChannelParams, region_p: float, grid_points: int) -> float:
+    # Memoised (a warm design or a sweep rebuilds the plant of the same channel): the bound depends on
+    # params only through drift_gain, log_center and operating_point, all strictly positive (the
+    # scenario's validation), so equal keys mean the same bits of every input that matters.
     x_star = params.operating_point
     if not 0.0 < region_p < x_star:
         raise SynthesisError(
