@@ -8,6 +8,12 @@
   timed from the parent around the child: uncached (an empty cache directory; the child also times its
   own `import cvxpy`, so its share is measured in the same run) and cached-and-re-verified (the child
   reports whether cvxpy or scipy got imported); the anchors are a bare interpreter and `import numpy`.
+
+The fresh processes read fso_ros's bytecode where it is compiled and current, and otherwise compile the
+sources (about 50 ms of the cached start): an installed package has its bytecode, a source tree run with
+``PYTHONDONTWRITEBYTECODE=1`` never gets it. ``cached_fso_ros_bytecode`` says how many of the modules the
+cached start loaded had current bytecode; ``--bytecode`` compiles the package's first (into its
+``__pycache__``, as ``pip install`` does), so that the figure is that of an installed package.
 """
 
 from __future__ import annotations
@@ -60,8 +66,30 @@ law = resolve_law(load_scenario(sys.argv[1]))
 t2 = time.perf_counter()
 assert law.certificate.verification.scaled_hinf_norm <= 1 + 1e-6
 print(json.dumps({"cvxpy_import_s": t1 - t0, "rest_s": t2 - t1, "source": law.source, "K": list(law.spec.K),
-                  "heavy": sorted({m.split(".")[0] for m in sys.modules} & {"cvxpy", "scipy"})}))
+                  "heavy": sorted({m.split(".")[0] for m in sys.modules} & {"cvxpy", "scipy"}),
+                  "fso_files": [m.__file__ for n, m in list(sys.modules.items())
+                                if n.split(".")[0] == "fso_ros" and getattr(m, "__file__", None)]}))
 """
+
+
+def bytecode_current(files: list[str]) -> int:
+    """How many of the source ``files`` have bytecode the interpreter uses: the pyc next to the source
+    records the source's mtime and size (the check the import system makes)."""
+    import importlib.util
+    import struct
+
+    current = 0
+    for source in files:
+        try:
+            with open(importlib.util.cache_from_source(source), "rb") as handle:
+                header = handle.read(16)
+            info = os.stat(source)
+        except OSError:
+            continue
+        flags, mtime, size = struct.unpack("<III", header[4:16])
+        if header[:4] == importlib.util.MAGIC_NUMBER and flags == 0 and mtime == (int(info.st_mtime) & 0xFFFFFFFF) and size == (info.st_size & 0xFFFFFFFF):
+            current += 1
+    return current
 
 
 CPU: dict[str, list[float]] = {}
@@ -95,6 +123,7 @@ def fresh_process(repeats: int) -> dict[str, Any]:
         cvxpy_s: list[float] = []
         heavy: set[str] = set()
         sources: set[str] = set()
+        files: set[str] = set()
         for i in range(repeats):
             walls["python"].append(_child(["-c", "pass"], env, "python")[0])
             walls["numpy"].append(_child(["-c", "import numpy"], env, "numpy")[0])
@@ -106,6 +135,7 @@ def fresh_process(repeats: int) -> dict[str, Any]:
             wall, report = _child(["-c", CHILD, params, "-"], env, "cached")
             walls["cached"].append(wall)
             heavy |= set(report["heavy"])
+            files |= set(report["fso_files"])
             sources.add("cached:" + report["source"])
     for name, values in walls.items():
         out[f"{name}_ms"] = 1e3 * statistics.median(values)
@@ -117,6 +147,7 @@ def fresh_process(repeats: int) -> dict[str, Any]:
     out["uncached_over_cached"] = out["uncached_ms"] / out["cached_ms"]
     out["cached_over_import_numpy"] = out["cached_ms"] / out["numpy_ms"]
     out["cached_imported"] = sorted(heavy)
+    out["cached_fso_ros_bytecode"] = f"{bytecode_current(sorted(files))} of {len(files)} modules current"
     out["sources"] = sorted(sources)
     out["cached_goal_ms"] = 300.0
     out["cached_goal_met"] = out["cached_ms"] <= 300.0
@@ -162,9 +193,20 @@ def warm_design(repeats: int) -> dict[str, Any]:
     return out
 
 
-def run(repeats: int = 20, fresh_repeats: int = 5) -> dict[str, object]:
+def compile_bytecode() -> None:
+    """Compile the bytecode of the fso_ros the children import (what ``pip install`` does for a package)."""
+    import compileall
+
+    import fso_ros
+
+    compileall.compile_dir(str(Path(fso_ros.__file__).parent), quiet=1)
+
+
+def run(repeats: int = 20, fresh_repeats: int = 5, bytecode: bool = False) -> dict[str, object]:
     import cvxpy as cp
 
+    if bytecode:
+        compile_bytecode()
     out: dict[str, object] = {"machine": machine(), "goal_ms": 10.0}
     base = design_time("CLARABEL", repeats)
     base["goal_met"] = base["median_ms"] <= 10.0
@@ -184,6 +226,8 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--fresh-repeats", type=int, default=5, help="fresh processes of each kind")
+    parser.add_argument("--bytecode", action="store_true",
+                        help="compile fso_ros's bytecode before the fresh processes (as an installed package has it)")
     parser.add_argument("--json", action="store_true")
     a = parser.parse_args()
-    emit(run(a.repeats, a.fresh_repeats), a.json)
+    emit(run(a.repeats, a.fresh_repeats, a.bytecode), a.json)

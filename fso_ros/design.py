@@ -36,7 +36,7 @@ class GainDesign:
     """One certified gain: K on z, its Theorem 1 result, and its latency figures."""
 
     K: np.ndarray
-    certificate: Any  # fso_ros.synthesis.HinfResult (not imported here: it pulls cvxpy in lazily)
+    certificate: Any  # fso_ros.certificate.HinfResult
     delay_margin_steps: int
     predicted_var: float
     #: "solver": designed now; "cache": loaded from :mod:`fso_ros.design_cache` and its certificate

@@ -3,8 +3,8 @@ r"""On-disk cache of certified designs, re-verified with numpy only when loaded.
 A design (Theorem 1's ``min_epsilon`` gain, or the ``delay_aware`` predictor/LQ gain with its
 Theorem 1 certificate) costs ``import cvxpy`` (about a second) plus the solves; a controller start,
 a sweep point or ``fso design`` whose plant was designed before loads the entry instead and
-re-verifies it with :func:`fso_ros.synthesis.verify` and
-:func:`fso_ros.synthesis.check_certificate` -- the same independent checks a fresh design passes
+re-verifies it with :func:`fso_ros.certificate.verify` and
+:func:`fso_ros.certificate.check_certificate` -- the same independent checks a fresh design passes
 (eq. (20) assembled from the cached :math:`K, P = Y^{-1}, \varepsilon, \delta` negative
 definite, :math:`A_z - B_z K` Schur, the scaled H-infinity norm at most 1), numpy only -- so a
 cached start imports neither cvxpy nor scipy.
@@ -53,7 +53,7 @@ from fso_ros.delay_design import MAX_EXTRA_LATENCY, RHO_RANGE, STABILITY_MARGIN,
     delay_margin_steps, predictor_gain, spectral_radius, closed_loop
 from fso_ros.errors import SynthesisError
 from fso_ros.models.plant import AugmentedPlant
-from fso_ros.synthesis import LMI_MARGIN, NORM_TOLERANCE, HinfResult, check_certificate, in_frame, verify
+from fso_ros.certificate import LMI_MARGIN, NORM_TOLERANCE, HinfResult, check_certificate, in_frame, verify
 
 FloatArray = NDArray[np.float64]
 
@@ -65,7 +65,8 @@ SCHEMA = 1
 #: Packages whose versions are part of the key.
 VERSIONED = ("cvxpy", "clarabel", "scs", "cvxopt", "numpy", "scipy")
 #: Modules whose source is part of the key (a code change invalidates every entry).
-CODE = ("synthesis.py", "delay_design.py", "design.py", "design_cache.py", "numerics.py", "models/plant.py")
+CODE = ("synthesis.py", "certificate.py", "delay_design.py", "design.py", "design_cache.py", "numerics.py",
+        "models/plant.py")
 
 
 

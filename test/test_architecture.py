@@ -21,8 +21,8 @@ PACKAGE_DIR = Path(__file__).resolve().parent.parent / "fso_ros"
 ROS_ROOTS = frozenset({"rclpy", "std_msgs", "rcl_interfaces", "builtin_interfaces", "rosidl_runtime_py",
                        "rosbag2_py", "rmw", "rpyutils"})
 #: Modules that must never import ROS, directly or through another fso_ros module (prefixes end in '.').
-PURE = ("fso_ros.models.", "fso_ros.models", "fso_ros.synthesis", "fso_ros.metrics", "fso_ros.simulation",
-        "fso_ros.config", "fso_ros.design", "fso_ros.control_law", "fso_ros.delay_design", "fso_ros.degradation",
+PURE = ("fso_ros.models.", "fso_ros.models", "fso_ros.synthesis", "fso_ros.certificate", "fso_ros.metrics",
+        "fso_ros.simulation", "fso_ros.config", "fso_ros.design", "fso_ros.control_law", "fso_ros.delay_design", "fso_ros.degradation",
         "fso_ros.link_budget", "fso_ros.link_cli", "fso_ros.validation", "fso_ros.noise", "fso_ros.errors",
         "fso_ros.paramfile", "fso_ros.cdr", "fso_ros.plots", "fso_ros.analysis", "fso_ros.topology",
         "fso_ros.cliutil", "fso_ros.bag", "fso_ros.bag.", "fso_ros.nodes.node_parameters", "fso_ros.ros",

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fso_ros import synthesis
+from fso_ros import certificate
 from fso_ros.numerics import refine_maxima
 
 
@@ -43,21 +43,21 @@ def test_modal_and_solved_frequency_responses_agree(seed: int, monkeypatch: pyte
     A *= 0.9 / max(abs(np.linalg.eigvals(A)))
     B, C = rng.normal(size=(n, 3)), rng.normal(size=(2, n))
     theta = np.linspace(0.0, math.pi, 301)
-    modal = synthesis.frequency_response(A, B, C)(theta)
-    monkeypatch.setattr(synthesis, "MODAL_CONDITION_LIMIT", 0.0)  # forces one solve per frequency
-    solved = synthesis.frequency_response(A, B, C)(theta)
+    modal = certificate.frequency_response(A, B, C)(theta)
+    monkeypatch.setattr(certificate, "MODAL_CONDITION_LIMIT", 0.0)  # forces one solve per frequency
+    solved = certificate.frequency_response(A, B, C)(theta)
     assert_allclose(modal, solved, rtol=1e-9, atol=1e-12 * float(np.abs(solved).max()))
     # sigma_max: the closed forms (p = 1, 2) against numpy's SVD
     for G in (solved, solved[:, :1, :], np.swapaxes(solved, 1, 2)):
-        assert_allclose(synthesis.largest_singular_values(G), np.linalg.svd(G, compute_uv=False)[:, 0], rtol=1e-12)
+        assert_allclose(certificate.largest_singular_values(G), np.linalg.svd(G, compute_uv=False)[:, 0], rtol=1e-12)
     wide = rng.normal(size=(7, 3, 4)) + 1j * rng.normal(size=(7, 3, 4))
-    assert_allclose(synthesis.largest_singular_values(wide), np.linalg.svd(wide, compute_uv=False)[:, 0], rtol=1e-12)
+    assert_allclose(certificate.largest_singular_values(wide), np.linalg.svd(wide, compute_uv=False)[:, 0], rtol=1e-12)
 
 
 def test_hinf_norm_same_on_both_paths(monkeypatch: pytest.MonkeyPatch) -> None:
     A = np.array([[0.99, 0.05], [-0.05, 0.99]])
     B = np.array([[1.0], [0.5]])
     C = np.array([[1.0, -0.3]])
-    modal = synthesis.hinf_norm(A, B, C)
-    monkeypatch.setattr(synthesis, "MODAL_CONDITION_LIMIT", 0.0)
-    assert_allclose(synthesis.hinf_norm(A, B, C), modal, rtol=1e-12)
+    modal = certificate.hinf_norm(A, B, C)
+    monkeypatch.setattr(certificate, "MODAL_CONDITION_LIMIT", 0.0)
+    assert_allclose(certificate.hinf_norm(A, B, C), modal, rtol=1e-12)
