@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Union
 from fso_ros.errors import ParameterError
 
 if TYPE_CHECKING:
-    import yaml  # imported where a file is parsed: a node gets its parameters from rcl, not from here
+    import yaml  # imported where a file is parsed: a command that reads none (fso params, fso link) skips it
 
 #: A parameter file is a few kilobytes (config/paper.yaml: 3 KB); this bounds the parse to well under a second.
 MAX_FILE_BYTES = 1 << 20
