@@ -18,6 +18,10 @@ if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
   .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
   echo "$want" > "$stamp"
 fi
+# The package's bytecode, as pip writes it for an installed package (an editable install's sources are
+# compiled on import instead, on every import when PYTHONDONTWRITEBYTECODE is set: 25-50 ms of each node's
+# and command's start, bench/bench_design.py); compileall skips what is current.
+.venv/bin/python -m compileall -q fso_ros > /dev/null || true
 # DDS discovery must never leave this machine; every process started from here inherits this.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
