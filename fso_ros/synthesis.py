@@ -16,8 +16,7 @@ in :math:`\delta`; docs/model.md Sec. 4). With :math:`t = \varepsilon^2` and
     \end{bmatrix} \prec 0, \quad Y \succ 0, \quad K = S Y^{-1},
 
 so minimising :math:`t` is one SDP and :math:`\varepsilon^* = \sqrt{t^*}` is the global
-optimum of the theorem's condition (:func:`synthesize`; with Clarabel its conic data are assembled
-in numpy, :class:`_ClarabelJointProblem`, the other solvers get the parametrised cvxpy problem). The paper's six-block
+optimum of the theorem's condition (:func:`synthesize`). The paper's six-block
 form, typos fixed, is an LMI for fixed :math:`\delta`; :func:`synthesize_line_search`
 minimises it over :math:`\delta` as the cross-check.
 
@@ -111,130 +110,6 @@ class _JointProblem:
         self.mu = cp.Variable(nonneg=True)
         self.problem = _joint_lmi_problem(self.Y, self.A @ self.Y - self.B @ self.S, self.t, self.mu, self.R,
                                           self.C, self.H, self.EEt)
-
-
-class _ClarabelJointProblem:
-    r"""The joint LMI of :class:`_JointProblem` handed to Clarabel directly, without cvxpy's re-canonicalisation.
-
-    A warm re-solve through cvxpy spends about three times Clarabel's own time re-applying the
-    parameters and recovering duals through scipy.sparse. Here the conic data are assembled in numpy:
-    with :math:`x = (y, s, t, \mu)`, ``y`` the upper triangle of ``Y`` (``Y = sum_k y_k E_k``) and
-    ``s`` the entries of ``S`` row by row, the LMI matrix is :math:`M(x) = M_0 + \sum_k x_k M_k`, and
-
-    * ``[t, mu] >= 0`` (nonnegative cone);
-    * ``-M(x) - LMI_MARGIN I`` and ``Y - LMI_MARGIN I`` positive semidefinite (Clarabel's triangle
-      cones: the upper triangle column by column, off-diagonal entries times :math:`\sqrt 2`).
-
-    The same problem as :class:`_JointProblem` (the same variables, constraints, margins and Clarabel
-    with its default settings, as cvxpy calls it); ``test_synthesis.py`` solves both and compares.
-    """
-
-    def __init__(self, n: int, m: int, nw: int, nphi: int, ny: int, nh: int) -> None:
-        del nphi
-        self.n, self.m, self.nw, self.ny, self.nh = n, m, nw, ny, nh
-        #: offsets of the block rows/columns Y, w, AY - BS, C Y, H Y of M
-        self.offsets = (0, n, n + nw, 2 * n + nw, 2 * n + nw + ny)
-        self.size = 2 * n + nw + ny + nh
-        rows, cols = np.triu_indices(n)
-        self.y_index = (rows, cols)
-        self.n_y = rows.size
-        self.n_x = self.n_y + m * n + 2
-        E = np.zeros((self.n_y, n, n))
-        E[np.arange(self.n_y), rows, cols] = 1.0
-        E[np.arange(self.n_y), cols, rows] = 1.0
-        self.E = E  # Y = sum_k y_k E[k]
-        F = np.zeros((m * n, m, n))
-        F[np.arange(m * n), np.arange(m * n) // n, np.arange(m * n) % n] = 1.0
-        self.F = F  # S = sum_l s_l F[l]
-        self.svec_big = self._svec_pattern(self.size)
-        self.svec_y = self._svec_pattern(n)
-        # the rows of the Y >= LMI_MARGIN I and [t, mu] >= 0 constraints do not depend on the plant
-        idx_i, idx_j, scale = self.svec_y
-        lower = np.zeros((2 + idx_i.size, self.n_x))
-        lower[0, self.n_x - 2] = lower[1, self.n_x - 1] = -1.0
-        lower[2:, : self.n_y] = -(E[:, idx_i, idx_j] * scale).T
-        self.fixed_rows = lower
-        self.fixed_b = np.concatenate([np.zeros(2), (-LMI_MARGIN * np.eye(n))[idx_i, idx_j] * scale])
-
-    @staticmethod
-    def _svec_pattern(size: int) -> tuple[Any, Any, FloatArray]:
-        # column-major upper triangle: for column j the rows i <= j, i.e. numpy's row-major lower triangle
-        lower_rows, lower_cols = np.tril_indices(size)
-        idx_i, idx_j = lower_cols, lower_rows
-        scale = np.where(idx_i == idx_j, 1.0, math.sqrt(2.0))
-        return idx_i, idx_j, scale
-
-    def conic_data(self, plant: AugmentedPlant) -> tuple[FloatArray, FloatArray]:
-        """``(A, b)`` (dense) of Clarabel's ``A x + s = b``, ``s`` in the cones [nonneg 2, PSD size, PSD n]."""
-        n, m, nw, ny, nh = self.n, self.m, self.nw, self.ny, self.nh
-        o0, o1, o2, o3, o4 = self.offsets
-        k_y, k_s = self.n_y, m * n
-        A, B, R, C, H = plant.A, plant.B, plant.R, plant.C, plant.H
-        T = np.zeros((self.n_x, self.size, self.size))  # M_k, one per entry of x
-        AE, CE, HE, BF = A @ self.E, C @ self.E, H @ self.E, B @ self.F
-        T[:k_y, o0:o0 + n, o0:o0 + n] = -self.E
-        T[:k_y, o2:o2 + n, o2:o2 + n] = -self.E
-        T[:k_y, o2:o2 + n, o0:o0 + n] = AE
-        T[:k_y, o0:o0 + n, o2:o2 + n] = AE.transpose(0, 2, 1)
-        T[:k_y, o3:o3 + ny, o0:o0 + n] = CE
-        T[:k_y, o0:o0 + n, o3:o3 + ny] = CE.transpose(0, 2, 1)
-        T[:k_y, o4:o4 + nh, o0:o0 + n] = HE
-        T[:k_y, o0:o0 + n, o4:o4 + nh] = HE.transpose(0, 2, 1)
-        T[k_y:k_y + k_s, o2:o2 + n, o0:o0 + n] = -BF
-        T[k_y:k_y + k_s, o0:o0 + n, o2:o2 + n] = -BF.transpose(0, 2, 1)
-        T[-2, o1:o1 + nw, o1:o1 + nw] = -np.eye(nw)
-        T[-1, o2:o2 + n, o2:o2 + n] = plant.E @ plant.E.T
-        T[-1, o4:o4 + nh, o4:o4 + nh] = -np.eye(nh)
-        M0 = np.zeros((self.size, self.size))
-        M0[o2:o2 + n, o1:o1 + nw] = R
-        M0[o1:o1 + nw, o2:o2 + n] = R.T
-        M0[o3:o3 + ny, o3:o3 + ny] = -np.eye(ny)
-        idx_i, idx_j, scale = self.svec_big
-        # -M(x) - margin I in the cone: s = svec(-M0 - margin I) - sum_k x_k svec(M_k) = b - A x
-        A_lmi = (T[:, idx_i, idx_j] * scale).T
-        b_lmi = (-M0 - LMI_MARGIN * np.eye(self.size))[idx_i, idx_j] * scale
-        return (np.vstack([self.fixed_rows[:2], A_lmi, self.fixed_rows[2:]]),
-                np.concatenate([self.fixed_b[:2], b_lmi, self.fixed_b[2:]]))
-
-    def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, float, float]:
-        """``(Y, S, t, mu)`` of a point ``x``."""
-        n, k_y = self.n, self.n_y
-        Y = np.zeros((n, n))
-        Y[self.y_index] = x[:k_y]
-        Y = Y + np.triu(Y, 1).T
-        return Y, x[k_y:k_y + self.m * n].reshape(self.m, n), float(x[-2]), float(x[-1])
-
-    def solve(self, plant: AugmentedPlant) -> tuple[str, FloatArray | None, FloatArray | None, float, float]:
-        """``(status, Y, S, t, mu)`` with cvxpy's status names; raises :class:`SynthesisError` where cvxpy
-        would raise its SolverError (Clarabel stopped on a numerical error or without progress)."""
-        import clarabel
-        import scipy.sparse as sp
-
-        A, b = self.conic_data(plant)
-        q = np.zeros(self.n_x)
-        q[-2] = 1.0  # min t
-        P = sp.csc_matrix((self.n_x, self.n_x))
-        cones = [clarabel.NonnegativeConeT(2), clarabel.PSDTriangleConeT(self.size),
-                 clarabel.PSDTriangleConeT(self.n)]
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        solution = clarabel.DefaultSolver(P, q, sp.csc_matrix(A), b, cones, settings).solve()
-        status = _CLARABEL_STATUS.get(str(solution.status), "solver_error")
-        if status == "solver_error":
-            raise SynthesisError(f"solver CLARABEL failed on the LMI: Clarabel stopped with status "
-                                 f"'{solution.status}'")
-        if status not in ("optimal", "optimal_inaccurate"):
-            return status, None, None, math.nan, math.nan
-        Y, S, t, mu = self.unpack(np.asarray(solution.x, dtype=float))
-        # cvxpy projects the values of nonneg variables onto t, mu >= 0 (a collapsed multiplier reads 0, not -1e-6)
-        return status, Y, S, max(t, 0.0), max(mu, 0.0)
-
-
-#: Clarabel's statuses as cvxpy names them (its CLARABEL interface); the rest are solver errors.
-_CLARABEL_STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",
-                    "DualInfeasible": "unbounded", "AlmostPrimalInfeasible": "infeasible_inaccurate",
-                    "AlmostDualInfeasible": "unbounded_inaccurate", "MaxIterations": "user_limit",
-                    "MaxTime": "user_limit"}
 
 
 class _FixedDeltaProblem:
@@ -331,16 +206,9 @@ def _status_error(status: str, plant: AugmentedPlant, solver: str) -> SynthesisE
                           f"{hint}")
 
 
-def _solve_joint(plant: AugmentedPlant, solver: str, via_cvxpy: bool = False) -> tuple[
+def _solve_joint(plant: AugmentedPlant, solver: str) -> tuple[
         str, FloatArray | None, FloatArray | None, float, float]:
-    """``(status, Y, S, t, mu)`` of the joint LMI: Clarabel directly (:class:`_ClarabelJointProblem`), the other
-    solvers (or ``via_cvxpy``) through the parametrised cvxpy problem (:class:`_JointProblem`)."""
-    if solver == "CLARABEL" and not via_cvxpy:
-        key = ("joint-clarabel", _shape(plant))
-        if key not in _CACHE:
-            _CACHE[key] = _ClarabelJointProblem(*_shape(plant))
-        direct: _ClarabelJointProblem = _CACHE[key]
-        return direct.solve(plant)
+    """``(status, Y, S, t, mu)`` of the joint LMI through the parametrised cvxpy problem (:class:`_JointProblem`)."""
     key = ("joint", _shape(plant))
     if key not in _CACHE:
         _CACHE[key] = _JointProblem(*_shape(plant))
