@@ -3,7 +3,9 @@
 The design cache (fso_ros.design_cache) of every test, and of every process a test starts, is a
 temporary directory, never the user's: one per session for fixtures of wider scope, and one per
 test (``tmp_path``) for the test itself, so no test sees another's designs. A test that wants the
-cache sets ``FSO_ROS_DESIGN_CACHE`` itself.
+cache sets ``FSO_ROS_DESIGN_CACHE`` itself. A test that does not test the design (a graph launch
+whose controller only needs the certified gain) uses the session's with ``shared_design_cache``:
+the first such test designs, and every later one loads the entry, re-verified with numpy.
 
 ``./test.sh`` runs the suite with pytest-xdist (several worker processes; ``-n 0`` runs it in one).
 Two rules keep that equivalent to a serial run:
@@ -39,7 +41,7 @@ atexit.register(shutil.rmtree, _SESSION_CACHE, True)
 os.environ["FSO_ROS_DESIGN_CACHE"] = _SESSION_CACHE
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fso_testutil import no_leftovers  # noqa: E402,F401  (fixture)
+from fso_testutil import no_leftovers, shared_launch  # noqa: E402,F401  (fixtures)
 
 
 @pytest.fixture(autouse=True)
@@ -47,6 +49,15 @@ def _private_design_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> It
     directory = tmp_path / "design-cache"
     monkeypatch.setenv("FSO_ROS_DESIGN_CACHE", str(directory))
     yield directory
+
+
+@pytest.fixture
+def shared_design_cache(_private_design_cache: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """The session's design cache instead of the test's own, for a test that does not test the design: each
+    graph it launches then starts a controller that loads the certified design (re-verified on load) instead of
+    importing cvxpy and solving it again (~2 s on the path of every launch)."""
+    monkeypatch.setenv("FSO_ROS_DESIGN_CACHE", _SESSION_CACHE)
+    yield Path(_SESSION_CACHE)
 
 
 EXCLUSIVE_MARKER = "exclusive"

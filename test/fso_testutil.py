@@ -7,8 +7,9 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import pytest
 
@@ -34,17 +35,59 @@ def fso_processes(marker: str) -> list[Any]:
     return found
 
 
+def assert_no_processes_mention(folder: Path) -> None:
+    """Assert that no process mentioning ``folder`` survives (5 s to end); kill any that does."""
+    deadline = time.monotonic() + 5.0
+    while fso_processes(str(folder)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = fso_processes(str(folder))
+    for proc in left:
+        proc.kill()
+    assert not left, f"processes left behind: {[p.info['cmdline'] for p in left]}"
+
+
 @pytest.fixture
 def no_leftovers(tmp_path: Path):
     """Yield the test's tmp dir; afterwards assert no process mentioning it survived."""
     yield tmp_path
-    deadline = time.monotonic() + 5.0
-    while fso_processes(str(tmp_path)) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    left = fso_processes(str(tmp_path))
-    for proc in left:
-        proc.kill()
-    assert not left, f"processes left behind: {[p.info['cmdline'] for p in left]}"
+    assert_no_processes_mention(tmp_path)
+
+
+#: Arguments of the paper scenario's normal run in each mode, shared by the tests that only read one
+#: (``shared_launch(*NORMAL_RUN[mode])``): 3,000 lockstep steps, 3 s of real time.
+NORMAL_RUN = {"lockstep": ("--mode", "lockstep", "--steps", "3000"),
+              "realtime": ("--mode", "realtime", "--duration", "3")}
+
+
+@dataclass(frozen=True)
+class SharedRun:
+    """One finished ``fso launch --json ... --bag`` run: exit code, summary, stderr, run directory, bag."""
+
+    code: int
+    summary: Any
+    stderr: str
+    run_dir: Path
+    bag: Path
+
+
+@pytest.fixture(scope="session")
+def shared_launch(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., SharedRun]:
+    """``shared_launch(*args)``: the run of ``fso launch ARGS --bag DIR``, launched once per session for
+    each argument list, for tests that only read its results (summary, node reports, bag); a graph
+    launch costs 5-10 s of process starts and discovery. The launch is checked like ``no_leftovers``
+    right after it ends. Each test still asserts the exit code itself."""
+    runs: dict[tuple[str, ...], SharedRun] = {}
+
+    def get(*args: str) -> SharedRun:
+        if args not in runs:
+            folder = tmp_path_factory.mktemp("shared-launch")
+            bag = folder / "bag"
+            code, summary, stderr = run_launch(folder, *args, "--bag", str(bag))
+            assert_no_processes_mention(folder)
+            runs[args] = SharedRun(code, summary, stderr, folder / "run", bag)
+        return runs[args]
+
+    return get
 
 
 def run_launch(tmp_path: Path, *args: str, timeout: float = 240.0, name: str = "run") -> tuple[int, Any, str]:

@@ -17,6 +17,10 @@ from fso_testutil import REPO
 
 from fso_ros.ros.domain import choose_free_domain_id
 
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
+
 NODES = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller",
          "mcap_recorder", "bag_replay")
 

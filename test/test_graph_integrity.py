@@ -12,14 +12,18 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import pytest
-from fso_testutil import PAPER, REPO, launcher_child, read_report, run_launch, start_endless_launch, \
-    wait_for_report
+from fso_testutil import NORMAL_RUN, PAPER, REPO, SharedRun, launcher_child, read_report, run_launch, \
+    start_endless_launch, wait_for_report
 
 from fso_ros.integrity import Endpoint, PublisherCheck, SequenceWatch, expected_publishers, gid_text, \
     received_exceeding_published, sequence_problems
+
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
 
 NODE_TOPICS = {
     "talker": (("a",), (), ()),
@@ -176,9 +180,10 @@ def test_a_hostile_publisher_ends_the_run_with_exit_6_naming_it(no_leftovers: Pa
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_a_normal_run_raises_no_false_alarm(no_leftovers: Path, mode: str) -> None:
-    steps = ["--steps", "3000"] if mode == "lockstep" else ["--duration", "3"]
-    code, summary, stderr = run_launch(no_leftovers, "--mode", mode, *steps, "--bag", str(no_leftovers / "bag"))
+def test_a_normal_run_raises_no_false_alarm(shared_launch: Callable[..., SharedRun], mode: str) -> None:
+    # 3,000 lockstep steps / 3 s of real time, recorded (shared with test_qos_modes' QoS test)
+    run = shared_launch(*NORMAL_RUN[mode])
+    code, summary, stderr = run.code, run.summary, run.stderr
     assert code == 0, stderr
     assert summary["integrity_problems"] == []
     for name, report in summary["nodes"].items():
@@ -256,9 +261,11 @@ def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_l
                                      "--force-domain", name="b2")
         assert code == 6 and "foreign writer" in stderr and "GID" in stderr, stderr
         assert "warning: --force-domain" in stderr
-        # the first graph either found the second one's writers (exit 6) or runs on, undisturbed
-        time.sleep(3.0)
-        if first.poll() is None:
+        # the first graph either found the second one's writers (exit 6) or runs on, undisturbed: watched
+        # for 3 s (a wait that ends as soon as it exits)
+        try:
+            first.wait(timeout=3.0)
+        except subprocess.TimeoutExpired:
             first.send_signal(signal.SIGINT)
         out_a, err_a = first.communicate(timeout=60)
     finally:

@@ -23,6 +23,10 @@ from fso_ros.bag import read_bag
 from fso_ros.config import load_scenario
 from fso_ros.simulation import simulate
 
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
+
 STEPS = 1200
 
 
@@ -124,9 +128,10 @@ def test_ctrl_c_stops_cleanly_and_finalises_the_bag(no_leftovers: Path, stop: si
     bag = no_leftovers / "bag"
     launcher = start_endless_launch(run_dir, bag)
     try:
-        wait_for_report(launcher, run_dir / "mcap_recorder.json",
-                        lambda r: r.get("received", {}).get("control", 0) > 0, timeout_s=90, poll_s=0.5)
-        time.sleep(1.0)
+        # stopped mid-run, once the recorder has more than the 100 samples asserted below
+        assert wait_for_report(launcher, run_dir / "mcap_recorder.json",
+                               lambda r: r.get("received", {}).get("control", 0) > 150, timeout_s=90,
+                               poll_s=0.1) is not None
         launcher.send_signal(stop)
         out, err = launcher.communicate(timeout=30)
     finally:

@@ -4,15 +4,19 @@ recorder's bag states the QoS the publishers offered, and in real time it counts
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from typing import Callable
 
 import pytest
 import yaml
-from fso_testutil import run_launch
+from fso_testutil import NORMAL_RUN, SharedRun
 
 from fso_ros.bag import read_bag
 from fso_ros.ros.qos import fso_data_qos, fso_recorder_qos, fso_sync_qos, qos_to_dict
 
+
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
 
 def test_data_qos_by_mode() -> None:
     lock, rt = qos_to_dict(fso_data_qos("lockstep")), qos_to_dict(fso_data_qos("realtime"))
@@ -33,10 +37,11 @@ def test_data_qos_by_mode() -> None:
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_bag_metadata_carries_the_offered_qos_and_the_recorder_counts_losses(no_leftovers: Path, mode: str) -> None:
-    bag = no_leftovers / "bag"
-    length = ["--steps", "400"] if mode == "lockstep" else ["--duration", "1.0"]
-    code, summary, stderr = run_launch(no_leftovers, "--mode", mode, *length, "--bag", str(bag))
+def test_bag_metadata_carries_the_offered_qos_and_the_recorder_counts_losses(
+        shared_launch: Callable[..., SharedRun], mode: str) -> None:
+    # the normal run of the mode (shared with test_graph_integrity's no-false-alarm test)
+    run = shared_launch(*NORMAL_RUN[mode])
+    code, summary, stderr, bag = run.code, run.summary, run.stderr, run.bag
     assert code == 0, stderr
     expected = qos_to_dict(fso_data_qos(mode))
     metadata = yaml.safe_load((bag / "metadata.yaml").read_text())
@@ -47,7 +52,7 @@ def test_bag_metadata_carries_the_offered_qos_and_the_recorder_counts_losses(no_
         offered = yaml.safe_load(offered) if isinstance(offered, str) else offered
         assert offered == [expected], entry["topic_metadata"]["name"]
     data = read_bag(bag)  # the MCAP channels agree with metadata.yaml (the reader checks)
-    recorder = json.loads((no_leftovers / "run" / "mcap_recorder.json").read_text())
+    recorder = json.loads((run.run_dir / "mcap_recorder.json").read_text())
     # every sample the recorder received is in the bag; the ones it could not get are counted
     for key, n in recorder["received"].items():
         topic = "/fso/" + key.replace("feedback_", "feedback/")

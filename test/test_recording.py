@@ -34,6 +34,10 @@ from fso_ros.topology import TOPICS
 from fso_ros.ros.domain import choose_free_domain_id, ros_environment
 from fso_ros.simulation import simulate
 
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
+
 #: Topic of every key of the recorder's report (its ``received`` counts).
 KEY_TOPICS = {key: "/" + name for key, name in TOPICS.items() if key != "start"}
 T0_NS = 1_700_000_000_000_000_000

@@ -7,10 +7,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from fso_testutil import PAPER, REPO
 
 from fso_ros.analysis import analyze_bag, compare
 from fso_ros.cliutil import jsonable as _jsonable
+
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
 
 VERDICTS = {"reproduced", "not reproduced", "not comparable"}
 

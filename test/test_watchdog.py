@@ -18,6 +18,10 @@ from fso_testutil import launcher_child, read_report, start_endless_launch, wait
 from fso_ros.watchdog import MIN_PERIODS_STILL, armed, stalls
 
 
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
+
 def _report(**fields: object) -> dict[str, object]:
     base: dict[str, object] = {"started": True, "done": False, "received": {"control": 5}, "report_period_s": 0.25}
     base.update(fields)

@@ -23,6 +23,10 @@ from fso_ros.ros.domain import choose_free_domain_id, ros_environment  # noqa: E
 from fso_ros.ros.qos import fso_qos  # noqa: E402
 
 
+# The graphs launched here need the controller's certified gain, not a test of its design: the session's
+# design cache (conftest.py).
+pytestmark = pytest.mark.usefixtures("shared_design_cache")
+
 class Harness:
     """One node in a subprocess on a leased domain, and a client node in this process."""
 
