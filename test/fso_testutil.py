@@ -54,8 +54,9 @@ def no_leftovers(tmp_path: Path):
 
 
 #: Arguments of the paper scenario's normal run in each mode, shared by the tests that only read one
-#: (``shared_launch(*NORMAL_RUN[mode])``): 3,000 lockstep steps, 3 s of real time.
-NORMAL_RUN = {"lockstep": ("--mode", "lockstep", "--steps", "3000"),
+#: (``shared_launch(*NORMAL_RUN[mode])``): 3,000 lockstep steps of seed 7, 3 s of real time.
+NORMAL_STEPS, NORMAL_SEED = 3000, 7
+NORMAL_RUN = {"lockstep": ("--mode", "lockstep", "--steps", str(NORMAL_STEPS), "--seed", str(NORMAL_SEED)),
               "realtime": ("--mode", "realtime", "--duration", "3")}
 
 

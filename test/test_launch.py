@@ -12,10 +12,12 @@ import signal
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
-from fso_testutil import PAPER, fso_processes, launcher_child, run_launch, start_endless_launch, wait_for_report
+from fso_testutil import NORMAL_RUN, NORMAL_SEED, NORMAL_STEPS, PAPER, SharedRun, fso_processes, launcher_child, \
+    run_launch, start_endless_launch, wait_for_report
 from numpy.testing import assert_allclose
 
 from fso_ros import noise
@@ -50,28 +52,36 @@ def _sets(overrides: dict[str, object]) -> list[str]:
     (False, {"run.lockstep_inputs": "yield"}),
     (False, {"feedback.latency_steps": 2, "feedback.drop_probability": 0.3, "run.lockstep_inputs": "wait"}),
 ], ids=["closed", "open", "closed-lossy-link", "closed-polled-yield", "closed-lossy-polled-wait"])
-def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool,
-                                             overrides: dict[str, object]) -> None:
+def test_lockstep_equals_reference_simulator(no_leftovers: Path, shared_launch: Callable[..., SharedRun],
+                                             open_loop: bool, overrides: dict[str, object]) -> None:
     seed = 7
-    bag = no_leftovers / "bag"
-    args = ["--steps", str(STEPS), "--seed", str(seed), "--bag", str(bag), *_sets(overrides)]
-    if open_loop:
-        args.append("--open-loop")
-    code, summary, stderr = run_launch(no_leftovers, *args)
+    if not open_loop and not overrides:
+        # the plain closed loop is the normal lockstep run (3,000 steps, seed 7), shared with the QoS and
+        # no-false-alarm tests
+        run = shared_launch(*NORMAL_RUN["lockstep"])
+        code, summary, stderr, bag = run.code, run.summary, run.stderr, run.bag
+        steps, seed = NORMAL_STEPS, NORMAL_SEED
+    else:
+        bag = no_leftovers / "bag"
+        steps = STEPS
+        args = ["--steps", str(steps), "--seed", str(seed), "--bag", str(bag), *_sets(overrides)]
+        if open_loop:
+            args.append("--open-loop")
+        code, summary, stderr = run_launch(no_leftovers, *args)
     assert code == 0, stderr
-    ref = _reference(STEPS, seed, open_loop, **overrides)
+    ref = _reference(steps, seed, open_loop, **overrides)
     data = read_bag(bag)
     for topic, column in (("/fso/pointing_error", "pointing_error"), ("/fso/beam_position", "beam_position"),
                           ("/fso/aperture_position", "aperture_position"), ("/fso/control", "control")):
         values = data.topics[topic].values
-        assert values.size == STEPS, topic
+        assert values.size == steps, topic
         assert_allclose(values, ref[column][:, 0], rtol=0, atol=1e-9, err_msg=topic)
     # irradiance: same function, same inputs; the node evaluates one sample at a time, the reference a
     # whole trace (different summation blocking: relative differences ~1e-12 on values down to 1e-120)
     assert_allclose(data.topics["/fso/irradiance"].values, ref["irradiance"][:, 0], rtol=1e-9, atol=1e-15)
     # the launcher's own statistics are those of the exchanged messages
     y = ref["pointing_error"][:, 0]
-    assert summary["steps"] == STEPS
+    assert summary["steps"] == steps
     assert_allclose(summary["pointing_error"]["var"], y.var(), rtol=1e-12)
     assert_allclose(summary["pointing_error"]["max"], y.max(), rtol=0, atol=0)
     # nothing lost: the bag holds every published message of every topic
@@ -80,13 +90,13 @@ def test_lockstep_equals_reference_simulator(no_leftovers: Path, open_loop: bool
     if "feedback.drop_probability" in overrides:
         q = float(overrides["feedback.drop_probability"])
         latency = int(overrides["feedback.latency_steps"])
-        uniforms = noise.stream(seed, noise.FEEDBACK_STREAM, 0).random(STEPS)
+        uniforms = noise.stream(seed, noise.FEEDBACK_STREAM, 0).random(steps)
         lost = uniforms < q
         assert summary["dropped_feedback"] == int(lost.sum())
         # a sample k is delivered at step k + latency unless lost; the last `latency` are still in flight
-        delivered = int((~lost[: STEPS - latency]).sum())
+        delivered = int((~lost[: steps - latency]).sum())
         assert data.topics["/fso/feedback/beam_position"].values.size == delivered
-        assert summary["held_measurements"] == STEPS - delivered
+        assert summary["held_measurements"] == steps - delivered
 
 
 @pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it

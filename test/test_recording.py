@@ -414,12 +414,16 @@ def test_disk_full_mid_run_is_exit_5_and_the_bag_is_recovered(no_leftovers: Path
 
 def test_error_while_finalising_is_exit_5_and_the_bag_is_recovered(no_leftovers: Path) -> None:
     # A directory where the recorder's temporary metadata.yaml goes makes the last step of close() fail
-    # with a real I/O error (EISDIR) after the MCAP file is complete.
+    # with a real I/O error (EISDIR) after the MCAP file is complete. 1,500 steps: the directory is made
+    # within ~0.3 s of the first recorded sample, and the run lasts over 1.3 s (lockstep runs at most
+    # ~1,100 steps/s here).
     run_dir = no_leftovers / "run"
     bag = no_leftovers / "bag"
+    steps = 1500
     launcher = subprocess.Popen(
         [sys.executable, "-m", "fso_ros.launch", "--params", str(PAPER), "--run-dir", str(run_dir),
-         "--steps", "3000", "--bag", str(bag)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+         "--steps", str(steps), "--bag", str(bag)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
     try:
         started = wait_for_report(launcher, run_dir / "mcap_recorder.json",
                                   lambda r: r["received"].get("control", 0) > 0, timeout_s=90, poll_s=0.05)
@@ -441,8 +445,8 @@ def test_error_while_finalising_is_exit_5_and_the_bag_is_recovered(no_leftovers:
     assert result.returncode == 0, result.stderr
     recovered = json.loads(result.stdout)
     assert recovered["action"] == "metadata"
-    assert recovered["total"] == report["messages_written"] == 7 * 3000  # 7 topics (ideal link) x 3000 steps
-    assert read_bag(bag).message_count == 7 * 3000
+    assert recovered["total"] == report["messages_written"] == 7 * steps  # 7 topics (ideal link) x steps
+    assert read_bag(bag).message_count == 7 * steps
 
 
 def test_early_interrupt_does_not_claim_a_bag(no_leftovers: Path) -> None:
