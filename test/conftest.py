@@ -27,8 +27,10 @@ import functools
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -36,6 +38,12 @@ import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# A test process started with SIGINT ignored (a background job of a non-interactive shell: `./test.sh &`, or a
+# runner that starts it so) would hand the ignored SIGINT to every child of every test (it survives exec), and
+# the Ctrl-C tests of child processes would test something else. The session takes Python's own handler, as
+# from a terminal; the guard below then names only a test that ignores SIGINT itself.
+if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 _SESSION_CACHE = tempfile.mkdtemp(prefix="fso-design-cache-")
 atexit.register(shutil.rmtree, _SESSION_CACHE, True)
 os.environ["FSO_ROS_DESIGN_CACHE"] = _SESSION_CACHE
@@ -178,10 +186,11 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
 def _sigint_left_as_found(request: pytest.FixtureRequest) -> Iterator[None]:
     """A test that leaves SIGINT ignored in this process would hand the ignored SIGINT to every child process
     of every later test (it survives exec), and their Ctrl-C tests would fail for a reason of their own (seen
-    in CI). Put Python's handler back after such a test and name the test on stderr."""
-    import signal
-
+    in CI). Put back the handler the test found after such a test and name the test on stderr."""
+    found = signal.getsignal(signal.SIGINT)
     yield
-    if os.environ.get("PYTEST_XDIST_WORKER") is None and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if os.environ.get("PYTEST_XDIST_WORKER") is None and signal.getsignal(signal.SIGINT) is signal.SIG_IGN \
+            and found is not signal.SIG_IGN:
+        # None: a handler not installed from Python; Python's own is the closest there is
+        signal.signal(signal.SIGINT, signal.default_int_handler if found is None else found)
         print(f"\nconftest: {request.node.nodeid} left SIGINT ignored; restored", file=sys.stderr)
