@@ -22,6 +22,7 @@ Two rules keep that equivalent to a serial run:
 from __future__ import annotations
 
 import atexit
+import compileall
 import fcntl
 import functools
 import os
@@ -49,7 +50,12 @@ atexit.register(shutil.rmtree, _SESSION_CACHE, True)
 os.environ["FSO_ROS_DESIGN_CACHE"] = _SESSION_CACHE
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fso_testutil import no_leftovers, shared_launch  # noqa: E402,F401  (fixtures)
+from fso_testutil import REPO, no_leftovers, shared_launch  # noqa: E402,F401  (fixtures)
+
+# The tests start a few hundred Python processes that import fso_ros (nodes, launchers, the CLI). Where
+# PYTHONDONTWRITEBYTECODE is set (as on the machine the suite is measured on) each of them compiled the package
+# again; compiled once here instead (Python checks every .pyc against its source; __pycache__ is git-ignored).
+compileall.compile_dir(str(REPO / "fso_ros"), quiet=1)
 
 
 @pytest.fixture(autouse=True)

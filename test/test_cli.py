@@ -84,6 +84,7 @@ def test_design_cross_check() -> None:
     assert_allclose(line["K"], out["K"], atol=1e-3)
 
 
+@pytest.mark.usefixtures("shared_design_cache")  # the simulation's contract, not its design's
 def test_simulate_json_and_csv(tmp_path: Path) -> None:
     csv = tmp_path / "run.csv"
     out = _json(fso("simulate", "--params", str(PAPER), "--steps", "1500", "--seed", "3", "--json",
