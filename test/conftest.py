@@ -3,7 +3,9 @@
 The design cache (fso_ros.design_cache) of every test, and of every process a test starts, is a
 temporary directory, never the user's: one per session for fixtures of wider scope, and one per
 test (``tmp_path``) for the test itself, so no test sees another's designs. A test that wants the
-cache sets ``FSO_ROS_DESIGN_CACHE`` itself.
+cache sets ``FSO_ROS_DESIGN_CACHE`` itself. A test that does not test the design (a graph launch
+whose controller only needs the certified gain) uses the session's with ``shared_design_cache``:
+the first such test designs, and every later one loads the entry, re-verified with numpy.
 
 ``./test.sh`` runs the suite with pytest-xdist (several worker processes; ``-n 0`` runs it in one).
 Two rules keep that equivalent to a serial run:
@@ -20,13 +22,16 @@ Two rules keep that equivalent to a serial run:
 from __future__ import annotations
 
 import atexit
+import compileall
 import fcntl
 import functools
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -34,12 +39,23 @@ import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# A test process started with SIGINT ignored (a background job of a non-interactive shell: `./test.sh &`, or a
+# runner that starts it so) would hand the ignored SIGINT to every child of every test (it survives exec), and
+# the Ctrl-C tests of child processes would test something else. The session takes Python's own handler, as
+# from a terminal; the guard below then names only a test that ignores SIGINT itself.
+if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 _SESSION_CACHE = tempfile.mkdtemp(prefix="fso-design-cache-")
 atexit.register(shutil.rmtree, _SESSION_CACHE, True)
 os.environ["FSO_ROS_DESIGN_CACHE"] = _SESSION_CACHE
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fso_testutil import no_leftovers  # noqa: E402,F401  (fixture)
+from fso_testutil import REPO, no_leftovers, shared_launch  # noqa: E402,F401  (fixtures)
+
+# The tests start a few hundred Python processes that import fso_ros (nodes, launchers, the CLI). Where
+# PYTHONDONTWRITEBYTECODE is set (as on the machine the suite is measured on) each of them compiled the package
+# again; compiled once here instead (Python checks every .pyc against its source; __pycache__ is git-ignored).
+compileall.compile_dir(str(REPO / "fso_ros"), quiet=1)
 
 
 @pytest.fixture(autouse=True)
@@ -47,6 +63,15 @@ def _private_design_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> It
     directory = tmp_path / "design-cache"
     monkeypatch.setenv("FSO_ROS_DESIGN_CACHE", str(directory))
     yield directory
+
+
+@pytest.fixture
+def shared_design_cache(_private_design_cache: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """The session's design cache instead of the test's own, for a test that does not test the design: each
+    graph it launches then starts a controller that loads the certified design (re-verified on load) instead of
+    importing cvxpy and solving it again (~2 s on the path of every launch)."""
+    monkeypatch.setenv("FSO_ROS_DESIGN_CACHE", _SESSION_CACHE)
+    yield Path(_SESSION_CACHE)
 
 
 EXCLUSIVE_MARKER = "exclusive"
@@ -167,10 +192,11 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
 def _sigint_left_as_found(request: pytest.FixtureRequest) -> Iterator[None]:
     """A test that leaves SIGINT ignored in this process would hand the ignored SIGINT to every child process
     of every later test (it survives exec), and their Ctrl-C tests would fail for a reason of their own (seen
-    in CI). Put Python's handler back after such a test and name the test on stderr."""
-    import signal
-
+    in CI). Put back the handler the test found after such a test and name the test on stderr."""
+    found = signal.getsignal(signal.SIGINT)
     yield
-    if os.environ.get("PYTEST_XDIST_WORKER") is None and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if os.environ.get("PYTEST_XDIST_WORKER") is None and signal.getsignal(signal.SIGINT) is signal.SIG_IGN \
+            and found is not signal.SIG_IGN:
+        # None: a handler not installed from Python; Python's own is the closest there is
+        signal.signal(signal.SIGINT, signal.default_int_handler if found is None else found)
         print(f"\nconftest: {request.node.nodeid} left SIGINT ignored; restored", file=sys.stderr)
