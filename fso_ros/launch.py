@@ -345,15 +345,17 @@ class Graph:
 
         return expected_endpoints(self.scenario.mode, not self.scenario.feedback.ideal, self.planned_nodes)
 
-    def check_publishers(self, freeze: bool = False, force: bool = False) -> None:
+    def check_publishers(self, freeze: bool = False, force: bool = False) -> bool:
         """Every publisher of every fso topic must be this graph's (:class:`fso_ros.integrity.PublisherCheck`);
-        ``freeze``: the graph is complete, record its GIDs. At most every :data:`GRAPH_CHECK_PERIOD_S`.
+        ``freeze``: the graph is complete, record its GIDs, unless a publisher's node is not named yet (then
+        nothing is recorded: call again). At most every :data:`GRAPH_CHECK_PERIOD_S`. Returns whether the
+        GIDs were recorded.
 
         :raises GraphError: naming the foreign endpoints (topic, node, GID).
         """
         now = time.monotonic()
         if not (freeze or force) and now < self._next_graph_check:
-            return
+            return False
         self._next_graph_check = now + GRAPH_CHECK_PERIOD_S
         from fso_ros.graph_watch import publishers_by_topic
         from fso_ros.integrity import PublisherCheck, expected_publishers, foreign_text
@@ -365,7 +367,7 @@ class Graph:
         # Counting costs ~0.1 ms a topic, listing the endpoints ~0.7 ms: list them only when a count changed.
         counts = {topic: self.node.count_publishers(topic) for topic in self.publisher_check.expected}
         if not (freeze or force) and counts == self._listed_counts:
-            return
+            return False
         seen = publishers_by_topic(self.node, self.publisher_check.expected)
         found = self.publisher_check.foreign(seen, now)
         # endpoints whose node is not known yet: list again at the next check
@@ -374,8 +376,10 @@ class Graph:
             raise GraphError(f"a foreign writer on the fso topics of domain {self.domain_id} (another graph on this "
                              f"ROS_DOMAIN_ID, a replay or a foreign process): {foreign_text(found)}; logs in "
                              f"{self.options.run_dir}")
-        if freeze:
-            self.publisher_check.freeze(seen)
+        if not freeze or self.publisher_check.pending:
+            return False
+        self.publisher_check.freeze(seen)
+        return True
 
     def check_sequences(self, reports: Mapping[str, dict[str, Any] | None]) -> None:
         """The nodes' and the recorder's reports must count no publication sequence number going back."""
@@ -411,8 +415,9 @@ class Graph:
             # must see every node's start subscription matched.
             unready = [] if short else [c.name for c in self.children if not (c.report() or {}).get("ready")]
             start_matched = self.start_pub.get_subscription_count()
-            if not short and not unready and start_matched >= len(self.children):
-                self.check_publishers(freeze=True)
+            # the graph is complete once, in addition, every publisher on its topics has a node name: a
+            # baseline taken while one is unnamed would take a foreign writer in unchecked
+            if not short and not unready and start_matched >= len(self.children) and self.check_publishers(freeze=True):
                 return
             if time.monotonic() > deadline:
                 detail = "; ".join(f"{t}: {s[0]} publisher(s)/{s[1]} subscription(s), expected {w[0]}/{w[1]}"
