@@ -77,7 +77,11 @@ class SlotPairs:
         if decided < 0:
             return []
         if self.next_pair is None:
+            # the first pair: what came before both sources' first samples is dropped (add() ignores it later)
             self.next_pair = max(min(thetas), min(alphas))
+            for positions in self.positions:
+                for slot in [s for s in positions if s < self.next_pair]:
+                    del positions[slot]
         pairs = []
         while self.next_pair <= decided:
             j = self.next_pair
@@ -88,8 +92,6 @@ class SlotPairs:
                 pairs.append((j, theta, alpha))
             self.next_pair = j + 1
         for positions in self.positions:
-            for slot in [s for s in positions if s < self.next_pair]:
-                del positions[slot]
             if len(positions) > MAX_PENDING_SLOTS:
                 for slot in sorted(positions)[:len(positions) - MAX_PENDING_SLOTS]:
                     del positions[slot]
@@ -127,7 +129,6 @@ class PhotodetectorFeedback(FsoNode):
         self.realtime = sc.mode == "realtime"
         self.pairs = SlotPairs()  # real time
         self.late_inputs = 0  # periods whose own sample's pair was not complete by the deadline
-        self.periods = 0
         #: real time: the slot tags travelling through the link with the positions
         self.slot_tags: deque[int] = deque()
         if self.realtime:
@@ -224,8 +225,8 @@ class PhotodetectorFeedback(FsoNode):
             self.late_inputs += 1
         for slot, theta, alpha in self.pairs.take():
             self.process(theta, alpha, slot)
-        self.periods += 1
-        if self.periods >= self.scenario.steps:
+        assert self.run_clock is not None  # on_period runs in a real-time slot (serve_period)
+        if self.run_clock.served >= self.scenario.steps:
             self.finish()
 
 
