@@ -420,11 +420,17 @@ class Graph:
             if not short and not unready and start_matched >= len(self.children) and self.check_publishers(freeze=True):
                 return
             if time.monotonic() > deadline:
-                detail = "; ".join(f"{t}: {s[0]} publisher(s)/{s[1]} subscription(s), expected {w[0]}/{w[1]}"
-                                   for t, (s, w) in sorted(short.items()))
-                if not short:
-                    detail = (f"not ready (connections not matched on the node's side): {', '.join(unready)}"
-                              if unready else f"fso/sync matched {start_matched} of {len(self.children)} nodes")
+                if short:
+                    detail = "; ".join(f"{t}: {s[0]} publisher(s)/{s[1]} subscription(s), expected {w[0]}/{w[1]}"
+                                       for t, (s, w) in sorted(short.items()))
+                elif unready:
+                    detail = f"not ready (connections not matched on the node's side): {', '.join(unready)}"
+                elif start_matched < len(self.children):
+                    detail = f"fso/sync matched {start_matched} of {len(self.children)} nodes"
+                else:  # the baseline waits for every publisher's node name (check_publishers)
+                    pending = self.publisher_check.pending if self.publisher_check is not None else []
+                    detail = ("publisher(s) whose node the middleware has not named yet: "
+                              + ", ".join(e.describe() for e in pending[:4]))
                 raise GraphError(f"the graph did not match within {self.options.match_timeout_s:g} s "
                                  f"(domain {self.domain_id}): {detail}; logs in {self.options.run_dir}")
             self.executor.spin_once(timeout_sec=0.05)
@@ -643,8 +649,8 @@ def _summary(graph: Graph) -> dict[str, Any]:
 
 
 #: Real time: below this on-time fraction of the worst node, or above this fraction of the detector's
-#: periods whose own sample came late, the summary warns that the run measured the machine's timing as
-#: much as the control law.
+#: periods whose own sample came late, or of its slots skipped unpaired, the summary warns that the run
+#: measured the machine's timing as much as the control law.
 TIMING_WARNING_ON_TIME = 0.5
 TIMING_WARNING_LATE = 0.5
 
@@ -673,12 +679,14 @@ def _freshness(reports: dict[str, dict[str, Any]]) -> dict[str, float | None]:
 def timing_warning(summary: dict[str, Any]) -> str | None:
     """A real-time run whose schedule the machine did not keep: the sentence that says so, else None."""
     on_time, fresh = summary.get("worst_on_time_fraction"), summary.get("freshness") or {}
-    late = fresh.get("detector_late_inputs")
-    if on_time is None or (on_time >= TIMING_WARNING_ON_TIME and (late is None or late <= TIMING_WARNING_LATE)):
+    late, unpaired = fresh.get("detector_late_inputs"), fresh.get("detector_unpaired_samples")
+    if on_time is None or (on_time >= TIMING_WARNING_ON_TIME and (late or 0.0) <= TIMING_WARNING_LATE
+                           and (unpaired or 0.0) <= TIMING_WARNING_LATE):
         return None
     rate = summary.get("rate_hz")
     return (f"the machine did not keep the {f'{rate:g} Hz ' if rate else ''}schedule: worst node "
-            f"{100 * on_time:.0f} % of periods on time, {100 * (late or 0.0):.0f} % of the detector's samples late; "
+            f"{100 * on_time:.0f} % of periods on time, {100 * (late or 0.0):.0f} % of the detector's samples late, "
+            f"{100 * (unpaired or 0.0):.0f} % skipped (a source missed their slot); "
             f"the pointing-error statistics of this run describe this machine's timing as much as the control law "
             f"(compare with --mode lockstep)")
 

@@ -30,8 +30,9 @@ def test_freshness_of_a_node_that_served_nothing_is_unknown_not_zero() -> None:
     assert fresh["controller_held_measurements"] is None
 
 
-def _summary(on_time: float, late: float) -> dict[str, object]:
-    return {"rate_hz": 1000.0, "worst_on_time_fraction": on_time, "freshness": {"detector_late_inputs": late}}
+def _summary(on_time: float, late: float, unpaired: float = 0.0) -> dict[str, object]:
+    return {"rate_hz": 1000.0, "worst_on_time_fraction": on_time,
+            "freshness": {"detector_late_inputs": late, "detector_unpaired_samples": unpaired}}
 
 
 def test_timing_warning_only_when_the_machine_missed_the_schedule() -> None:
@@ -40,4 +41,7 @@ def test_timing_warning_only_when_the_machine_missed_the_schedule() -> None:
     late = timing_warning(_summary(0.99, TIMING_WARNING_LATE + 0.01))
     assert slow is not None and "49 % of periods on time" in slow and "1000 Hz" in slow
     assert late is not None and "51 % of the detector's samples late" in late
+    assert timing_warning(_summary(0.99, 0.1, TIMING_WARNING_LATE)) is None
+    skipped = timing_warning(_summary(0.99, 0.1, TIMING_WARNING_LATE + 0.01))
+    assert skipped is not None and "10 % of the detector's samples late, 51 % skipped" in skipped
     assert timing_warning({"worst_on_time_fraction": None, "freshness": None}) is None  # lockstep
