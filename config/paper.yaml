@@ -13,7 +13,7 @@
       b_p: 1.0             # paper, Sec. 2.2: b^p = 1
       c_p: 1.0             # paper, Sec. 2.2: c^p = 1
       drift: paper         # paper, eqs. (2)/(3) as printed (stationary ln(x/I0) ~ N(+sigma^2, sigma^2)); 'lognormal' targets eq. (1)
-      scheme: implicit     # paper, Sec. 2.2: "implicit Milstein scheme" (drift-implicit, Newton per step)
+      scheme: implicit     # paper, Sec. 2.2: "implicit Milstein scheme" (drift-implicit, one root solve per step)
     aperture:
       a_l: 0.995           # assumption: normalised a^l = 1 - k1 dT/gamma1 with k1/gamma1 = 5 1/s, dT = 1 ms (SI constants are not given)
       r_l: 0.01            # assumption: normalised r^l, stationary aperture std 0.1 mm

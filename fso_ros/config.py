@@ -96,7 +96,7 @@ PARAMETERS: dict[str, ParameterSpec] = {
            "(stationary law exactly eq. (1))", "paper (eq. (2), eq. (3)); docs/model.md Sec. 1",
            choices=("paper", "lognormal")),
         _p("channel.scheme", "str", "implicit", "discretisation: 'explicit' Milstein (= Euler-Maruyama, additive "
-           "noise) or drift-'implicit' Milstein (Newton solve per step)", "paper, Sec. 2.2 (implicit Milstein)",
+           "noise) or drift-'implicit' Milstein (Halley solve per step)", "paper, Sec. 2.2 (implicit Milstein)",
            choices=("explicit", "implicit")),
         _p("aperture.a_l", "float", 0.995, "aperture coefficient a^l = 1 - k1 dT / gamma1 (eq. (6))",
            "assumption: normalised value, k1/gamma1 = 5 1/s at dT = 1 ms (the paper's SI constants give "

@@ -13,7 +13,7 @@ call (:mod:`fso_ros.noise`): the kernel only reads it, so the streams are those 
 
 Speed: a step of one run waits on the last (the channel step's ``log`` and divisions form a chain of
 latencies), so the kernel advances :data:`LANES` runs side by side: their channel steps are written
-one after the other, and the drift-implicit solves run their Newton iterations interleaved
+one after the other, and the drift-implicit solves run their iterations interleaved
 (:func:`~fso_ros.models.channel_step.implicit_start`, then iteration ``t`` of each run in turn,
 :func:`~fso_ros.models.channel_step.implicit_iteration`, the functions
 :func:`~fso_ros.models.channel_step.implicit_step` is made of), so that the processor overlaps
@@ -53,7 +53,7 @@ from fso_ros.models import feedback_link as _link
 from fso_ros.models import newton as _newton
 from fso_ros.models.newton import NEWTON_MAX_ITERATIONS
 
-#: :func:`run_block` status: a run's drift-implicit Newton solve did not converge.
+#: :func:`run_block` status: a run's drift-implicit solve did not converge.
 NOT_CONVERGED = -1
 
 _PLAIN = (_channel.explicit_step, _channel.implicit_start, _channel.implicit_iteration, _channel.implicit_step,
@@ -268,7 +268,7 @@ def _run_block(digest: int) -> Callable[..., Any]:
                 # compiler shares that log with the moments' ln x^p below)
                 xa, xb, xc, xd = x_p[ja], x_p[jb], x_p[jc], x_p[jd]
                 if implicit:
-                    # implicit_step of each lane, its Newton iterations interleaved: iteration t of
+                    # implicit_step of each lane, its iterations interleaved: iteration t of
                     # the four runs one after the other (the same operations per run as implicit_step)
                     rhs_a, sa, za = implicit_start(xa, u_lane[0], w_p[ja, i], a_p, b_p, r_p)
                     rhs_b, sb, zb = implicit_start(xb, u_lane[1], w_p[jb, i], a_p, b_p, r_p)

@@ -2,7 +2,7 @@ r"""Physical ranges of the graph's signals, derived from the scenario: what an i
 
 A node rejects an input outside its range exactly like a NaN (counted, logged once per burst, the last
 valid value held), so that a corrupted or hostile sample (e.g. ``1e308`` on a feedback topic) cannot
-reach the control law or the channel's Newton solve.
+reach the control law or the channel's implicit solve.
 
 * Channel state :math:`x^p`: the stationary law of :math:`\ln(x^p/I_0)` is
   :math:`N(\mu, \sigma^2)` (:func:`fso_ros.models.channel.stationary_log_moments`), so

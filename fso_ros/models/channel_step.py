@@ -39,37 +39,45 @@ def implicit_start(x: float, u: float, w: float, a_p: float, b_p: float, r_p: fl
 
 
 def implicit_iteration(s: float, es: float, rhs: float, c: float, m: float) -> tuple[float, float, bool]:
-    r"""One Newton iteration of the drift-implicit solve of :func:`implicit_step` from the pair
-    :math:`(s, e^s)`: returns the next pair and whether it is the solution (then only ``e^s`` is updated).
+    r"""One iteration of the drift-implicit solve of :func:`implicit_step` from the pair :math:`(s, e^s)`:
+    returns the next pair and whether it is the solution (then only ``e^s`` is updated).
 
     The one writing of the iteration and of its stopping rule (:func:`fso_ros.models.channel.step_scalar`
     describes both): :func:`implicit_step` loops over it, and the simulator's kernel
     (:mod:`fso_ros.loop_kernel`) runs the same iterations of several independent runs side by side.
     """
-    # (s, es = e^s) is exact to rounding at every iteration
+    # (s, es = e^s) is exact to rounding at every iteration; with z = e^s:
     es2 = es * es
-    den = es2 + c * (1.0 - (s - m))  # e^s F'(s), = z^2 G'(z) at z = e^s
-    q = (es2 + c * (s - m) - rhs * es) / den  # F(s)/F'(s), = G(z)/(z G'(z))
-    if -1e-3 <= q <= 1e-3:
-        # Newton in z: z - G/G' = z(1 - q); ln(1 - q) to five terms (remainder q^6/6 < 2e-19)
-        tol = _NEWTON_TOLERANCE * (abs(s) if abs(s) > 1.0 else 1.0)
-        # |G''/G'| dz^2 / z: twice the asymptotic relative error of the new iterate
-        done = abs(q) <= tol or c * abs(2.0 * (s - m) - 3.0) * q * q <= tol * den
-        es = es - es * q
-        if done:
-            return s, es, True
-        s = s - q * (1.0 + q * (0.5 + q * (1.0 / 3.0 + q * (0.25 + q * 0.2))))
-    elif -0.5 <= q <= 0.5:
-        # Newton in z, then the exact logarithm (the first iteration of a usual step)
-        es = es - es * q
-        s = math.log(es)
-    else:
-        # far from the root (or NaN, which passes through): Newton in s, steps clipped to +-2
-        ds = -2.0 if -2.0 > q else q
-        ds = 2.0 if 2.0 < ds else ds
-        s = s - ds
-        es = math.exp(s)
-    return s, es, False
+    sm = s - m
+    num = es2 + c * sm - rhs * es  # e^s F(s) = z G(z)
+    den = es2 + c * (1.0 - sm)  # e^s F'(s) = z^2 G'(z) > 0
+    k = c * (2.0 * sm - 3.0)  # z^3 G''(z)
+    t = num * k  # Halley's term G G''/G'^2, times den^2
+    if -den * den <= t <= den * den:
+        # Halley in z: z - (G/G') / (1 - G G''/(2 G'^2)) = z(1 - Q), one division
+        Q = 2.0 * num * den / (2.0 * den * den - t)
+        if -1e-3 <= Q <= 1e-3:
+            tol = _NEWTON_TOLERANCE * (abs(s) if abs(s) > 1.0 else 1.0)
+            # twice the asymptotic relative error of the new iterate, |A| Q^3 with A = (G''/(2G'))^2 z^2 -
+            # G'''/(6G') z^2 (z^4 G''' = c(11 - 6(s - m))), compared times den^2 (no division)
+            a = abs(0.25 * k * k - c * (11.0 - 6.0 * sm) * den / 6.0)
+            done = abs(Q) <= tol or 2.0 * a * abs(Q * Q * Q) <= tol * den * den
+            es = es - es * Q
+            if done:
+                return s, es, True
+            # ln(1 - Q) to five terms (remainder Q^6/6 < 2e-19)
+            s = s - Q * (1.0 + Q * (0.5 + Q * (1.0 / 3.0 + Q * (0.25 + Q * 0.2))))
+            return s, es, False
+        if -0.5 <= Q <= 0.5:
+            # Halley in z, then the exact logarithm (the first iteration of a usual step)
+            es = es - es * Q
+            return math.log(es), es, False
+    # far from the root (or NaN, which passes through): Newton in s, steps clipped to +-2
+    q = num / den
+    ds = -2.0 if -2.0 > q else q
+    ds = 2.0 if 2.0 < ds else ds
+    s = s - ds
+    return s, math.exp(s), False
 
 
 def implicit_step(x: float, u: float, w: float, a_p: float, b_p: float, r_p: float, c: float,
