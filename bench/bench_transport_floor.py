@@ -62,8 +62,6 @@ def _worker(role: str, variant: str, rate: float, t0: float, t_end: float, batch
     phase, takes, publishes = WIRING[role]
     if variant == "sleep":
         takes, publishes = (), ()
-    if role == "recorder" and variant != "graph+recorder":
-        return
     import rclpy
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
@@ -110,7 +108,7 @@ def measure(variant: str, rate: float, duration: float, warmup: float, batch: in
                                      "--rate", str(rate), "--t0", repr(start), "--t-end", repr(t_end),
                                      "--recorder-batch", str(batch)],
                                     stdout=subprocess.PIPE, text=True, env=env, cwd=REPO)
-             for role in ROLES}
+             for role in ROLES if role != "recorder" or variant == "graph+recorder"}
     try:
         time.sleep(max(start + warmup - time.monotonic(), 0.0))
         cpu0 = {role: _process_cpu_s(p.pid) for role, p in procs.items() if p.poll() is None}
@@ -151,7 +149,8 @@ def main() -> None:
     parser.add_argument("--warmup", type=float, default=1.0)
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--recorder-batch", type=int, default=10, help="slots between two recorder drains")
-    parser.add_argument("--domain", type=int, default=91)
+    parser.add_argument("--domain", type=int, default=None,
+                        help="ROS_DOMAIN_ID (default: a free id leased for this run, as the launcher does)")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--worker", choices=ROLES, help=argparse.SUPPRESS)
     parser.add_argument("--variant", default="graph", help=argparse.SUPPRESS)
@@ -161,8 +160,12 @@ def main() -> None:
     if args.worker:
         _worker(args.worker, args.variant, args.rate, args.t0, args.t_end, args.recorder_batch)
         return
-    rows = [measure(v, args.rate, args.duration, args.warmup, args.recorder_batch, args.domain)
-            for v in ("sleep", "graph", "graph+recorder")]
+    from fso_ros.ros.domain import choose_free_domain_id, lease_domain_id
+
+    # a leased id: no other fso run (a test, the launcher, another bench) shares this one's domain
+    with (choose_free_domain_id() if args.domain is None else lease_domain_id(args.domain, param="--domain")) as lease:
+        rows = [measure(v, args.rate, args.duration, args.warmup, args.recorder_batch, lease.domain_id)
+                for v in ("sleep", "graph", "graph+recorder")]
     result = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": machine(), "load": os.getloadavg(),
               "rate_hz": args.rate, "duration_s": args.duration, "rows": rows}
     if args.json:
