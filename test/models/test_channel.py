@@ -267,3 +267,29 @@ def test_lag_autocorrelation_rejects_bad_lag() -> None:
     with pytest.raises(ValueError):
         ch_mod.lag_autocorrelation(np.arange(10.0), 10)
     assert_allclose(ch_mod.lag_autocorrelation(np.array([1.0, -1.0] * 50), 1), -1.0, rtol=1e-12)
+
+
+def test_implicit_solve_takes_two_iterations_on_the_paper_loop() -> None:
+    """Halley's step (fso_ros.models.channel_step.implicit_iteration) from x lands within ~1e-7 of the
+    root, and the second meets the tolerance: on the closed paper loop, at least 99 % of the steps
+    end after two iterations (the Newton iteration it replaced needed three in ~85 %), none after
+    more than three. The states, controls and noises are those of a recorded simulation."""
+    from fso_ros import noise
+    from fso_ros.models import channel_step
+
+    steps = 5000
+    result = simulate(PAPER, steps=steps, runs=1, record=True)
+    ch = PAPER.channel
+    x = result.traces["beam_position"][:, 0] / ch.c_p
+    u = result.traces["control"][:, 0]
+    w = noise.stream(PAPER.seed, noise.CHANNEL_STREAM, 0).standard_normal(steps)
+    counts = np.zeros(5, dtype=int)
+    for k in range(steps - 1):
+        rhs, s, es = channel_step.implicit_start(x[k], u[k], w[k], ch.a_p, ch.b_p, ch.r_p)
+        for iterations in range(1, 5):
+            s, es, done = channel_step.implicit_iteration(s, es, rhs, ch.drift_gain, ch.log_center)
+            if done:
+                break
+        assert done and es == x[k + 1], k  # the loop's own next state, to the bit
+        counts[iterations] += 1
+    assert counts[2] >= 0.99 * (steps - 1) and counts[4] == 0, counts
