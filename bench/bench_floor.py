@@ -1,6 +1,6 @@
 """The reference simulator against its physical floor, both measured in the same run (issue 14, item 3).
 
-    .venv/bin/python bench/bench_floor.py [--runs 1000] [--steps 10000] [--json]
+    .venv/bin/python bench/bench_floor.py [--runs 1000] [--steps 10000] [--repeats 1] [--json]
 
 Floor: a sample-step needs two standard normals (channel and aperture streams of its run). Two floors,
 each on every core at once (one forked process per core, each drawing its share), in sample-steps/s:
@@ -11,6 +11,11 @@ as run ``j`` must draw exactly the numbers of its own stream. The simulator runs
 steps with ``simulate`` on all cores (default workers), for the explicit and the implicit scheme,
 with the scenario's default law (delay_aware, designed before the clock starts), after an untimed
 one-step simulation that loads the compiled kernel (fso_ros.loop_kernel) from numba's cache.
+
+``--repeats N`` repeats the whole measurement (floor, both schemes, floor) N times in one run and adds
+``repeats``: every repetition's CPU fractions, and their median and minimum per scheme. On this VM a
+scheme's CPU per step moves by up to 50 % from one repetition to the next (more than the floor does),
+so one repetition does not tell where the scheme stands.
 
 The machine is shared, so wall-clock rates move with the load of other processes; the floor is
 measured before and after the two simulations and each fraction uses their mean. The CPU-time
@@ -24,6 +29,7 @@ import argparse
 import multiprocessing
 import os
 import resource
+import statistics
 import time
 from typing import Any
 
@@ -105,10 +111,30 @@ def run(runs: int = 1000, steps: int = 10_000) -> dict[str, Any]:
     return out
 
 
+def repeated(runs: int, steps: int, repeats: int) -> dict[str, Any]:
+    """:func:`run` ``repeats`` times: the last run's figures, plus every repetition's CPU fractions."""
+    results = [run(runs, steps) for _ in range(repeats)]
+    out = results[-1]
+    if repeats > 1:
+        summary: dict[str, Any] = {"count": repeats}
+        for scheme in ("explicit", "implicit"):
+            fractions = [r[scheme]["cpu_fraction_of_floor"] for r in results]
+            summary[scheme] = {"cpu_fraction_of_floor": fractions, "median": statistics.median(fractions),
+                               "min": min(fractions),
+                               "cpu_ns_per_sample_step": [r[scheme]["cpu_ns_per_sample_step"] for r in results],
+                               "runs_meeting_goal": sum(f >= 1 / 3 for f in fractions)}
+        summary["floor_cpu_ns_per_sample_step"] = [r["floor_cpu_ns_per_sample_step"] for r in results]
+        out["repeats"] = summary
+    return out
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--runs", type=int, default=1000)
     parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--repeats", type=int, default=1, help="repetitions of the whole measurement (>= 1)")
     parser.add_argument("--json", action="store_true")
     a = parser.parse_args()
-    emit(run(a.runs, a.steps), a.json)
+    if a.repeats < 1 or a.runs < 1 or a.steps < 1:
+        parser.error("--runs, --steps and --repeats must be >= 1")
+    emit(repeated(a.runs, a.steps, a.repeats), a.json)
