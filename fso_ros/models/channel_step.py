@@ -60,7 +60,7 @@ def implicit_iteration(s: float, es: float, rhs: float, c: float, m: float) -> t
             tol = _NEWTON_TOLERANCE * (abs(s) if abs(s) > 1.0 else 1.0)
             # twice the asymptotic relative error of the new iterate, |A| Q^3 with A = (G''/(2G'))^2 z^2 -
             # G'''/(6G') z^2 (z^4 G''' = c(11 - 6(s - m))), compared times den^2 (no division)
-            a = abs(0.25 * k * k - c * (11.0 - 6.0 * sm) * den / 6.0)
+            a = abs(0.25 * k * k - c * (11.0 - 6.0 * sm) * den * (1.0 / 6.0))
             done = abs(Q) <= tol or 2.0 * a * abs(Q * Q * Q) <= tol * den * den
             es = es - es * Q
             if done:
