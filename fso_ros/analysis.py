@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, ClassVar, TextIO
 
 import numpy as np
 
@@ -113,26 +113,27 @@ def load_bag(path: str | os.PathLike[str], progress: ProgressCallback | None = N
     return read_bag(path, topics=list(roles.values()), progress=progress), info
 
 
-def _fields(result: Any, *optional: str) -> dict[str, Any]:
-    """``dataclasses.asdict`` of a result without its ``optional`` fields that are None."""
-    return {k: v for k, v in asdict(result).items() if v is not None or k not in optional}
+class _Result:
+    """Results are typed; ``as_dict()`` gives the JSON form of ``fso analyze --json``: the fields
+    (``dataclasses.asdict``) without the ``_optional`` ones that are None."""
+
+    _optional: ClassVar[tuple[str, ...]] = ()
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self).items() if v is not None or k not in self._optional}  # type: ignore
 
 
-# Results are typed; ``as_dict()`` gives the JSON form of ``fso analyze --json``.
 @dataclass(frozen=True)
-class Margin:
+class Margin(_Result):
     """A power margin as a ratio, in dB and in the paper's 'dBm' (dB + 30); None where not computable."""
 
     ratio: float | None = None
     db: float | None = None
     dbm_paper: float | None = None
 
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
-class OutageRoute:
+class OutageRoute(_Result):
     """Outage margins of one route (``sigma2`` the variance used in eq. (1))."""
 
     sigma2: float | None
@@ -141,13 +142,11 @@ class OutageRoute:
     note: str
     #: Why (part of) the route could not be computed, else None.
     unavailable: str | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return _fields(self, "unavailable")
+    _optional = ("unavailable",)
 
 
 @dataclass(frozen=True)
-class BerRoute:
+class BerRoute(_Result):
     """Required SNR [dB] per BER target (keys :func:`fso_ros.validation.ber_key`) of one route."""
 
     sigma2: float | None
@@ -159,13 +158,11 @@ class BerRoute:
     #: Irradiance route with zero samples: the BER no SNR can go below (Q(0) = 1/2 per zero sample).
     ber_floor: float | None = None
     unavailable: str | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return _fields(self, "snr_db_lognormal_fit_at_ber", "ber_floor", "unavailable")
+    _optional = ("snr_db_lognormal_fit_at_ber", "ber_floor", "unavailable")
 
 
 @dataclass(frozen=True)
-class IrradianceStats:
+class IrradianceStats(_Result):
     """Statistics of the recorded irradiance (population variances)."""
 
     n: int
@@ -179,9 +176,6 @@ class IrradianceStats:
     log_mean: float | None
     log_variance: float | None
     zero_samples: int
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -236,7 +230,7 @@ class BagAnalysis:
 
 
 @dataclass(frozen=True)
-class RouteGains:
+class RouteGains(_Result):
     """Open- minus closed-loop figures of one route (positive = the closed loop needs less)."""
 
     sigma2_open_loop: float | None
@@ -246,9 +240,7 @@ class RouteGains:
     margin_gain_chernoff_db: float | None
     snr_gain_db_at_ber: Mapping[str, float | None]
     snr_gain_db_lognormal_fit_at_ber: Mapping[str, float | None] | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return _fields(self, "snr_gain_db_lognormal_fit_at_ber")
+    _optional = ("snr_gain_db_lognormal_fit_at_ber",)
 
 
 @dataclass(frozen=True)
@@ -278,36 +270,32 @@ class Comparison:
 _NUMERIC_FAILURES = (ParameterError, OverflowError, ZeroDivisionError, FloatingPointError, ValueError)
 
 
-def _safe(func: Callable[[], float]) -> float | None:
-    """``func()``, or None when it fails numerically (unreachable BER target, overflow) or is not finite."""
+def _safe(func: Callable[[], float], failures: list[Exception] | None = None) -> float | None:
+    """``func()``, or None when it fails numerically (unreachable BER target, overflow; the error is
+    appended to ``failures``) or is not finite."""
     try:
         value = float(func())
-    except _NUMERIC_FAILURES:
+    except _NUMERIC_FAILURES as exc:
+        if failures is not None:
+            failures.append(exc)
         return None
     return value if math.isfinite(value) else None
 
 
-def _margin(metrics: Any, func: Callable[[], float]) -> Margin:
-    try:
-        ratio = float(func())
-        db = float(metrics.ratio_to_db(ratio))
-        return Margin(ratio, db, float(metrics.db_to_dbm_paper(db)))
-    except _NUMERIC_FAILURES:
-        return Margin()
-
-
-def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float], link: Callable[[], Any],
+def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float],
                    snr: Callable[[float], float]) -> tuple[Margin, Margin, list[float | None], str | None]:
-    """Margins and SNRs of one route from ``link()`` (a LinkMetrics); piece by piece if that fails."""
-    try:
-        lm = link()
-        return (Margin(lm.margin_exact_ratio, lm.margin_exact_db, lm.margin_exact_dbm_paper),
-                Margin(lm.margin_chernoff_ratio, lm.margin_chernoff_db, lm.margin_chernoff_dbm_paper),
-                list(lm.snr_db), None)
-    except _NUMERIC_FAILURES as exc:
-        return (_margin(metrics, lambda: metrics.outage_margin_exact(p, sigma2)),
-                _margin(metrics, lambda: metrics.outage_margin_chernoff(p, sigma2)),
-                [_safe(functools.partial(snr, t)) for t in targets], f"partly unavailable: {exc}")
+    """Margins (exact, Chernoff) and SNRs of one route, as :func:`fso_ros.metrics.link_metrics` computes
+    them, in its order; each value that fails is None, and the first failure says why."""
+    failures: list[Exception] = []
+
+    def margin(func: Callable[[float, float], float]) -> Margin:
+        ratio = _safe(lambda: func(p, sigma2), failures)
+        db = None if ratio is None else _safe(lambda: metrics.ratio_to_db(ratio), failures)
+        return Margin() if db is None else Margin(ratio, db, float(metrics.db_to_dbm_paper(db)))
+
+    exact, chernoff = margin(metrics.outage_margin_exact), margin(metrics.outage_margin_chernoff)
+    snrs = [_safe(functools.partial(snr, t), failures) for t in targets]
+    return exact, chernoff, snrs, f"partly unavailable: {failures[0]}" if failures else None
 
 
 def _snr_dict(targets: Sequence[float], values: Sequence[float | None]) -> dict[str, float | None]:
@@ -370,8 +358,7 @@ def analyze_data(data: Any, p_outage: float = 1e-6, ber_targets: Sequence[float]
     why: str | None
     if s2_paper > 0.0:
         exact, chernoff, snr_paper, why = _route_metrics(
-            metrics, s2_paper, p, targets, lambda: metrics.link_metrics(s2_paper, p, targets),
-            lambda t: metrics.snr_for_ber(t, sigma2=s2_paper))
+            metrics, s2_paper, p, targets, lambda t: metrics.snr_for_ber(t, sigma2=s2_paper))
     else:
         why = "the pointing-error variance is 0 (constant record): sigma^2 must be > 0"
         exact, chernoff, snr_paper = Margin(), Margin(), list(none)
@@ -394,8 +381,7 @@ def analyze_data(data: Any, p_outage: float = 1e-6, ber_targets: Sequence[float]
         empirical = functools.partial(metrics.snr_for_ber, samples=samples)
         if s2_irr is not None and s2_irr > 0.0:
             s2 = s2_irr
-            exact, chernoff, snr_emp, why = _route_metrics(
-                metrics, s2, p, targets, lambda: metrics.link_metrics_from_irradiance(samples, p, targets), empirical)
+            exact, chernoff, snr_emp, why = _route_metrics(metrics, s2, p, targets, empirical)
             snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2)) for t in targets]
         else:
             why = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None

@@ -105,9 +105,6 @@ class HinfController(FsoNode):
         if not self.wait_for_start:
             self.begin()
 
-    def on_scenario_change(self, scenario: object) -> str | None:
-        return "the controller's law is designed for a run; restart the node to change its parameters"
-
     # ----- lockstep ------------------------------------------------------------------------
     def on_theta(self, theta: float) -> None:
         self.thetas.append(theta)

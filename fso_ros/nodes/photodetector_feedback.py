@@ -145,9 +145,6 @@ class PhotodetectorFeedback(FsoNode):
         if not self.wait_for_start:
             self.begin()
 
-    def on_scenario_change(self, scenario: object) -> str | None:
-        return "the photodetector's parameters are fixed for a run; restart the node to change them"
-
     def on_theta(self, theta: float) -> None:
         self.thetas.append(theta)
         self.drain()

@@ -29,8 +29,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, \
-    SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -56,21 +55,15 @@ from fso_ros.topology import NODE_TOPICS, SYNC_TOPIC, TOPICS
 #: longer run still counts late and missed periods.
 LATENESS_CAPACITY = 600_000
 
-_ROS_TYPES = {"float": ParameterType.PARAMETER_DOUBLE, "int": ParameterType.PARAMETER_INTEGER,
-              "bool": ParameterType.PARAMETER_BOOL, "str": ParameterType.PARAMETER_STRING,
-              "float_array": ParameterType.PARAMETER_DOUBLE_ARRAY}
-#: ROS type of a node-level parameter by its default's Python type (bool before int: a bool is an int).
-_DEFAULT_TYPES = ((bool, ParameterType.PARAMETER_BOOL), (int, ParameterType.PARAMETER_INTEGER),
-                  (float, ParameterType.PARAMETER_DOUBLE), (str, ParameterType.PARAMETER_STRING))
-
 #: Why every scenario parameter is read-only (shown by ``ros2 param describe``).
 READ_ONLY_REASON = ("read-only: fixed for the run; every node of the graph uses the same scenario (the "
                     "controller's K is designed for it), restart the graph to change it")
 
 
 def _descriptor(spec: config.ParameterSpec) -> ParameterDescriptor:
+    # No type: rclpy's declare_parameter sets a static descriptor's type from the default's.
     descriptor = ParameterDescriptor(
-        name=spec.name, type=_ROS_TYPES[spec.kind], read_only=True,
+        name=spec.name, read_only=True,
         description=f"{spec.description} [{spec.unit or '-'}]; source: {spec.source}",
         additional_constraints=f"allowed: {spec.range_text()}; {READ_ONLY_REASON}")
     if spec.low is not None and spec.high is not None:
@@ -80,17 +73,6 @@ def _descriptor(spec: config.ParameterSpec) -> ParameterDescriptor:
         elif spec.kind == "int" and spec.high < 2**63:
             descriptor.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
     return descriptor
-
-
-def _ros_type(param: NodeParameter) -> int:
-    """The ROS parameter type of a node-level parameter's default."""
-    value = param.default
-    for kind, ros_type in _DEFAULT_TYPES:
-        if isinstance(value, kind):
-            return int(ros_type)
-    if isinstance(value, list) and all(isinstance(v, str) for v in value):
-        return int(ParameterType.PARAMETER_STRING_ARRAY)
-    raise TypeError(f"parameter {param.name!r}: unsupported default {value!r}")
 
 
 def _steady_clock() -> Clock:
@@ -133,7 +115,7 @@ class FsoNode(Node):
         for param in COMMON_PARAMETERS + self.node_parameters:
             try:
                 self.declare_parameter(param.name, param.default, ParameterDescriptor(
-                    name=param.name, type=_ros_type(param), description=param.description,
+                    name=param.name, description=param.description,
                     additional_constraints=READ_ONLY_REASON, read_only=True))
             except Exception as exc:
                 raise ParameterError(f"parameter '{param.name}': {exc}") from None
@@ -154,9 +136,6 @@ class FsoNode(Node):
         self._all_matched = not self._expected_subscribers
         if self.run_index < 0:
             raise ParameterError(f"parameter 'run_index' = {self.run_index} is invalid: expected an integer >= 0")
-        # Every parameter is read-only, so rclpy refuses a change before this callback runs; it stays as
-        # the one place where a parameter made writable later is validated (on_scenario_change decides).
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.published: dict[str, int] = {}
         self.received: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
@@ -239,42 +218,14 @@ class FsoNode(Node):
         for name, value in values.items():
             if value is None:
                 continue
-            if isinstance(value, np.ndarray):
-                value = value.ravel().tolist()
-            if isinstance(value, (list, tuple)):
-                value = [float(v) for v in value]
+            if isinstance(value, (np.ndarray, list, tuple)):
+                value = [float(v) for v in np.ravel(value)]
             elif isinstance(value, (np.floating, np.integer)):
                 value = value.item()
             self.declare_parameter(name, value, ParameterDescriptor(
                 name=name, description=descriptions.get(name, "output of the node's start-up"),
                 additional_constraints="read-only output, set by the node at start-up", read_only=True),
                 ignore_override=True)
-
-    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        if not any(param.name in config.PARAMETERS for param in params):
-            return SetParametersResult(successful=True)  # declarations of node and output parameters
-        values = dict(self.scenario.values)
-        try:
-            for param in params:
-                if param.name in config.PARAMETERS:
-                    value = param.value
-                    if config.PARAMETERS[param.name].kind == "float_array" and value is not None:
-                        value = list(value)
-                    values[param.name] = config.validate_value(param.name, value)
-            scenario = config.scenario_from_values(values)
-        except ParameterError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        reason = self.on_scenario_change(scenario)
-        if reason:
-            return SetParametersResult(successful=False, reason=reason)
-        self.scenario = scenario
-        self._ranges = signal_ranges(scenario)
-        return SetParametersResult(successful=True)
-
-    def on_scenario_change(self, scenario: config.Scenario) -> str | None:
-        """Hook: return a reason to refuse a valid scenario change at run time (default: accept)."""
-        del scenario
-        return None
 
     # ----- topics -----------------------------------------------------------------------
     def publisher(self, key: str) -> Any:
@@ -333,10 +284,7 @@ class FsoNode(Node):
             if info is not None:
                 observe(key, info.get("publication_sequence_number"))
             value = self.sanitize(key, unpack(raw)[1])
-            if with_info:
-                callback(value, info)
-            else:
-                callback(value)
+            callback(value, info) if with_info else callback(value)
 
         if self.scenario.mode == "realtime" or self.scenario.lockstep_inputs != "executor":
             # Taken by poll_inputs() (once per period in real time, in a polling loop in lockstep): no
@@ -368,19 +316,10 @@ class FsoNode(Node):
         """Hand every waiting input sample, in order, to its callback; return how many were taken."""
         taken_count = 0
         for polled, on_message, with_info in self._polled:
-            if with_info:
-                taken = polled.take_raw_with_info()
-                while taken is not None:
-                    on_message(*taken)
-                    taken_count += 1
-                    taken = polled.take_raw_with_info()
-                continue
-            take = polled.take_raw
-            raw = take()
-            while raw is not None:
-                on_message(raw)
+            take = polled.take_raw_with_info if with_info else polled.take_raw
+            while (taken := take()) is not None:
+                on_message(*taken) if with_info else on_message(taken)
                 taken_count += 1
-                raw = take()
         return taken_count
 
     @property
