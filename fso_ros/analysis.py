@@ -202,14 +202,6 @@ class BagAnalysis:
     ber_paper: BerRoute
     ber_irradiance: BerRoute
 
-    def outage(self, route: str) -> OutageRoute:
-        """``'paper_route'`` or ``'irradiance_route'``."""
-        return {"paper_route": self.outage_paper, "irradiance_route": self.outage_irradiance}[route]
-
-    def ber(self, route: str) -> BerRoute:
-        """``'paper_route'`` or ``'irradiance_route'``."""
-        return {"paper_route": self.ber_paper, "irradiance_route": self.ber_irradiance}[route]
-
     def as_dict(self) -> dict[str, Any]:
         """The JSON form (str keys, floats, None for what cannot be computed); see :func:`analyze_bag`."""
         return jsonable({
@@ -282,10 +274,13 @@ def _safe(func: Callable[[], float], failures: list[Exception] | None = None) ->
     return value if math.isfinite(value) else None
 
 
-def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float],
-                   snr: Callable[[float], float]) -> tuple[Margin, Margin, list[float | None], str | None]:
+def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float], snr: Callable[[float], float],
+                   unusable: str | None = None) -> tuple[Margin, Margin, list[float | None], str | None]:
     """Margins (exact, Chernoff) and SNRs of one route, as :func:`fso_ros.metrics.link_metrics` computes
-    them, in its order; each value that fails is None, and the first failure says why."""
+    them, in its order; each value that fails is None, and the first failure says why. With ``unusable``
+    (why ``sigma2`` cannot be used): no margins, the SNRs ``snr`` still gives, and that reason."""
+    if unusable is not None:
+        return Margin(), Margin(), [_safe(functools.partial(snr, t)) for t in targets], unusable
     failures: list[Exception] = []
 
     def margin(func: Callable[[float, float], float]) -> Margin:
@@ -353,44 +348,35 @@ def analyze_data(data: Any, p_outage: float = 1e-6, ber_targets: Sequence[float]
     pe = metrics.pointing_error_stats(y)
     none: list[float | None] = [None] * len(targets)
 
-    # paper route: sigma^2 := var(y)
+    # paper route: sigma^2 := var(y) (with var(y) = 0 every SNR fails too: sigma2 must be > 0)
     s2_paper = float(pe.var)
-    why: str | None
-    if s2_paper > 0.0:
-        exact, chernoff, snr_paper, why = _route_metrics(
-            metrics, s2_paper, p, targets, lambda t: metrics.snr_for_ber(t, sigma2=s2_paper))
-    else:
-        why = "the pointing-error variance is 0 (constant record): sigma^2 must be > 0"
-        exact, chernoff, snr_paper = Margin(), Margin(), list(none)
+    exact, chernoff, snr_paper, why = _route_metrics(
+        metrics, s2_paper, p, targets, lambda t: metrics.snr_for_ber(t, sigma2=s2_paper),
+        None if s2_paper > 0.0 else "the pointing-error variance is 0 (constant record): sigma^2 must be > 0")
     outage_paper = OutageRoute(s2_paper, exact, chernoff, PAPER_ROUTE_NOTE, why)
     ber_paper = BerRoute(s2_paper, "eq. (24) with the lognormal eq. (1), Gauss-Hermite (30 nodes)",
                          _snr_dict(targets, snr_paper), None, PAPER_ROUTE_NOTE, unavailable=why)
 
     # irradiance route: sigma^2 = var(ln I), empirical BER
     irr: IrradianceStats | None = None
-    irr_name: str | None = None
-    if "irradiance" in roles:
-        irr_name = data.topics[roles["irradiance"]].name
+    irr_name = data.topics[roles["irradiance"]].name if "irradiance" in roles else None
+    if irr_name is not None:
         samples = np.asarray(data.topics[roles["irradiance"]].values, dtype=np.float64)
         irr, irr_reason = _irradiance_stats(metrics, samples)
     else:
         irr_reason = f"the bag has no {TOPIC_SUFFIXES['irradiance']} topic"
     s2_irr = irr.log_variance if irr is not None else None
     snr_fit: list[float | None] = list(none)
-    if irr is not None:
-        empirical = functools.partial(metrics.snr_for_ber, samples=samples)
-        if s2_irr is not None and s2_irr > 0.0:
-            s2 = s2_irr
-            exact, chernoff, snr_emp, why = _route_metrics(metrics, s2, p, targets, empirical)
-            snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2)) for t in targets]
-        else:
-            why = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None
-                   else "the irradiance is constant (var(ln I) = 0): no lognormal fit")
-            exact, chernoff = Margin(), Margin()
-            snr_emp = [_safe(functools.partial(empirical, t)) for t in targets]  # None where below the BER floor
+    if irr is None:
+        why, exact, chernoff, snr_emp = irr_reason, Margin(), Margin(), list(none)
     else:
-        why = irr_reason
-        exact, chernoff, snr_emp = Margin(), Margin(), list(none)
+        unusable = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None else
+                    None if s2_irr > 0.0 else "the irradiance is constant (var(ln I) = 0): no lognormal fit")
+        # the empirical SNRs are None where the target is below the BER floor
+        exact, chernoff, snr_emp, why = _route_metrics(
+            metrics, s2_irr or 0.0, p, targets, functools.partial(metrics.snr_for_ber, samples=samples), unusable)
+        if unusable is None:
+            snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2_irr)) for t in targets]
     # Q(0) = 1/2 for every zero sample at any SNR: targets below this floor are unreachable.
     floor = 0.5 * irr.zero_samples / irr.n if irr is not None and irr.zero_samples else None
     return BagAnalysis(
@@ -464,10 +450,9 @@ def _diff(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None else a - b
 
 
-def _route_gains(open_result: BagAnalysis, closed_result: BagAnalysis, route: str,
+def _route_gains(o_out: OutageRoute, c_out: OutageRoute, o_ber: BerRoute, c_ber: BerRoute,
                  targets: Sequence[float]) -> RouteGains:
-    o_out, c_out = open_result.outage(route), closed_result.outage(route)
-    o_ber, c_ber = open_result.ber(route), closed_result.ber(route)
+    """The gains of one route from its open-loop (``o_``) and closed-loop (``c_``) results."""
     o_fit, c_fit = o_ber.snr_db_lognormal_fit_at_ber, c_ber.snr_db_lognormal_fit_at_ber
 
     def gains(o: Mapping[str, float | None], c: Mapping[str, float | None]) -> dict[str, float | None]:
@@ -499,20 +484,20 @@ def compare(open_result: BagAnalysis, closed_result: BagAnalysis) -> Comparison:
     ParameterError
         If the two results were computed for different ``p_outage`` or BER targets.
     """
-    p_o, p_c = open_result.p_outage, closed_result.p_outage
-    if p_o != p_c:
-        raise ParameterError(f"p_outage differs: open loop {p_o!r}, closed loop {p_c!r}")
-    t_o, t_c = list(open_result.ber_targets), list(closed_result.ber_targets)
+    o, c = open_result, closed_result
+    if o.p_outage != c.p_outage:
+        raise ParameterError(f"p_outage differs: open loop {o.p_outage!r}, closed loop {c.p_outage!r}")
+    t_o, t_c = list(o.ber_targets), list(c.ber_targets)
     if t_o != t_c:
         raise ParameterError(f"BER targets differ: open loop {t_o!r}, closed loop {t_c!r}")
-    pe_o, pe_c = open_result.pointing_error, closed_result.pointing_error
-    var_o, var_c = float(pe_o.var), float(pe_c.var)
+    var_o, var_c = float(o.pointing_error.var), float(c.pointing_error.var)
     return Comparison(
-        p_outage=p_o, ber_targets=tuple(t_o), var_open_loop=var_o, var_closed_loop=var_c,
+        p_outage=o.p_outage, ber_targets=tuple(t_o), var_open_loop=var_o, var_closed_loop=var_c,
         variance_reduction_pct=_reduction_pct(var_o, var_c),
-        std_reduction_pct=_reduction_pct(float(pe_o.std), float(pe_c.std)),
-        paper_route=_route_gains(open_result, closed_result, "paper_route", t_o),
-        irradiance_route=_route_gains(open_result, closed_result, "irradiance_route", t_o))
+        std_reduction_pct=_reduction_pct(float(o.pointing_error.std), float(c.pointing_error.std)),
+        paper_route=_route_gains(o.outage_paper, c.outage_paper, o.ber_paper, c.ber_paper, t_o),
+        irradiance_route=_route_gains(o.outage_irradiance, c.outage_irradiance, o.ber_irradiance, c.ber_irradiance,
+                                      t_o))
 
 
 class _Progress:
@@ -691,9 +676,13 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def register(sub: Any) -> None:
+    """Add the ``analyze`` sub-command to the ``fso`` parser."""
     from fso_ros.link_cli import add_analyze_arguments
 
+    p = sub.add_parser("analyze", help="link metrics of recorded bags (open loop, closed loop)",
+                       description="Pointing-error statistics, outage margins and BER of one bag, or of an "
+                                   "open-loop bag and a closed-loop bag with the paper's comparison.")
     p.add_argument("bag", help="bag directory (the open-loop run when two are given)")
     p.add_argument("bag2", nargs="?", help="second bag directory: the closed-loop run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -705,12 +694,4 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", action="store_true",
                    help="report reading progress on stderr even when it is not a terminal")
     add_analyze_arguments(p)  # issue 15: --turbulence and its options
-
-
-def register(sub: Any) -> None:
-    """Add the ``analyze`` sub-command to the ``fso`` parser."""
-    p = sub.add_parser("analyze", help="link metrics of recorded bags (open loop, closed loop)",
-                       description="Pointing-error statistics, outage margins and BER of one bag, or of an "
-                                   "open-loop bag and a closed-loop bag with the paper's comparison.")
-    add_arguments(p)
     p.set_defaults(func=cmd_analyze)
