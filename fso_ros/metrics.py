@@ -61,8 +61,10 @@ def _check_sigma2(sigma2: float) -> float:
     return _as_float("sigma2", sigma2, 0.0, math.inf, low_open=True, high_open=True)
 
 
-def _check_irradiance(name: str, irradiance: ArrayLike, *, positive: bool) -> FloatArray:
-    """Flatten and validate irradiance samples (finite, >= 0 or > 0, non-zero mean)."""
+def _check_irradiance(name: str, irradiance: ArrayLike, *, positive: bool = False,
+                      normalised: bool = False) -> FloatArray:
+    """Flatten and validate irradiance samples (finite, >= 0 or > 0, non-zero mean); ``normalised``:
+    divided by their mean."""
     arr = as_float_array(name, irradiance).ravel()
     if positive and (arr <= 0.0).any():
         raise ParameterError(f"{name} must be > 0 everywhere (the logarithm is taken), got minimum {arr.min()!r}")
@@ -70,7 +72,7 @@ def _check_irradiance(name: str, irradiance: ArrayLike, *, positive: bool) -> Fl
         raise ParameterError(f"{name} must be >= 0 (an irradiance), got minimum {arr.min()!r}")
     if not arr.mean() > 0.0:
         raise ParameterError(f"{name} must have a positive mean, got {arr.mean()!r}")
-    return arr
+    return arr / arr.mean() if normalised else arr
 
 
 @dataclass(frozen=True)
@@ -278,8 +280,7 @@ def ber_ook_from_samples(snr_db: ArrayLike, irradiance_samples: ArrayLike) -> Fl
     times geometric pointing loss). Samples with ``I = 0`` contribute ``Q(0) = 1/2`` at every SNR
     (a BER floor).
     """
-    samples = _check_irradiance("irradiance_samples", irradiance_samples, positive=False)
-    h = samples / samples.mean()
+    h = _check_irradiance("irradiance_samples", irradiance_samples, normalised=True)
     return np.asarray(np.exp(_log_ber_samples(_snr_amplitude(snr_db), h)), dtype=np.float64)
 
 
@@ -314,8 +315,7 @@ def snr_for_ber(target_ber: float, sigma2: float | None = None, samples: ArrayLi
         log_ber = lambda snr: float(_log_ber_lognormal(_snr_amplitude(snr), s2, n))  # noqa: E731
     else:
         assert samples is not None
-        arr = _check_irradiance("samples", samples, positive=False)
-        h = arr / arr.mean()
+        h = _check_irradiance("samples", samples, normalised=True)
         log_ber = lambda snr: float(_log_ber_samples(_snr_amplitude(snr), h))  # noqa: E731
     log_t = math.log(t)
 
@@ -340,7 +340,7 @@ def scintillation_index(irradiance: ArrayLike) -> float:
     r"""Scintillation index :math:`\sigma_I^2 = \operatorname{var}(I) / \mathrm E[I]^2` of an irradiance
     record (finite, ``>= 0``, positive mean), with the population variance (``ddof=0``). For the
     lognormal eq. (1), :math:`\sigma_I^2 = e^{\sigma^2} - 1`."""
-    arr = _check_irradiance("irradiance", irradiance, positive=False)
+    arr = _check_irradiance("irradiance", irradiance)
     return float(np.var(arr, ddof=0)) / float(arr.mean()) ** 2
 
 

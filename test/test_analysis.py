@@ -179,6 +179,59 @@ def test_compare_refuses_different_targets(sim: dict[str, Any]) -> None:
         compare(sim["open"]["analysis"], other)
 
 
+def _record_bag(directory: Path, pointing_error: Any, irradiance: Any = None) -> Path:
+    """A bag of a pointing-error record (and an irradiance record of the same length), 1 ms apart."""
+    columns = {"/fso/pointing_error": np.asarray(pointing_error, dtype=float)}
+    if irradiance is not None:
+        columns["/fso/irradiance"] = np.asarray(irradiance, dtype=float)
+    with BagWriter(directory) as writer:
+        for topic in columns:
+            writer.add_topic(topic)
+        for k in range(len(columns["/fso/pointing_error"])):
+            for topic, values in columns.items():
+                writer.write(topic, float(values[k]), T0_NS + k * DT_NS, T0_NS + k * DT_NS)
+    return directory
+
+
+def test_degenerate_records_give_none_and_say_why(tmp_path: Path) -> None:
+    """What cannot be computed is None with the reason; what still can be equals fso_ros.metrics directly."""
+    rng = np.random.default_rng(3)
+    y, irr = rng.normal(0.0, 0.5, 200), np.exp(rng.normal(0.0, 0.2, 200))
+    none_margin = {"ratio": None, "db": None, "dbm_paper": None}
+    # constant pointing error: the paper route has no sigma^2, the irradiance route is intact
+    r = analyze_bag(_record_bag(tmp_path / "const_pe", np.full(50, 0.25), irr[:50])).as_dict()
+    paper = r["outage"]["paper_route"]
+    assert paper["sigma2"] == 0.0 and paper["margin_exact"] == none_margin == paper["margin_chernoff"]
+    assert "variance is 0" in paper["unavailable"] and r["ber"]["paper_route"]["unavailable"] == paper["unavailable"]
+    assert r["ber"]["paper_route"]["snr_db_at_ber"] == {"0.1": None, "0.001": None}
+    ref = metrics.link_metrics_from_irradiance(irr[:50])
+    assert r["outage"]["irradiance_route"]["margin_chernoff"]["db"] == pytest.approx(ref.margin_chernoff_db, rel=1e-12)
+    assert "unavailable" not in r["outage"]["irradiance_route"]
+    # a quarter of zero samples: no lognormal fit, BER floor 0.5 * 50/200; a target above it is still solved
+    zeros = np.where(np.arange(200) % 4 == 0, 0.0, irr)
+    r = analyze_bag(_record_bag(tmp_path / "zeros", y, zeros), ber_targets=(0.2, 0.01)).as_dict()
+    ber = r["ber"]["irradiance_route"]
+    assert ber["ber_floor"] == 0.125 and "zero samples" in ber["unavailable"]
+    assert ber["snr_db_at_ber"]["0.2"] == pytest.approx(metrics.snr_for_ber(0.2, samples=zeros), rel=1e-12)
+    assert ber["snr_db_at_ber"]["0.01"] is None and ber["snr_db_lognormal_fit_at_ber"] == {"0.2": None, "0.01": None}
+    assert r["irradiance"]["zero_samples"] == 50 and r["irradiance"]["log_variance"] is None
+    assert r["outage"]["irradiance_route"]["margin_exact"] == none_margin
+    # constant irradiance: no fading, so the empirical SNR is the AWGN one
+    r = analyze_bag(_record_bag(tmp_path / "const_irr", y, np.ones(200))).as_dict()
+    assert "constant" in r["outage"]["irradiance_route"]["unavailable"]
+    assert r["ber"]["irradiance_route"]["snr_db_at_ber"]["0.001"] == pytest.approx(
+        r["ber"]["awgn_snr_db_at_ber"]["0.001"], rel=1e-9)
+    # no irradiance topic
+    r = analyze_bag(_record_bag(tmp_path / "no_irr", y)).as_dict()
+    assert r["irradiance"] == {"topic": None, "unavailable": "the bag has no /fso/irradiance topic"}
+    assert r["ber"]["irradiance_route"]["unavailable"] == "the bag has no /fso/irradiance topic"
+    # a variance whose margins overflow: None, "partly unavailable" with the first failure
+    r = analyze_bag(_record_bag(tmp_path / "huge", np.r_[1e150, -1e150, np.zeros(10)], irr[:12])).as_dict()
+    paper = r["outage"]["paper_route"]
+    assert paper["margin_exact"] == none_margin and paper["unavailable"] == "partly unavailable: math range error"
+    assert paper["sigma2"] == pytest.approx(np.var(np.r_[1e150, -1e150, np.zeros(10)]), rel=1e-12)
+
+
 def test_namespaced_topics_match_by_suffix(sim: dict[str, Any], tmp_path: Path) -> None:
     bag = write_trace_bag(tmp_path / "ns", sim["open"]["traces"], prefix="/rig1", steps=500)
     r = analyze_bag(bag).as_dict()

@@ -469,9 +469,7 @@ class FsoNode(Node):
         if self.run_clock is None or not info or not info.get("source_timestamp"):
             return None
         offset_ns = time.time_ns() - time.monotonic_ns()
-        published = (int(info["source_timestamp"]) - offset_ns) * 1e-9
-        epoch = self.run_clock.t0 - self.period_phase * self.run_clock.dt
-        return int(math.floor((published - epoch) / self.run_clock.dt))
+        return self.sample_in_progress((int(info["source_timestamp"]) - offset_ns) * 1e-9)
 
     @property
     def periodic_pending(self) -> bool:

@@ -70,22 +70,20 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
         # is 0.25 s after it is announced); otherwise 50 ms bounds the reaction.
         waiting_period = 0.002 if node.scenario.mode == "realtime" else 0.05
         while True:
-            period = waiting_period if not node.started else 0.05
-            spin_until_shutdown(node, executor=executor, should_stop=should_stop, period_s=period)
+            spin_until_shutdown(node, executor=executor, should_stop=should_stop,
+                                period_s=waiting_period if not node.started else 0.05)
+            stopped = node.fatal is not None or stop_signal() is not None or not node.context.ok() or (
+                stop_when is not None and stop_when(node))
+            loop = None if stopped else next((candidate for candidate in LOOPS if candidate.pending(node)), None)
+            if loop is not None:
+                loop.run(node, executor)
+                if loop.ends_hand_started_run and node.done and not node.launched:
+                    break  # e.g. a real-time node started by hand with -p run.steps:=N, its N slots served
             if node.fatal is not None:
                 node.let_peers_hear()
                 raise node.fatal
-            if stop_signal() is not None or not node.context.ok() or (stop_when is not None and stop_when(node)):
-                break
-            loop = next((candidate for candidate in LOOPS if candidate.pending(node)), None)
             if loop is None:
                 break
-            loop.run(node, executor)
-            if loop.ends_hand_started_run and node.done and not node.launched:
-                break  # e.g. a real-time node started by hand with -p run.steps:=N, its N slots served
-            if node.fatal is not None:
-                node.let_peers_hear()
-                raise node.fatal
     except FsoError as exc:
         code = _report_error(exc, program)
     except (KeyboardInterrupt, ExternalShutdownException):
