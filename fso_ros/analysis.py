@@ -120,7 +120,8 @@ class _Result:
     _optional: ClassVar[tuple[str, ...]] = ()
 
     def as_dict(self) -> dict[str, Any]:
-        return {k: v for k, v in asdict(self).items() if v is not None or k not in self._optional}  # type: ignore
+        fields = asdict(self)  # type: ignore[call-overload]  # (every subclass is a dataclass)
+        return {k: v for k, v in fields.items() if v is not None or k not in self._optional}
 
 
 @dataclass(frozen=True)

@@ -12,15 +12,11 @@ from pathlib import Path
 START_LEAD_S = 0.25
 
 
-def _boot_id() -> str:
-    """This boot of this host: CLOCK_MONOTONIC instants are comparable only within one."""
-    try:
-        return Path("/proc/sys/kernel/random/boot_id").read_text(encoding="ascii").strip()
-    except OSError:
-        return ""
-
-
-BOOT_ID = _boot_id()
+#: This boot of this host ('' if unknown): CLOCK_MONOTONIC instants are comparable only within one.
+try:
+    BOOT_ID = Path("/proc/sys/kernel/random/boot_id").read_text(encoding="ascii").strip()
+except OSError:
+    BOOT_ID = ""
 
 
 def announcement(node: str, mode: str, dt: float, epoch_source: str, epoch: float | None,
