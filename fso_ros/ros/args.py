@@ -51,19 +51,12 @@ def check_ros_arguments(argv: list[str]) -> None:
     """
     from fso_ros.paramfile import parse_value_text, shown
 
-    in_ros_args = False
-    tokens = iter(argv)
-    for token in tokens:
-        if token == "--ros-args":
-            in_ros_args = True
-        elif token == "--":
-            in_ros_args = False
-        elif in_ros_args and token == "--params-file":
+    for flag, item in _ros_arg_pairs(argv, ("--params-file", "-p", "--param")):
+        if flag == "--params-file":
             # names that are no scenario parameter are the node's to check (after rclpy.init, with the
             # nearest valid name): check_parameter_overrides
-            config.read_parameter_file(next(tokens, ""), other_names=lambda name: True)
-        elif in_ros_args and token in ("-p", "--param"):
-            item = next(tokens, "")
+            config.read_parameter_file(item, other_names=lambda name: True)
+        else:
             name, sep, text = item.partition(":=")
             if not sep or not name:
                 raise ParameterError(f"-p {shown(item)}: expected NAME:=VALUE")
@@ -71,24 +64,26 @@ def check_ros_arguments(argv: list[str]) -> None:
             if name in config.PARAMETERS:
                 config.validate_value(name, value)
 
-def _ros_arg_pairs(argv: Iterable[str], flags: tuple[str, ...]) -> list[str]:
-    """The values of ``flags`` (e.g. ``-p``) inside the ``--ros-args ... [--]`` sections of a command line."""
-    sections: list[list[str]] = []
-    current: list[str] | None = None
-    for token in argv:
+
+def _ros_arg_pairs(argv: Iterable[str], flags: tuple[str, ...]) -> list[tuple[str, str]]:
+    """(flag, value) of each of ``flags`` (e.g. ``-p``) inside the ``--ros-args ... [--]`` sections of a
+    command line, in order; the value is the next token ('' after the last one)."""
+    pairs: list[tuple[str, str]] = []
+    in_ros_args = False
+    tokens = iter(argv)
+    for token in tokens:
         if token == "--ros-args":
-            current = []
-            sections.append(current)
-        elif token == "--" and current is not None:
-            current = None
-        elif current is not None:
-            current.append(token)
-    return [value for section in sections for flag, value in zip(section, section[1:]) if flag in flags]
+            in_ros_args = True
+        elif token == "--":
+            in_ros_args = False
+        elif in_ros_args and token in flags:
+            pairs.append((token, next(tokens, "")))
+    return pairs
 
 
 def command_line_parameters(argv: Iterable[str]) -> set[str]:
     """Names set with ``-p NAME:=VALUE`` / ``--param NAME:=VALUE`` on a ROS command line."""
-    return {value.split(":=", 1)[0] for value in _ros_arg_pairs(argv, ("-p", "--param")) if ":=" in value}
+    return {value.split(":=", 1)[0] for _, value in _ros_arg_pairs(argv, ("-p", "--param")) if ":=" in value}
 
 
 def file_parameter_sections(argv: Iterable[str], node_name: str) -> tuple[set[str], set[str]]:
@@ -99,7 +94,7 @@ def file_parameter_sections(argv: Iterable[str], node_name: str) -> tuple[set[st
 
     shared: set[str] = set()
     own: set[str] = set()
-    for path in _ros_arg_pairs(argv, ("--params-file",)):
+    for _, path in _ros_arg_pairs(argv, ("--params-file",)):
         try:
             document = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
         except (OSError, yaml.YAMLError):
