@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, ClassVar, TextIO
 
 import numpy as np
 
@@ -113,26 +113,28 @@ def load_bag(path: str | os.PathLike[str], progress: ProgressCallback | None = N
     return read_bag(path, topics=list(roles.values()), progress=progress), info
 
 
-def _fields(result: Any, *optional: str) -> dict[str, Any]:
-    """``dataclasses.asdict`` of a result without its ``optional`` fields that are None."""
-    return {k: v for k, v in asdict(result).items() if v is not None or k not in optional}
+class _Result:
+    """Results are typed; ``as_dict()`` gives the JSON form of ``fso analyze --json``: the fields
+    (``dataclasses.asdict``) without the ``_optional`` ones that are None."""
+
+    _optional: ClassVar[tuple[str, ...]] = ()
+
+    def as_dict(self) -> dict[str, Any]:
+        fields = asdict(self)  # type: ignore[call-overload]  # (every subclass is a dataclass)
+        return {k: v for k, v in fields.items() if v is not None or k not in self._optional}
 
 
-# Results are typed; ``as_dict()`` gives the JSON form of ``fso analyze --json``.
 @dataclass(frozen=True)
-class Margin:
+class Margin(_Result):
     """A power margin as a ratio, in dB and in the paper's 'dBm' (dB + 30); None where not computable."""
 
     ratio: float | None = None
     db: float | None = None
     dbm_paper: float | None = None
 
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
-class OutageRoute:
+class OutageRoute(_Result):
     """Outage margins of one route (``sigma2`` the variance used in eq. (1))."""
 
     sigma2: float | None
@@ -141,13 +143,11 @@ class OutageRoute:
     note: str
     #: Why (part of) the route could not be computed, else None.
     unavailable: str | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return _fields(self, "unavailable")
+    _optional = ("unavailable",)
 
 
 @dataclass(frozen=True)
-class BerRoute:
+class BerRoute(_Result):
     """Required SNR [dB] per BER target (keys :func:`fso_ros.validation.ber_key`) of one route."""
 
     sigma2: float | None
@@ -159,13 +159,11 @@ class BerRoute:
     #: Irradiance route with zero samples: the BER no SNR can go below (Q(0) = 1/2 per zero sample).
     ber_floor: float | None = None
     unavailable: str | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return _fields(self, "snr_db_lognormal_fit_at_ber", "ber_floor", "unavailable")
+    _optional = ("snr_db_lognormal_fit_at_ber", "ber_floor", "unavailable")
 
 
 @dataclass(frozen=True)
-class IrradianceStats:
+class IrradianceStats(_Result):
     """Statistics of the recorded irradiance (population variances)."""
 
     n: int
@@ -179,9 +177,6 @@ class IrradianceStats:
     log_mean: float | None
     log_variance: float | None
     zero_samples: int
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -208,14 +203,6 @@ class BagAnalysis:
     ber_paper: BerRoute
     ber_irradiance: BerRoute
 
-    def outage(self, route: str) -> OutageRoute:
-        """``'paper_route'`` or ``'irradiance_route'``."""
-        return {"paper_route": self.outage_paper, "irradiance_route": self.outage_irradiance}[route]
-
-    def ber(self, route: str) -> BerRoute:
-        """``'paper_route'`` or ``'irradiance_route'``."""
-        return {"paper_route": self.ber_paper, "irradiance_route": self.ber_irradiance}[route]
-
     def as_dict(self) -> dict[str, Any]:
         """The JSON form (str keys, floats, None for what cannot be computed); see :func:`analyze_bag`."""
         return jsonable({
@@ -236,7 +223,7 @@ class BagAnalysis:
 
 
 @dataclass(frozen=True)
-class RouteGains:
+class RouteGains(_Result):
     """Open- minus closed-loop figures of one route (positive = the closed loop needs less)."""
 
     sigma2_open_loop: float | None
@@ -246,9 +233,7 @@ class RouteGains:
     margin_gain_chernoff_db: float | None
     snr_gain_db_at_ber: Mapping[str, float | None]
     snr_gain_db_lognormal_fit_at_ber: Mapping[str, float | None] | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return _fields(self, "snr_gain_db_lognormal_fit_at_ber")
+    _optional = ("snr_gain_db_lognormal_fit_at_ber",)
 
 
 @dataclass(frozen=True)
@@ -278,36 +263,35 @@ class Comparison:
 _NUMERIC_FAILURES = (ParameterError, OverflowError, ZeroDivisionError, FloatingPointError, ValueError)
 
 
-def _safe(func: Callable[[], float]) -> float | None:
-    """``func()``, or None when it fails numerically (unreachable BER target, overflow) or is not finite."""
+def _safe(func: Callable[[], float], failures: list[Exception] | None = None) -> float | None:
+    """``func()``, or None when it fails numerically (unreachable BER target, overflow; the error is
+    appended to ``failures``) or is not finite."""
     try:
         value = float(func())
-    except _NUMERIC_FAILURES:
+    except _NUMERIC_FAILURES as exc:
+        if failures is not None:
+            failures.append(exc)
         return None
     return value if math.isfinite(value) else None
 
 
-def _margin(metrics: Any, func: Callable[[], float]) -> Margin:
-    try:
-        ratio = float(func())
-        db = float(metrics.ratio_to_db(ratio))
-        return Margin(ratio, db, float(metrics.db_to_dbm_paper(db)))
-    except _NUMERIC_FAILURES:
-        return Margin()
+def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float], snr: Callable[[float], float],
+                   unusable: str | None = None) -> tuple[Margin, Margin, list[float | None], str | None]:
+    """Margins (exact, Chernoff) and SNRs of one route, as :func:`fso_ros.metrics.link_metrics` computes
+    them, in its order; each value that fails is None, and the first failure says why. With ``unusable``
+    (why ``sigma2`` cannot be used): no margins, the SNRs ``snr`` still gives, and that reason."""
+    if unusable is not None:
+        return Margin(), Margin(), [_safe(functools.partial(snr, t)) for t in targets], unusable
+    failures: list[Exception] = []
 
+    def margin(func: Callable[[float, float], float]) -> Margin:
+        ratio = _safe(lambda: func(p, sigma2), failures)
+        db = None if ratio is None else _safe(lambda: metrics.ratio_to_db(ratio), failures)
+        return Margin() if db is None else Margin(ratio, db, float(metrics.db_to_dbm_paper(db)))
 
-def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float], link: Callable[[], Any],
-                   snr: Callable[[float], float]) -> tuple[Margin, Margin, list[float | None], str | None]:
-    """Margins and SNRs of one route from ``link()`` (a LinkMetrics); piece by piece if that fails."""
-    try:
-        lm = link()
-        return (Margin(lm.margin_exact_ratio, lm.margin_exact_db, lm.margin_exact_dbm_paper),
-                Margin(lm.margin_chernoff_ratio, lm.margin_chernoff_db, lm.margin_chernoff_dbm_paper),
-                list(lm.snr_db), None)
-    except _NUMERIC_FAILURES as exc:
-        return (_margin(metrics, lambda: metrics.outage_margin_exact(p, sigma2)),
-                _margin(metrics, lambda: metrics.outage_margin_chernoff(p, sigma2)),
-                [_safe(functools.partial(snr, t)) for t in targets], f"partly unavailable: {exc}")
+    exact, chernoff = margin(metrics.outage_margin_exact), margin(metrics.outage_margin_chernoff)
+    snrs = [_safe(functools.partial(snr, t), failures) for t in targets]
+    return exact, chernoff, snrs, f"partly unavailable: {failures[0]}" if failures else None
 
 
 def _snr_dict(targets: Sequence[float], values: Sequence[float | None]) -> dict[str, float | None]:
@@ -365,46 +349,35 @@ def analyze_data(data: Any, p_outage: float = 1e-6, ber_targets: Sequence[float]
     pe = metrics.pointing_error_stats(y)
     none: list[float | None] = [None] * len(targets)
 
-    # paper route: sigma^2 := var(y)
+    # paper route: sigma^2 := var(y) (with var(y) = 0 every SNR fails too: sigma2 must be > 0)
     s2_paper = float(pe.var)
-    why: str | None
-    if s2_paper > 0.0:
-        exact, chernoff, snr_paper, why = _route_metrics(
-            metrics, s2_paper, p, targets, lambda: metrics.link_metrics(s2_paper, p, targets),
-            lambda t: metrics.snr_for_ber(t, sigma2=s2_paper))
-    else:
-        why = "the pointing-error variance is 0 (constant record): sigma^2 must be > 0"
-        exact, chernoff, snr_paper = Margin(), Margin(), list(none)
+    exact, chernoff, snr_paper, why = _route_metrics(
+        metrics, s2_paper, p, targets, lambda t: metrics.snr_for_ber(t, sigma2=s2_paper),
+        None if s2_paper > 0.0 else "the pointing-error variance is 0 (constant record): sigma^2 must be > 0")
     outage_paper = OutageRoute(s2_paper, exact, chernoff, PAPER_ROUTE_NOTE, why)
     ber_paper = BerRoute(s2_paper, "eq. (24) with the lognormal eq. (1), Gauss-Hermite (30 nodes)",
                          _snr_dict(targets, snr_paper), None, PAPER_ROUTE_NOTE, unavailable=why)
 
     # irradiance route: sigma^2 = var(ln I), empirical BER
     irr: IrradianceStats | None = None
-    irr_name: str | None = None
-    if "irradiance" in roles:
-        irr_name = data.topics[roles["irradiance"]].name
+    irr_name = data.topics[roles["irradiance"]].name if "irradiance" in roles else None
+    if irr_name is not None:
         samples = np.asarray(data.topics[roles["irradiance"]].values, dtype=np.float64)
         irr, irr_reason = _irradiance_stats(metrics, samples)
     else:
         irr_reason = f"the bag has no {TOPIC_SUFFIXES['irradiance']} topic"
     s2_irr = irr.log_variance if irr is not None else None
     snr_fit: list[float | None] = list(none)
-    if irr is not None:
-        empirical = functools.partial(metrics.snr_for_ber, samples=samples)
-        if s2_irr is not None and s2_irr > 0.0:
-            s2 = s2_irr
-            exact, chernoff, snr_emp, why = _route_metrics(
-                metrics, s2, p, targets, lambda: metrics.link_metrics_from_irradiance(samples, p, targets), empirical)
-            snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2)) for t in targets]
-        else:
-            why = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None
-                   else "the irradiance is constant (var(ln I) = 0): no lognormal fit")
-            exact, chernoff = Margin(), Margin()
-            snr_emp = [_safe(functools.partial(empirical, t)) for t in targets]  # None where below the BER floor
+    if irr is None:
+        why, exact, chernoff, snr_emp = irr_reason, Margin(), Margin(), list(none)
     else:
-        why = irr_reason
-        exact, chernoff, snr_emp = Margin(), Margin(), list(none)
+        unusable = ("the irradiance has zero samples (ln I undefined): no lognormal fit" if s2_irr is None else
+                    None if s2_irr > 0.0 else "the irradiance is constant (var(ln I) = 0): no lognormal fit")
+        # the empirical SNRs are None where the target is below the BER floor
+        exact, chernoff, snr_emp, why = _route_metrics(
+            metrics, s2_irr or 0.0, p, targets, functools.partial(metrics.snr_for_ber, samples=samples), unusable)
+        if unusable is None:
+            snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2_irr)) for t in targets]
     # Q(0) = 1/2 for every zero sample at any SNR: targets below this floor are unreachable.
     floor = 0.5 * irr.zero_samples / irr.n if irr is not None and irr.zero_samples else None
     return BagAnalysis(
@@ -478,10 +451,9 @@ def _diff(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None else a - b
 
 
-def _route_gains(open_result: BagAnalysis, closed_result: BagAnalysis, route: str,
+def _route_gains(o_out: OutageRoute, c_out: OutageRoute, o_ber: BerRoute, c_ber: BerRoute,
                  targets: Sequence[float]) -> RouteGains:
-    o_out, c_out = open_result.outage(route), closed_result.outage(route)
-    o_ber, c_ber = open_result.ber(route), closed_result.ber(route)
+    """The gains of one route from its open-loop (``o_``) and closed-loop (``c_``) results."""
     o_fit, c_fit = o_ber.snr_db_lognormal_fit_at_ber, c_ber.snr_db_lognormal_fit_at_ber
 
     def gains(o: Mapping[str, float | None], c: Mapping[str, float | None]) -> dict[str, float | None]:
@@ -513,20 +485,20 @@ def compare(open_result: BagAnalysis, closed_result: BagAnalysis) -> Comparison:
     ParameterError
         If the two results were computed for different ``p_outage`` or BER targets.
     """
-    p_o, p_c = open_result.p_outage, closed_result.p_outage
-    if p_o != p_c:
-        raise ParameterError(f"p_outage differs: open loop {p_o!r}, closed loop {p_c!r}")
-    t_o, t_c = list(open_result.ber_targets), list(closed_result.ber_targets)
+    o, c = open_result, closed_result
+    if o.p_outage != c.p_outage:
+        raise ParameterError(f"p_outage differs: open loop {o.p_outage!r}, closed loop {c.p_outage!r}")
+    t_o, t_c = list(o.ber_targets), list(c.ber_targets)
     if t_o != t_c:
         raise ParameterError(f"BER targets differ: open loop {t_o!r}, closed loop {t_c!r}")
-    pe_o, pe_c = open_result.pointing_error, closed_result.pointing_error
-    var_o, var_c = float(pe_o.var), float(pe_c.var)
+    var_o, var_c = float(o.pointing_error.var), float(c.pointing_error.var)
     return Comparison(
-        p_outage=p_o, ber_targets=tuple(t_o), var_open_loop=var_o, var_closed_loop=var_c,
+        p_outage=o.p_outage, ber_targets=tuple(t_o), var_open_loop=var_o, var_closed_loop=var_c,
         variance_reduction_pct=_reduction_pct(var_o, var_c),
-        std_reduction_pct=_reduction_pct(float(pe_o.std), float(pe_c.std)),
-        paper_route=_route_gains(open_result, closed_result, "paper_route", t_o),
-        irradiance_route=_route_gains(open_result, closed_result, "irradiance_route", t_o))
+        std_reduction_pct=_reduction_pct(float(o.pointing_error.std), float(c.pointing_error.std)),
+        paper_route=_route_gains(o.outage_paper, c.outage_paper, o.ber_paper, c.ber_paper, t_o),
+        irradiance_route=_route_gains(o.outage_irradiance, c.outage_irradiance, o.ber_irradiance, c.ber_irradiance,
+                                      t_o))
 
 
 class _Progress:
@@ -705,9 +677,13 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def register(sub: Any) -> None:
+    """Add the ``analyze`` sub-command to the ``fso`` parser."""
     from fso_ros.link_cli import add_analyze_arguments
 
+    p = sub.add_parser("analyze", help="link metrics of recorded bags (open loop, closed loop)",
+                       description="Pointing-error statistics, outage margins and BER of one bag, or of an "
+                                   "open-loop bag and a closed-loop bag with the paper's comparison.")
     p.add_argument("bag", help="bag directory (the open-loop run when two are given)")
     p.add_argument("bag2", nargs="?", help="second bag directory: the closed-loop run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -719,12 +695,4 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--progress", action="store_true",
                    help="report reading progress on stderr even when it is not a terminal")
     add_analyze_arguments(p)  # issue 15: --turbulence and its options
-
-
-def register(sub: Any) -> None:
-    """Add the ``analyze`` sub-command to the ``fso`` parser."""
-    p = sub.add_parser("analyze", help="link metrics of recorded bags (open loop, closed loop)",
-                       description="Pointing-error statistics, outage margins and BER of one bag, or of an "
-                                   "open-loop bag and a closed-loop bag with the paper's comparison.")
-    add_arguments(p)
     p.set_defaults(func=cmd_analyze)
