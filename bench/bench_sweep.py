@@ -53,6 +53,9 @@ def _machine_speedup(points: list[Any], runs: int, steps: int) -> float:
     for point in points[:2]:
         sc = point.scenario
         jobs.append((sc, spec_from_gain(sc, augmented_plant(sc), sc.fixed_gain, predict=False), steps, 1, 0, runs, 0))
+    # untimed: loads the compiled kernel into this process (the forked pair inherits it), so the
+    # sequential time is the tasks' alone (it read up to 3.5 x "speedup" on 2 cores with the load inside)
+    simulate_chunk(jobs[0][0], jobs[0][1], 1, 1, 0, 1, 0)
     s = time.perf_counter()
     for job in jobs:
         simulate_chunk(*job)
