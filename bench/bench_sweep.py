@@ -1,6 +1,6 @@
 """``fso sweep`` scaling: 2 local Dask workers against 1 on one sweep, and the per-task overhead, in one run.
 
-    .venv/bin/python bench/bench_sweep.py [--steps 10000] [--runs 200] [--json] [--save]
+    .venv/bin/python bench/bench_sweep.py [--steps 10000] [--runs 200] [--repeats 1] [--json] [--save]
 
 ``--save`` writes bench/sweep_results.json, which bench/run.py puts into BENCHMARKS.md ("fso sweep").
 
@@ -17,6 +17,11 @@ worker; fso_ros.sweep_worker), which ``fso sweep`` does before the first task as
 What the machine itself allows at that moment (it is shared): the same two tasks run in one process one
 after the other, and in two forked processes at once, without Dask (``machine_parallel_speedup``);
 Dask's speedup is to be read against it.
+
+With ``--repeats N`` both clusters stay up and the sweeps alternate (1 worker, 2 workers, 1, 2, ...):
+each speedup compares two sweeps run back to back, ``speedup`` is the median of the N pairs and
+``repeats`` lists them all (the host's speed moves from one second to the next on this VM; a single
+pair, or one cluster's sweep a few seconds after the other's, can read high or low).
 
 Per-task overhead, on the 2-worker cluster: the round trip of one no-op task submitted and awaited
 alone (median of 30), and the throughput of 400 no-op tasks submitted at once (wall time / tasks).
@@ -75,43 +80,57 @@ def _rows(outcome: Any) -> list[tuple[float, float, float]]:
             for r in outcome.rows]
 
 
-def run(runs: int = 200, steps: int = 10_000) -> dict[str, Any]:
+def run(runs: int = 200, steps: int = 10_000, repeats: int = 1) -> dict[str, Any]:
     base = load_scenario(REPO / "config" / "paper.yaml")
     axes = [("channel.sigma2", [0.02, 0.03, 0.04, 0.05]), ("feedback.latency_steps", [0, 1])]
     points = grid_points(base, axes, ["fixed"])
     out: dict[str, Any] = {"machine": machine(), "points": len(points), "runs": runs, "steps": steps,
                            "goal_speedup": 1.6}
-    rows = {}
-    for workers in (1, 2):
-        t0 = time.perf_counter()
-        client, cluster, n, warm_up = connect(None, workers)
-        startup = time.perf_counter() - t0
-        try:
-            outcome = run_sweep(points, runs=runs, steps=steps, seed=1, client=client, workers=n,
-                                scheduler=client.scheduler.address, progress=False)
-            rows[workers] = _rows(outcome)
-            entry: dict[str, Any] = {"time_s": outcome.time_s, "tasks": outcome.tasks,
-                                     "msteps_per_s": outcome.sample_steps_per_s / 1e6, "cluster_start_s": startup,
-                                     "warm_up_s": warm_up}
-            if workers == 2:
-                client.submit(_noop, -1, pure=False).result()  # warm: the function is shipped once
-                lat = []
-                for i in range(30):
-                    s = time.perf_counter()
-                    client.submit(_noop, i, pure=False).result()
-                    lat.append(time.perf_counter() - s)
-                s = time.perf_counter()
-                futures = [client.submit(_noop, i, pure=False) for i in range(400)]
-                client.gather(futures)
-                entry["task_round_trip_ms_median"] = 1e3 * statistics.median(lat)
-                entry["task_throughput_overhead_ms"] = 1e3 * (time.perf_counter() - s) / 400
-            out[f"workers_{workers}"] = entry
-        finally:
+    rows: dict[int, list[Any]] = {}
+    clusters: dict[int, tuple[Any, Any, int]] = {}
+    try:
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            client, cluster, n, warm_up = connect(None, workers)
+            clusters[workers] = (client, cluster, n)
+            out[f"workers_{workers}"] = {"cluster_start_s": time.perf_counter() - t0, "warm_up_s": warm_up}
+        # both clusters stay up and the sweeps alternate 1, 2, 1, 2, ...: the host's speed moves from
+        # one second to the next on this VM, so each speedup compares two sweeps run back to back
+        times: dict[int, list[float]] = {1: [], 2: []}
+        for _ in range(repeats):
+            for workers in (1, 2):
+                client, _cluster, n = clusters[workers]
+                outcome = run_sweep(points, runs=runs, steps=steps, seed=1, client=client, workers=n,
+                                    scheduler=client.scheduler.address, progress=False)
+                rows.setdefault(workers, _rows(outcome))
+                if _rows(outcome) != rows[workers]:
+                    raise SystemExit(f"bench_sweep: a repeated sweep on {workers} worker(s) gave other rows")
+                times[workers].append(outcome.time_s)
+                out[f"workers_{workers}"].update({"time_s": outcome.time_s, "tasks": outcome.tasks,
+                                                  "msteps_per_s": outcome.sample_steps_per_s / 1e6})
+        client = clusters[2][0]
+        client.submit(_noop, -1, pure=False).result()  # warm: the function is shipped once
+        lat = []
+        for i in range(30):
+            s = time.perf_counter()
+            client.submit(_noop, i, pure=False).result()
+            lat.append(time.perf_counter() - s)
+        s = time.perf_counter()
+        client.gather([client.submit(_noop, i, pure=False) for i in range(400)])
+        out["workers_2"]["task_round_trip_ms_median"] = 1e3 * statistics.median(lat)
+        out["workers_2"]["task_throughput_overhead_ms"] = 1e3 * (time.perf_counter() - s) / 400
+    finally:
+        for client, cluster, _n in clusters.values():
             client.close()
             cluster.close()
-    out["speedup"] = out["workers_1"]["time_s"] / out["workers_2"]["time_s"]
+    speedups = [one / two for one, two in zip(times[1], times[2])]
+    out["speedup"] = statistics.median(speedups)
     out["machine_parallel_speedup"] = _machine_speedup(points, runs, steps)
     out["identical_rows"] = rows[1] == rows[2]
+    if repeats > 1:
+        out["repeats"] = {"count": repeats, "speedup": speedups, "min": min(speedups),
+                          "runs_meeting_goal": sum(s >= 1.6 for s in speedups),
+                          "time_s_1": times[1], "time_s_2": times[2]}
     return out
 
 
@@ -119,10 +138,14 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--runs", type=int, default=200)
     parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="sweeps per worker count, alternating 1 and 2 workers; speedup = the median pair")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--save", action="store_true", help="write bench/sweep_results.json (for BENCHMARKS.md)")
     a = parser.parse_args()
-    result = run(a.runs, a.steps)
+    if a.repeats < 1 or a.runs < 1 or a.steps < 1:
+        parser.error("--runs, --steps and --repeats must be >= 1")
+    result = run(a.runs, a.steps, a.repeats)
     result["date"] = datetime.datetime.now().strftime("%Y-%m-%d %H:%M:%S")
     result["command"] = "bench/bench_sweep.py" + ("" if a.steps == 10_000 else f" --steps {a.steps}") + \
         ("" if a.runs == 200 else f" --runs {a.runs}")
