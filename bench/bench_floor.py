@@ -5,9 +5,12 @@
 Floor: a sample-step needs two standard normals (channel and aperture streams of its run). Two floors,
 each on every core at once (one forked process per core, each drawing its share), in sample-steps/s:
 ``floor`` is issue 14's, numpy's raw rate (one PCG64 generator drawing 2 x 1e6 normals a call);
-``block_floor`` draws them the simulator's own way (``fso_ros.noise.block``: one stream per run and
-subsystem, 1024 steps a block, written column by column), which the streams' definition imposes as long
-as run ``j`` must draw exactly the numbers of its own stream. The simulator runs the same runs x
+``block_floor`` draws them with numpy one stream per run and subsystem (``fso_ros.noise.block``, 1024
+steps a block, written column by column), which the streams' definition imposes as long as run ``j``
+must draw exactly the numbers of its own stream. The simulator itself now draws the same numbers with
+compiled code (``fso_ros.loop_kernel.fill_normals``: numba's implementation of numpy's
+``Generator.standard_normal``, about twice numpy's rate), so its CPU per step can fall below the sum of
+numpy's floor and its kernel. The simulator runs the same runs x
 steps with ``simulate`` on all cores (default workers), for the explicit and the implicit scheme,
 with the scenario's default law (delay_aware, designed before the clock starts), after an untimed
 one-step simulation that loads the compiled kernel (fso_ros.loop_kernel) from numba's cache.

@@ -8,8 +8,10 @@ the configured scheme (:func:`~fso_ros.models.channel_step.explicit_step` /
 once, in the pure modules, in plain values; the nodes call them through
 :func:`~fso_ros.models.channel.step_scalar`, :class:`~fso_ros.control_law.ScalarControlLaw` and
 :class:`~fso_ros.models.feedback_link.ScalarFeedbackLink`, and this module compiles the same
-functions with ``numba.njit``. The noise is drawn by numpy from the run's own streams before the
-call (:mod:`fso_ros.noise`): the kernel only reads it, so the streams are those of the nodes.
+functions with ``numba.njit``. The noise is drawn from the run's own streams (:mod:`fso_ros.noise`)
+before the call, by :func:`fill_normals` / :func:`fill_uniforms` (numba's implementation of numpy's
+``Generator`` methods on the same bit generators: numpy's numbers, at about twice numpy's rate); the
+kernel only reads it, so the streams are those of the nodes.
 
 Speed: a step of one run waits on the last (the channel step's ``log`` and divisions form a chain of
 latencies), so the kernel advances :data:`LANES` runs side by side: their channel steps are written
@@ -373,3 +375,29 @@ def _run_block(digest: int) -> Callable[..., Any]:
 
 
 run_block = njit(cache=True, nogil=True)(_run_block(_DIGEST))
+
+
+@njit(cache=True, nogil=True)
+def fill_normals(generators: Any, out: np.ndarray, n: int) -> None:  # pragma: no cover - compiled
+    """Row ``j`` of ``out``, columns ``0 .. n - 1``: the next ``n`` standard normals of ``generators[j]``.
+
+    ``generators`` is a ``numba.typed.List`` of :class:`numpy.random.Generator`. numba's
+    ``Generator.standard_normal`` advances the generator's own bit generator with numpy's ziggurat
+    algorithm, so the numbers, and the generator's state afterwards, are those of
+    ``generators[j].standard_normal(n)`` (test/test_loop_kernel.py checks it, tails included); it
+    draws about twice as fast as numpy's own call (measured 5-8 ns against 12-14 ns a normal here)
+    because numpy's loop calls the bit generator through a function pointer per draw.
+    """
+    for j in range(len(generators)):
+        generator = generators[j]
+        for i in range(n):
+            out[j, i] = generator.standard_normal()
+
+
+@njit(cache=True, nogil=True)
+def fill_uniforms(generators: Any, out: np.ndarray, n: int) -> None:  # pragma: no cover - compiled
+    """As :func:`fill_normals`, with ``generators[j].random(n)`` (uniforms in [0, 1))."""
+    for j in range(len(generators)):
+        generator = generators[j]
+        for i in range(n):
+            out[j, i] = generator.random()

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import typed
 from numpy.typing import NDArray
 
 from fso_ros import noise
@@ -311,10 +312,11 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     """
     ch, ap = scenario.channel, scenario.aperture
     run_ids = range(run_offset, run_offset + runs)
-    channel_rngs = [noise.stream(seed, noise.CHANNEL_STREAM, j) for j in run_ids]
-    aperture_rngs = [noise.stream(seed, noise.APERTURE_STREAM, j) for j in run_ids]
+    # numba.typed lists: the compiled fills (loop_kernel.fill_normals) draw each run's numbers from them
+    channel_rngs = typed.List([noise.stream(seed, noise.CHANNEL_STREAM, j) for j in run_ids])
+    aperture_rngs = typed.List([noise.stream(seed, noise.APERTURE_STREAM, j) for j in run_ids])
     lossy = scenario.feedback.drop_probability > 0.0
-    link_rngs = [noise.stream(seed, noise.FEEDBACK_STREAM, j) for j in run_ids] if lossy else []
+    link_rngs = typed.List([noise.stream(seed, noise.FEEDBACK_STREAM, j) for j in run_ids]) if lossy else None
 
     x_p = np.full(runs, ch.operating_point)
     x_l = np.zeros(runs)
@@ -356,13 +358,12 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
 
     for block_start in range(0, steps, _BLOCK):
         n = min(_BLOCK, steps - block_start)
-        # each run's draws go to its own contiguous row: the same numbers as noise.block (which
-        # writes them column by column), without its strided writes
-        for j in range(runs):
-            channel_rngs[j].standard_normal(n, out=w_p[j, :n])
-            aperture_rngs[j].standard_normal(n, out=w_l[j, :n])
-            if lossy:
-                link_rngs[j].random(n, out=drops[j, :n])
+        # each run's draws go to its own contiguous row: the same numbers as noise.block (which writes
+        # them column by column) and as the nodes' one-at-a-time draws, drawn by compiled code
+        loop_kernel.fill_normals(channel_rngs, w_p, n)
+        loop_kernel.fill_normals(aperture_rngs, w_l, n)
+        if lossy:
+            loop_kernel.fill_uniforms(link_rngs, drops, n)
         first = max(0, warmup_steps - block_start)
         # the loop of the module docstring, compiled (fso_ros.loop_kernel; the nodes' scalar arithmetic)
         status = loop_kernel.run_block(

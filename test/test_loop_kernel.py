@@ -187,10 +187,37 @@ def test_a_solve_that_does_not_converge_is_an_error() -> None:
         ch_mod.step_scalar(math.nan, 0.0, 0.0, params)
 
 
+@pytest.mark.parametrize("seed", [1, 2**40 + 7])
+def test_compiled_noise_fills_draw_numpys_numbers(seed: int) -> None:
+    """loop_kernel.fill_normals / fill_uniforms (numba's Generator methods) against numpy's own
+    Generator.standard_normal / random on the project's streams: the same doubles, block after block,
+    and the generators left in the same state (numpy's next draw after them agrees). 2e5 normals a
+    stream reach the ziggurat's rare paths (rejection about 1 % of draws, the tail beyond 3.65 about
+    1 in 4000)."""
+    from numba import typed
+
+    from fso_ros import loop_kernel
+
+    runs, n = 4, 50_000
+    for stream, fill, draw in ((noise.CHANNEL_STREAM, loop_kernel.fill_normals, "standard_normal"),
+                               (noise.FEEDBACK_STREAM, loop_kernel.fill_uniforms, "random")):
+        compiled = typed.List([noise.stream(seed, stream, j) for j in range(runs)])
+        reference = [noise.stream(seed, stream, j) for j in range(runs)]
+        out = np.empty((runs, n))
+        for _ in range(4):
+            fill(compiled, out, n)
+            expected = np.stack([getattr(g, draw)(n) for g in reference])
+            assert np.array_equal(out, expected), (stream, seed)
+        if draw == "standard_normal":
+            assert np.abs(out).max() > 3.65  # a tail draw was among the last block's
+        assert [getattr(g, draw)() for g in compiled] == [getattr(g, draw)() for g in reference]
+
+
 def test_the_kernels_cache_key_covers_every_function_it_compiles() -> None:
     """numba keys a cached function by its own file only: run_block and steps carry a digest of the
     sources of the pure modules' functions they compile (loop_kernel._PLAIN). Every compiled function
-    of the module must be in it, and the digest must follow an edit of any of them."""
+    of the module must be in it (or be written in loop_kernel.py itself and call none of them), and the
+    digest must follow an edit of any of them."""
     import inspect
 
     from numba.core.registry import CPUDispatcher
@@ -200,11 +227,16 @@ def test_the_kernels_cache_key_covers_every_function_it_compiles() -> None:
     compiled = {name: f for name, f in vars(loop_kernel).items() if isinstance(f, CPUDispatcher)}
     plain = {f.__code__ for f in loop_kernel._PLAIN}
     for name, dispatcher in compiled.items():
+        code = dispatcher.py_func.__code__
         if name in ("run_block", "steps"):
             assert dispatcher.py_func.__closure__ is not None
             assert [c.cell_contents for c in dispatcher.py_func.__closure__] == [loop_kernel._DIGEST], name
+        elif code.co_filename == loop_kernel.__file__:
+            # written in this file and calling none of the pure modules' functions (the noise fills):
+            # numba's own key, this file, covers it
+            assert not set(code.co_names) & {f.__name__ for f in loop_kernel._PLAIN}, name
         else:
-            assert dispatcher.py_func.__code__ in plain, name
+            assert code in plain, name
     real = inspect.getsource
     try:
         inspect.getsource = lambda fn: real(fn) + ("#" if fn is ch_mod.implicit_step else "")  # type: ignore[assignment]
