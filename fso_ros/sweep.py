@@ -268,9 +268,16 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int, 
     if scheduler is None:
         n = workers if workers is not None else len(os.sched_getaffinity(0))
         blas_1 = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        # loopback only, no dashboard; a nanny per worker restarts a worker that dies
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR, env=blas_1)
+        # loopback only, no dashboard; a nanny per worker restarts a worker that dies. Without a dashboard
+        # nobody reads the workers' statistical profiler, which wakes every 10 ms for the GIL in each
+        # worker: on as many workers as cores it takes from the tasks themselves (the workers receive
+        # the configuration from their nannies when they start)
+        import dask.config
+
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR,
+                                   env=blas_1)
         client = Client(cluster)
     else:
         _check_scheduler_address(scheduler)

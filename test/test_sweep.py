@@ -192,6 +192,23 @@ def test_local_cluster_of_one_worker_gives_the_same_file(external_sweep: Path, t
     assert (tmp_path / "local" / "sweep.csv").read_bytes() == (external_sweep / "sweep.csv").read_bytes()
 
 
+def test_local_cluster_workers_run_without_the_statistical_profiler() -> None:
+    """The LocalCluster of `fso sweep` has no dashboard, so its workers' profiler (a thread that takes
+    the GIL every 10 ms in each worker) is switched off; a worker that got the default would say True."""
+    import dask.config
+
+    from fso_ros.sweep import connect
+
+    client, cluster, n, _warm_up = connect(None, 1)
+    try:
+        assert n == 1
+        assert set(client.run(lambda: dask.config.get("distributed.worker.profile.enabled")).values()) == {False}
+    finally:
+        client.close()
+        cluster.close()
+    assert dask.config.get("distributed.worker.profile.enabled") is True  # the caller's configuration is untouched
+
+
 @pytest.mark.parametrize("grid, message", [
     ([], "the grid is empty"),
     (["--grid", "channel.sigma2="], "empty value list"),
