@@ -46,8 +46,22 @@ def _noop(i: int) -> int:
     return i
 
 
+def _timed_chunk(queue: Any, job: tuple[Any, ...]) -> None:
+    """Run one task in a forked child and report when its computation started and ended."""
+    from fso_ros.simulation import simulate_chunk
+
+    start = time.perf_counter()  # CLOCK_MONOTONIC: comparable between processes
+    simulate_chunk(*job)
+    queue.put((start, time.perf_counter()))
+
+
 def _machine_speedup(points: list[Any], runs: int, steps: int) -> float:
-    """Two of the sweep's tasks in sequence (one process) against two forked processes at once."""
+    """Two of the sweep's tasks in sequence (one process) against two forked processes at once.
+
+    The parallel time runs from the first child's start of computation to the last one's end: a
+    fork of this process (numba, Dask, a few hundred MB to copy on write) costs about as much as a
+    task itself, and counting it made the machine read about 1.0 x while Dask's own pair read 1.7-2.0 x.
+    """
     import multiprocessing
 
     from fso_ros.design import spec_from_gain
@@ -66,13 +80,14 @@ def _machine_speedup(points: list[Any], runs: int, steps: int) -> float:
         simulate_chunk(*job)
     sequential = time.perf_counter() - s
     context = multiprocessing.get_context("fork")
-    s = time.perf_counter()
-    procs = [context.Process(target=simulate_chunk, args=job) for job in jobs]
+    queue = context.Queue()
+    procs = [context.Process(target=_timed_chunk, args=(queue, job)) for job in jobs]
     for proc in procs:
         proc.start()
+    spans = [queue.get(timeout=600) for _ in procs]
     for proc in procs:
         proc.join()
-    return sequential / (time.perf_counter() - s)
+    return sequential / (max(end for _, end in spans) - min(start for start, _ in spans))
 
 
 def _rows(outcome: Any) -> list[tuple[float, float, float]]:

@@ -242,6 +242,15 @@ def _check_scheduler_address(address: str) -> None:
         raise ParameterError(f"--scheduler {address!r}: expected tcp://HOST:PORT (or tls://HOST:PORT)")
 
 
+#: Dask configuration of the LocalCluster that :func:`connect` starts (see there).
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.scheduler.work-stealing": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "1s",
+}
+
+
 def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int, float]:
     """A Dask client: on a new LocalCluster of ``workers`` processes (default one per core; one
     thread each, BLAS threads 1), or on the running scheduler at ``scheduler``; its workers warmed.
@@ -268,13 +277,17 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int, 
     if scheduler is None:
         n = workers if workers is not None else len(os.sched_getaffinity(0))
         blas_1 = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        # loopback only, no dashboard; a nanny per worker restarts a worker that dies. Without a dashboard
-        # nobody reads the workers' statistical profiler, which wakes every 10 ms for the GIL in each
-        # worker: on as many workers as cores it takes from the tasks themselves (the workers receive
-        # the configuration from their nannies when they start)
+        # loopback only, no dashboard; a nanny per worker restarts a worker that dies. On as many workers
+        # as cores, every periodic wake-up of the cluster takes from the tasks themselves, so the ones
+        # nothing here reads are switched off or slowed (measured: the in-process scheduler and client
+        # took 0.10-0.16 CPU-s of a 0.8 s sweep, 0.05-0.12 after): the workers' statistical profiler (the
+        # GIL every 10 ms in each worker; only a dashboard shows it), the scheduler's system monitor (every
+        # 0.5 s) and its event-loop tick (every 20 ms), and work stealing (the scheduler queues the tasks
+        # and hands one to a worker when it is free). The workers receive the configuration from their
+        # nannies when they start; an external --scheduler keeps its own.
         import dask.config
 
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR,
                                    env=blas_1)

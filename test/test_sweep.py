@@ -192,9 +192,10 @@ def test_local_cluster_of_one_worker_gives_the_same_file(external_sweep: Path, t
     assert (tmp_path / "local" / "sweep.csv").read_bytes() == (external_sweep / "sweep.csv").read_bytes()
 
 
-def test_local_cluster_workers_run_without_the_statistical_profiler() -> None:
+def test_local_cluster_runs_without_the_wake_ups_nothing_reads() -> None:
     """The LocalCluster of `fso sweep` has no dashboard, so its workers' profiler (a thread that takes
-    the GIL every 10 ms in each worker) is switched off; a worker that got the default would say True."""
+    the GIL every 10 ms in each worker) is switched off, and so is work stealing; a worker or a
+    scheduler that got Dask's defaults would say otherwise."""
     import dask.config
 
     from fso_ros.sweep import connect
@@ -203,6 +204,7 @@ def test_local_cluster_workers_run_without_the_statistical_profiler() -> None:
     try:
         assert n == 1
         assert set(client.run(lambda: dask.config.get("distributed.worker.profile.enabled")).values()) == {False}
+        assert "stealing" not in cluster.scheduler.extensions  # the scheduler queues; nothing to steal
     finally:
         client.close()
         cluster.close()
