@@ -384,9 +384,9 @@ def fill_normals(generators: Any, out: np.ndarray, n: int) -> None:  # pragma: n
     ``generators`` is a ``numba.typed.List`` of :class:`numpy.random.Generator`. numba's
     ``Generator.standard_normal`` advances the generator's own bit generator with numpy's ziggurat
     algorithm, so the numbers, and the generator's state afterwards, are those of
-    ``generators[j].standard_normal(n)`` (test/test_loop_kernel.py checks it, tails included); it
-    draws about twice as fast as numpy's own call (measured 5-8 ns against 12-14 ns a normal here)
-    because numpy's loop calls the bit generator through a function pointer per draw.
+    ``generators[j].standard_normal(n)`` (test/test_loop_kernel.py checks it, tails included). It
+    draws about twice as fast as numpy's own call (measured 5-8 ns against 12-14 ns a normal on this
+    project's 2-core machine, BENCHMARKS.md); the ``typed.List`` costs ~30 us a generator to build.
     """
     for j in range(len(generators)):
         generator = generators[j]
