@@ -174,8 +174,10 @@ def test_ctrl_c_stops_a_real_time_run_cleanly(no_leftovers: Path) -> None:
     bag = no_leftovers / "bag"
     launcher = start_endless_launch(run_dir, bag, mode="realtime")
     try:
+        # on what the assertions below count: in a run's first half second the nodes miss up to half their
+        # slots (no control published in a missed one), so 500 periods served can be fewer than 500 controls
         wait_for_report(launcher, run_dir / "hinf_controller.json",
-                        lambda r: r.get("periods_served", 0) > 500, timeout_s=90, poll_s=0.5)
+                        lambda r: r.get("published", {}).get("control", 0) > 500, timeout_s=90, poll_s=0.5)
         launcher.send_signal(signal.SIGINT)
         t_stop = time.monotonic()
         out, err = launcher.communicate(timeout=30)
