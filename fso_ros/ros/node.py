@@ -284,7 +284,10 @@ class FsoNode(Node):
             if info is not None:
                 observe(key, info.get("publication_sequence_number"))
             value = self.sanitize(key, unpack(raw)[1])
-            callback(value, info) if with_info else callback(value)
+            if with_info:
+                callback(value, info)
+            else:
+                callback(value)
 
         if self.scenario.mode == "realtime" or self.scenario.lockstep_inputs != "executor":
             # Taken by poll_inputs() (once per period in real time, in a polling loop in lockstep): no
@@ -318,7 +321,10 @@ class FsoNode(Node):
         for polled, on_message, with_info in self._polled:
             take = polled.take_raw_with_info if with_info else polled.take_raw
             while (taken := take()) is not None:
-                on_message(*taken) if with_info else on_message(taken)
+                if with_info:
+                    on_message(*taken)
+                else:
+                    on_message(taken)
                 taken_count += 1
         return taken_count
 
