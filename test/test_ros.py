@@ -201,7 +201,9 @@ def test_spin_until_shutdown_exits_promptly_on_signal(children):
         rc = proc.wait(timeout=5.0)
         exited = time.monotonic() - sent
         assert msg["returned"] - sent < 0.5, f"{case}: loop returned {msg['returned'] - sent:.3f} s after the signal"
-        assert exited < 1.0, f"{case}: process exited {exited:.3f} s after the signal"
+        # the loop's return above is the promptness; the exit adds rclpy's and the interpreter's teardown of
+        # four concurrent children, 1.1 s seen on a slow host: this bound only tells an exit from a hang
+        assert exited < 3.0, f"{case}: process exited {exited:.3f} s after the signal"
         assert rc == 0, f"{case}: {proc.stderr.read()}"
         assert msg["signal"] == signum, case
         # by default the context is shut down after the loop, as rclpy's handler would have done
