@@ -13,7 +13,8 @@ compiled code (``fso_ros.loop_kernel.fill_normals``: numba's implementation of n
 numpy's floor and its kernel. The simulator runs the same runs x
 steps with ``simulate`` on all cores (default workers), for the explicit and the implicit scheme,
 with the scenario's default law (delay_aware, designed before the clock starts), after an untimed
-one-step simulation that loads the compiled kernel (fso_ros.loop_kernel) from numba's cache.
+one-step simulation that loads the compiled kernel (fso_ros.loop_kernel) from numba's cache and a
+compilation of the noise fills' typed list (``warm_compiled_fills``, once per process).
 
 ``--repeats N`` repeats the whole measurement (floor, both schemes, floor) N times in one run and adds
 ``repeats``: every repetition's CPU fractions, and their median and minimum per scheme. On this VM a
@@ -40,7 +41,7 @@ from _common import REPO, emit, machine
 
 from fso_ros import noise
 from fso_ros.config import load_scenario
-from fso_ros.simulation import resolve_law, simulate
+from fso_ros.simulation import resolve_law, simulate, warm_compiled_fills
 
 
 def _draw(runs: int, steps: int, offset: int) -> None:
@@ -96,6 +97,7 @@ def run(runs: int = 1000, steps: int = 10_000) -> dict[str, Any]:
         scenario = base.with_values(**{"channel.scheme": scheme})
         law = resolve_law(scenario)
         simulate(scenario, steps=1, runs=1, K=law)  # untimed: loads the compiled kernel
+        warm_compiled_fills()  # untimed: compiles the noise fills' typed list, once per process
         c0 = _cpu()
         result = simulate(scenario, steps=steps, runs=runs, K=law)
         sims[scheme] = (result, (_cpu() - c0) / (runs * steps))

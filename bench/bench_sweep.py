@@ -66,7 +66,7 @@ def _machine_speedup(points: list[Any], runs: int, steps: int) -> float:
 
     from fso_ros.design import spec_from_gain
     from fso_ros.models.plant import augmented_plant
-    from fso_ros.simulation import simulate_chunk
+    from fso_ros.simulation import simulate_chunk, warm_compiled_fills
 
     jobs = []
     for point in points[:2]:
@@ -75,6 +75,7 @@ def _machine_speedup(points: list[Any], runs: int, steps: int) -> float:
     # untimed: loads the compiled kernel into this process (the forked pair inherits it), so the
     # sequential time is the tasks' alone (it read up to 3.5 x "speedup" on 2 cores with the load inside)
     simulate_chunk(jobs[0][0], jobs[0][1], 1, 1, 0, 1, 0)
+    warm_compiled_fills()
     s = time.perf_counter()
     for job in jobs:
         simulate_chunk(*job)

@@ -53,6 +53,10 @@ MAX_RUNS = 20_000
 MAX_RECORDED_STEPS = 10**6
 TRACE_COLUMNS = ("k", "beam_position", "aperture_position", "pointing_error", "irradiance", "control")
 _BLOCK = 2048
+#: Sample-steps (runs x steps) of a chunk from which its noise is drawn by the compiled fills
+#: (:func:`fso_ros.loop_kernel.fill_normals`, about twice numpy's rate, the same numbers) rather than by
+#: numpy: their ``numba.typed.List`` costs about 0.6 s to compile once per process, and ~20 us a generator.
+COMPILED_FILLS_MIN_SAMPLE_STEPS = 2_000_000
 #: Runs in one chunk of a simulation (:func:`run_chunks`), the unit of work of ``simulate``'s processes and
 #: of ``fso sweep``'s tasks. Fixed, so that the statistics do not depend on how many cores or workers share
 #: the chunks. The loop is compiled (:mod:`fso_ros.loop_kernel`, no Python work per step), so the width
@@ -227,9 +231,11 @@ def simulate(scenario: Scenario, *, steps: int | None = None, runs: int = 1, see
                 if earliest is None or (exc.step or 0) < (earliest.step or 0):
                     earliest = exc
     else:
-        # load (or compile) the kernel here once: the forked workers inherit it instead of each
-        # loading it from numba's cache
+        # load (or compile) the kernel and the noise fills here once: the forked workers inherit them
+        # instead of each loading them from numba's cache
         simulate_chunk(scenario, gain, 1, seed, 0, 1, 0)
+        if any(count * steps >= COMPILED_FILLS_MIN_SAMPLE_STEPS for _, count in chunks):
+            warm_compiled_fills()
         context = multiprocessing.get_context("fork")
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [pool.submit(simulate_chunk, scenario, gain, steps, seed, run_offset + lo, count,
@@ -246,6 +252,15 @@ def simulate(scenario: Scenario, *, steps: int | None = None, runs: int = 1, see
     elapsed = time.perf_counter() - start
     return merge_chunks(scenario, gain, parts, steps=steps, runs=runs, seed=seed, warmup_steps=warmup_steps,
                         time_s=elapsed)
+
+
+def warm_compiled_fills() -> None:
+    """Compile (once per process) what a chunk drawn by the compiled fills needs: the ``numba.typed.List``
+    of generators and both fills, on a throw-away generator."""
+    generators = typed.List([np.random.Generator(np.random.PCG64(0))])
+    out = np.empty((1, 1))
+    loop_kernel.fill_normals(generators, out, 1)
+    loop_kernel.fill_uniforms(generators, out, 1)
 
 
 def run_chunks(runs: int) -> list[tuple[int, int]]:
@@ -312,11 +327,15 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     """
     ch, ap = scenario.channel, scenario.aperture
     run_ids = range(run_offset, run_offset + runs)
-    # numba.typed lists: the compiled fills (loop_kernel.fill_normals) draw each run's numbers from them
-    channel_rngs = typed.List([noise.stream(seed, noise.CHANNEL_STREAM, j) for j in run_ids])
-    aperture_rngs = typed.List([noise.stream(seed, noise.APERTURE_STREAM, j) for j in run_ids])
+    channel_rngs: Any = [noise.stream(seed, noise.CHANNEL_STREAM, j) for j in run_ids]
+    aperture_rngs: Any = [noise.stream(seed, noise.APERTURE_STREAM, j) for j in run_ids]
     lossy = scenario.feedback.drop_probability > 0.0
-    link_rngs = typed.List([noise.stream(seed, noise.FEEDBACK_STREAM, j) for j in run_ids]) if lossy else None
+    link_rngs: Any = [noise.stream(seed, noise.FEEDBACK_STREAM, j) for j in run_ids] if lossy else []
+    compiled_fills = runs * steps >= COMPILED_FILLS_MIN_SAMPLE_STEPS
+    if compiled_fills:
+        # numba.typed lists, which the compiled fills (loop_kernel.fill_normals) draw from
+        channel_rngs, aperture_rngs = typed.List(channel_rngs), typed.List(aperture_rngs)
+        link_rngs = typed.List(link_rngs) if lossy else None
 
     x_p = np.full(runs, ch.operating_point)
     x_l = np.zeros(runs)
@@ -359,11 +378,18 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     for block_start in range(0, steps, _BLOCK):
         n = min(_BLOCK, steps - block_start)
         # each run's draws go to its own contiguous row: the same numbers as noise.block (which writes
-        # them column by column) and as the nodes' one-at-a-time draws, drawn by compiled code
-        loop_kernel.fill_normals(channel_rngs, w_p, n)
-        loop_kernel.fill_normals(aperture_rngs, w_l, n)
-        if lossy:
-            loop_kernel.fill_uniforms(link_rngs, drops, n)
+        # them column by column) and as the nodes' one-at-a-time draws, by compiled code or by numpy
+        if compiled_fills:
+            loop_kernel.fill_normals(channel_rngs, w_p, n)
+            loop_kernel.fill_normals(aperture_rngs, w_l, n)
+            if lossy:
+                loop_kernel.fill_uniforms(link_rngs, drops, n)
+        else:
+            for j in range(runs):
+                channel_rngs[j].standard_normal(n, out=w_p[j, :n])
+                aperture_rngs[j].standard_normal(n, out=w_l[j, :n])
+                if lossy:
+                    link_rngs[j].random(n, out=drops[j, :n])
         first = max(0, warmup_steps - block_start)
         # the loop of the module docstring, compiled (fso_ros.loop_kernel; the nodes' scalar arithmetic)
         status = loop_kernel.run_block(

@@ -25,13 +25,14 @@ PLUGIN_NAME = "fso-ros-kernel-warm-up"
 def warm_up() -> float:
     """Import the simulator and load its compiled kernel with a one-step, one-run simulation of the
     default scenario (open loop, lossy, latent link: every argument type of the kernel's one
-    signature); returns the seconds it took."""
+    signature) and its compiled noise fills; returns the seconds it took."""
     start = time.perf_counter()
     from fso_ros.config import load_scenario
-    from fso_ros.simulation import simulate_chunk
+    from fso_ros.simulation import simulate_chunk, warm_compiled_fills
 
     scenario = load_scenario(None, overrides={"feedback.latency_steps": 1, "feedback.drop_probability": 0.5})
     simulate_chunk(scenario, None, 1, 0, 0, 1, 0)
+    warm_compiled_fills()  # the noise fills of chunks of COMPILED_FILLS_MIN_SAMPLE_STEPS and more
     return time.perf_counter() - start
 
 

@@ -213,6 +213,25 @@ def test_compiled_noise_fills_draw_numpys_numbers(seed: int) -> None:
         assert [getattr(g, draw)() for g in compiled] == [getattr(g, draw)() for g in reference]
 
 
+@pytest.mark.parametrize("lossy", [False, True])
+def test_compiled_and_numpy_noise_give_the_same_simulation(lossy: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A chunk draws its noise with the compiled fills from COMPILED_FILLS_MIN_SAMPLE_STEPS sample-steps
+    on, with numpy below: the two paths must give the same simulation, to the bit."""
+    import fso_ros.simulation as sim
+
+    scenario = PAPER.with_values(**({"feedback.drop_probability": 0.3, "feedback.latency_steps": 2} if lossy else {}))
+    results = []
+    for threshold in (0, 10**12):
+        monkeypatch.setattr(sim, "COMPILED_FILLS_MIN_SAMPLE_STEPS", threshold)
+        results.append(simulate(scenario, steps=3000, runs=7, record=True, workers=1))
+    compiled, numpy_drawn = results
+    assert compiled.pointing_error == numpy_drawn.pointing_error
+    assert compiled.dropped_feedback == numpy_drawn.dropped_feedback
+    assert compiled.traces is not None and numpy_drawn.traces is not None
+    for name in compiled.traces:
+        assert np.array_equal(compiled.traces[name], numpy_drawn.traces[name]), name
+
+
 def test_the_kernels_cache_key_covers_every_function_it_compiles() -> None:
     """numba keys a cached function by its own file only: run_block and steps carry a digest of the
     sources of the pure modules' functions they compile (loop_kernel._PLAIN). Every compiled function
