@@ -7,6 +7,8 @@ bit for bit, since every node calls the same step functions on the same streams)
 
 from __future__ import annotations
 
+import math
+
 import json
 import signal
 import threading
@@ -247,8 +249,12 @@ def test_realtime_mode_runs_and_counts_periods(no_leftovers: Path) -> None:
         assert report["on_time_fraction"] == (report["periods_served"] - report["late_periods"]) / slots
         assert sum(n for _, n in report["missed_gaps"]) <= report["missed_periods"]
         # the launcher sent the start only once this node's side of every connection had matched, and the
-        # shared epoch is 0.25 s after the send: the start arrived before the node's first slot
-        assert report["ready"] and report["start_margin_ms"] > 0.0, report
+        # shared epoch is 0.25 s after the send: the start normally arrives before the node's first slot. On
+        # a slow host it can arrive later (-371 ms seen in CI): the node then joins at the next slot, and the
+        # slots before it are neither served nor missed
+        assert report["ready"] and math.isfinite(report["start_margin_ms"]), report
+        if report["start_margin_ms"] <= 0.0:
+            assert report["first_slot"] >= math.floor(-report["start_margin_ms"] / 1.0), report
     # real time has no lockstep clock: the aperture does not listen to the control
     assert summary["nodes"]["receiving_aperture"]["received"] == {}
     detector = summary["nodes"]["photodetector_feedback"]
