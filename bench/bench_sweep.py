@@ -85,9 +85,12 @@ def _machine_speedup(points: list[Any], runs: int, steps: int) -> float:
     procs = [context.Process(target=_timed_chunk, args=(queue, job)) for job in jobs]
     for proc in procs:
         proc.start()
-    spans = [queue.get(timeout=600) for _ in procs]
     for proc in procs:
         proc.join()
+    failed = [proc.exitcode for proc in procs if proc.exitcode != 0]
+    if failed:  # its span never arrives: say so rather than wait for it
+        raise SystemExit(f"bench_sweep: a task of the machine's own pair failed (exit codes {failed})")
+    spans = [queue.get(timeout=30) for _ in procs]
     return sequential / (max(end for _, end in spans) - min(start for start, _ in spans))
 
 
@@ -118,8 +121,8 @@ def run(runs: int = 200, steps: int = 10_000, repeats: int = 1) -> dict[str, Any
                 client, _cluster, n = clusters[workers]
                 outcome = run_sweep(points, runs=runs, steps=steps, seed=1, client=client, workers=n,
                                     scheduler=client.scheduler.address, progress=False)
-                rows.setdefault(workers, _rows(outcome))
-                if _rows(outcome) != rows[workers]:
+                found = _rows(outcome)
+                if rows.setdefault(workers, found) != found:
                     raise SystemExit(f"bench_sweep: a repeated sweep on {workers} worker(s) gave other rows")
                 times[workers].append(outcome.time_s)
                 out[f"workers_{workers}"].update({"time_s": outcome.time_s, "tasks": outcome.tasks,
@@ -164,7 +167,7 @@ if __name__ == "__main__":
     result = run(a.runs, a.steps, a.repeats)
     result["date"] = datetime.datetime.now().strftime("%Y-%m-%d %H:%M:%S")
     result["command"] = "bench/bench_sweep.py" + ("" if a.steps == 10_000 else f" --steps {a.steps}") + \
-        ("" if a.runs == 200 else f" --runs {a.runs}")
+        ("" if a.runs == 200 else f" --runs {a.runs}") + ("" if a.repeats == 1 else f" --repeats {a.repeats}")
     if a.save:
         (REPO / "bench" / "sweep_results.json").write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
     emit(result, a.json)

@@ -234,7 +234,7 @@ def simulate(scenario: Scenario, *, steps: int | None = None, runs: int = 1, see
         # load (or compile) the kernel and the noise fills here once: the forked workers inherit them
         # instead of each loading them from numba's cache
         simulate_chunk(scenario, gain, 1, seed, 0, 1, 0)
-        if any(count * steps >= COMPILED_FILLS_MIN_SAMPLE_STEPS for _, count in chunks):
+        if any(uses_compiled_fills(count, steps) for _, count in chunks):
             warm_compiled_fills()
         context = multiprocessing.get_context("fork")
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
@@ -252,6 +252,12 @@ def simulate(scenario: Scenario, *, steps: int | None = None, runs: int = 1, see
     elapsed = time.perf_counter() - start
     return merge_chunks(scenario, gain, parts, steps=steps, runs=runs, seed=seed, warmup_steps=warmup_steps,
                         time_s=elapsed)
+
+
+def uses_compiled_fills(runs: int, steps: int) -> bool:
+    """Whether a chunk of ``runs`` x ``steps`` draws its noise with the compiled fills
+    (:data:`COMPILED_FILLS_MIN_SAMPLE_STEPS`)."""
+    return runs * steps >= COMPILED_FILLS_MIN_SAMPLE_STEPS
 
 
 def warm_compiled_fills() -> None:
@@ -331,7 +337,7 @@ def simulate_chunk(scenario: Scenario, gain: LawSpec | None, steps: int, seed: i
     aperture_rngs: Any = [noise.stream(seed, noise.APERTURE_STREAM, j) for j in run_ids]
     lossy = scenario.feedback.drop_probability > 0.0
     link_rngs: Any = [noise.stream(seed, noise.FEEDBACK_STREAM, j) for j in run_ids] if lossy else []
-    compiled_fills = runs * steps >= COMPILED_FILLS_MIN_SAMPLE_STEPS
+    compiled_fills = uses_compiled_fills(runs, steps)
     if compiled_fills:
         # numba.typed lists, which the compiled fills (loop_kernel.fill_normals) draw from
         channel_rngs, aperture_rngs = typed.List(channel_rngs), typed.List(aperture_rngs)
