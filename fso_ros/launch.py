@@ -43,6 +43,7 @@ from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
 from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
 from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
+from fso_ros.watchdog import StallConfirmation, stalls
 
 #: Seconds between the launcher's checks of the publishers in the ROS graph (foreign writers).
 GRAPH_CHECK_PERIOD_S = 0.5
@@ -184,6 +185,7 @@ class Graph:
         self._next_graph_check = 0.0
         self._listed_counts: dict[str, int] | None = None
         self._sequence_alarm: float | None = None
+        self.stall_confirmation = StallConfirmation()
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         del frame
@@ -492,8 +494,6 @@ class Graph:
 
     def check_watchdog(self, reports: Mapping[str, dict[str, Any] | None]) -> None:
         """Exit 6 naming every node whose own loop stopped serving its samples (:mod:`fso_ros.watchdog`)."""
-        from fso_ros.watchdog import stalls
-
         state = {}
         for child in self.children:
             try:
@@ -501,7 +501,9 @@ class Graph:
             except OSError:
                 mtime = None
             state[child.name] = (reports.get(child.name), mtime, child.process.pid)
-        stalled = stalls(state, time.time(), self.scenario.watchdog_s)
+        # confirmed over a report period: a pause of the whole host must not name the healthy peers
+        stalled = self.stall_confirmation.confirmed(stalls(state, time.time(), self.scenario.watchdog_s),
+                                                    time.monotonic())
         if stalled:
             text = "; ".join(stall.describe() for stall in stalled)
             # said now: stopping the graph cleanly (the recorder finalising its bag) takes a while longer

@@ -11,6 +11,13 @@ cause, the node whose own loop stopped, not the ones whose inputs stopped arrivi
 It arms per node after the node's first input of the run (its first received message, or its
 first served slot for a node without inputs), so start-up (imports, the design) never counts, and
 it disarms once the node reports its run done.
+
+A stall is named only once it is confirmed (:class:`StallConfirmation`): seen again at least
+:data:`CONFIRM_PERIODS` of the node's report periods later. A pause of the whole host (every process
+descheduled, or the file system blocked for a second) also stops the reports of the healthy nodes,
+and the launcher, resumed with them, may look before they have written again; they write within one
+report period of resuming, a stopped node does not. Without the confirmation such a pause named the
+healthy peers beside the stopped node (seen once in CI: three nodes named, each still 1.0–1.1 s).
 """
 
 from __future__ import annotations
@@ -22,15 +29,21 @@ from typing import Any, Mapping
 #: whatever ``run.watchdog_s`` says (a node that reports rarely, e.g. a recorder with a long flush period).
 MIN_PERIODS_STILL = 2.0
 
+#: A stall is confirmed when it is seen again this many of the node's report periods after it was
+#: first seen: a node that was only paused with the host has rewritten its report by then.
+CONFIRM_PERIODS = 1.2
+
 
 @dataclass(frozen=True)
 class Stall:
-    """A node whose report file stood still for ``still_s`` seconds (more than ``limit_s``)."""
+    """A node whose report file stood still for ``still_s`` seconds (more than ``limit_s``); it
+    rewrites the file every ``report_period_s`` while it runs."""
 
     node: str
     pid: int | None
     still_s: float
     limit_s: float
+    report_period_s: float = 0.0
 
     def describe(self) -> str:
         pid = f" (pid {self.pid})" if self.pid is not None else ""
@@ -70,5 +83,28 @@ def stalls(reports: Mapping[str, tuple[Mapping[str, Any] | None, float | None, i
         limit = max(watchdog_s, MIN_PERIODS_STILL * period)
         still = now - mtime
         if still > limit:
-            found.append(Stall(name, pid, still, limit))
+            found.append(Stall(name, pid, still, limit, period))
     return found
+
+
+class StallConfirmation:
+    """The stalls seen at successive checks that lasted :data:`CONFIRM_PERIODS` report periods.
+
+    :meth:`confirmed` takes each check's :func:`stalls` and returns those of nodes found stalled at
+    every check since one at least ``CONFIRM_PERIODS`` report periods ago (the launcher's clock): a node
+    whose report moved again in between starts over.
+    """
+
+    def __init__(self) -> None:
+        self._first_seen: dict[str, float] = {}
+
+    def confirmed(self, found: list[Stall], now: float) -> list[Stall]:
+        """The stalls of ``found`` (one check's :func:`stalls`, at ``now``) that are confirmed."""
+        names = {stall.node for stall in found}
+        self._first_seen = {name: t for name, t in self._first_seen.items() if name in names}
+        out = []
+        for stall in found:
+            first = self._first_seen.setdefault(stall.node, now)
+            if now - first >= CONFIRM_PERIODS * stall.report_period_s:
+                out.append(stall)
+        return out

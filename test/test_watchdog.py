@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from fso_testutil import launcher_child, read_report, start_endless_launch, wait_for_report
-from fso_ros.watchdog import MIN_PERIODS_STILL, armed, stalls
+from fso_ros.watchdog import CONFIRM_PERIODS, MIN_PERIODS_STILL, StallConfirmation, armed, stalls
 
 
 # The graphs launched here need the controller's certified gain, not a test of its design: the session's
@@ -52,6 +52,41 @@ def test_a_node_reporting_rarely_gets_its_own_periods() -> None:
     slow = _report(report_period_s=2.0)  # e.g. a recorder with flush_period_s = 2
     assert stalls({"r": (slow, now - 3.9, 1)}, now, 1.0) == []
     assert [s.limit_s for s in stalls({"r": (slow, now - 4.1, 1)}, now, 1.0)] == [MIN_PERIODS_STILL * 2.0]
+
+
+def test_a_pause_of_the_whole_host_names_only_the_node_that_stays_stopped() -> None:
+    # Synthetic report files around a host-wide pause of 1.05 s (what CI once saw: three nodes named): the
+    # node "stopped" wrote last just before the pause and never again; "peer" and "other" wrote just before
+    # the pause too, and again 0.1 s after it ended. The launcher looks every 0.2 s from the pause's end.
+    period, limit = 0.25, 1.0
+    pause_end = 1000.0 + 1.05
+    last_write = {"stopped": 1000.0, "peer": 1000.01, "other": 1000.02}
+    confirmation = StallConfirmation()
+    named: list[list[str]] = []
+    for look in range(6):
+        now = pause_end + 0.2 * look
+        mtimes = {n: (t if n == "stopped" or now < pause_end + 0.1 else pause_end + 0.1) for n, t in last_write.items()}
+        found = stalls({n: (_report(report_period_s=period), mtimes[n], None) for n in last_write}, now, limit)
+        if look == 0:  # what the watchdog named before the confirmation: every node of the pause
+            assert sorted(s.node for s in found) == ["other", "peer", "stopped"]
+        named.append(sorted(s.node for s in confirmation.confirmed(found, now)))
+    # confirmed at the first look at least CONFIRM_PERIODS report periods after the first sighting
+    first_named = next(i for i, n in enumerate(named) if n)
+    assert 0.2 * first_named >= CONFIRM_PERIODS * period > 0.2 * (first_named - 1)
+    assert all(n in ([], ["stopped"]) for n in named) and named[-1] == ["stopped"], named
+
+
+def test_a_stall_that_ends_before_its_confirmation_is_never_named() -> None:
+    confirmation = StallConfirmation()
+    now = 1000.0
+    stall = stalls({"a": (_report(), now - 1.1, 1)}, now, 1.0)
+    assert len(stall) == 1 and confirmation.confirmed(stall, now) == []
+    assert confirmation.confirmed([], now + 0.2) == []  # it wrote again
+    # stalled again later: the confirmation starts over from this sighting
+    assert confirmation.confirmed(stall, now + 0.4) == []
+    confirm_s = CONFIRM_PERIODS * 0.25
+    assert confirmation.confirmed(stall, now + 0.4 + confirm_s - 0.01) == []
+    assert confirmation.confirmed(stall, now + 0.4 + confirm_s + 0.01) == stall
 
 
 @pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
