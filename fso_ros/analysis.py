@@ -260,38 +260,20 @@ class Comparison:
         })
 
 
-_NUMERIC_FAILURES = (ParameterError, OverflowError, ZeroDivisionError, FloatingPointError, ValueError)
-
-
-def _safe(func: Callable[[], float], failures: list[Exception] | None = None) -> float | None:
-    """``func()``, or None when it fails numerically (unreachable BER target, overflow; the error is
-    appended to ``failures``) or is not finite."""
-    try:
-        value = float(func())
-    except _NUMERIC_FAILURES as exc:
-        if failures is not None:
-            failures.append(exc)
-        return None
-    return value if math.isfinite(value) else None
-
-
 def _route_metrics(metrics: Any, sigma2: float, p: float, targets: Sequence[float], snr: Callable[[float], float],
                    unusable: str | None = None) -> tuple[Margin, Margin, list[float | None], str | None]:
-    """Margins (exact, Chernoff) and SNRs of one route, as :func:`fso_ros.metrics.link_metrics` computes
-    them, in its order; each value that fails is None, and the first failure says why. With ``unusable``
-    (why ``sigma2`` cannot be used): no margins, the SNRs ``snr`` still gives, and that reason."""
+    """Margins (exact, Chernoff) and SNRs of one route (:func:`fso_ros.metrics.link_values`, tolerant):
+    each value that fails is None, and the first failure says why. With ``unusable`` (why ``sigma2``
+    cannot be used): no margins, the SNRs ``snr`` still gives, and that reason."""
     if unusable is not None:
-        return Margin(), Margin(), [_safe(functools.partial(snr, t)) for t in targets], unusable
-    failures: list[Exception] = []
+        return Margin(), Margin(), [metrics.value_or_none(functools.partial(snr, t)) for t in targets], unusable
+    values = metrics.link_values(sigma2, p, targets, snr, tolerant=True)
 
-    def margin(func: Callable[[float, float], float]) -> Margin:
-        ratio = _safe(lambda: func(p, sigma2), failures)
-        db = None if ratio is None else _safe(lambda: metrics.ratio_to_db(ratio), failures)
-        return Margin() if db is None else Margin(ratio, db, float(metrics.db_to_dbm_paper(db)))
+    def margin(units: tuple[float, float, float] | None) -> Margin:
+        return Margin() if units is None else Margin(*units)
 
-    exact, chernoff = margin(metrics.outage_margin_exact), margin(metrics.outage_margin_chernoff)
-    snrs = [_safe(functools.partial(snr, t), failures) for t in targets]
-    return exact, chernoff, snrs, f"partly unavailable: {failures[0]}" if failures else None
+    why = f"partly unavailable: {values.failures[0]}" if values.failures else None
+    return margin(values.margin_exact), margin(values.margin_chernoff), list(values.snr_db), why
 
 
 def _snr_dict(targets: Sequence[float], values: Sequence[float | None]) -> dict[str, float | None]:
@@ -377,7 +359,8 @@ def analyze_data(data: Any, p_outage: float = 1e-6, ber_targets: Sequence[float]
         exact, chernoff, snr_emp, why = _route_metrics(
             metrics, s2_irr or 0.0, p, targets, functools.partial(metrics.snr_for_ber, samples=samples), unusable)
         if unusable is None:
-            snr_fit = [_safe(functools.partial(metrics.snr_for_ber, t, sigma2=s2_irr)) for t in targets]
+            snr_fit = [metrics.value_or_none(functools.partial(metrics.snr_for_ber, t, sigma2=s2_irr))
+                       for t in targets]
     # Q(0) = 1/2 for every zero sample at any SNR: targets below this floor are unreachable.
     floor = 0.5 * irr.zero_samples / irr.n if irr is not None and irr.zero_samples else None
     return BagAnalysis(

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -389,14 +389,67 @@ class LinkMetrics:
         return out
 
 
+#: The numeric failures that a tolerant build of the link metrics (:func:`link_values`) records as a
+#: missing value instead of raising: an unreachable BER target, an overflow, a variance out of range.
+NUMERIC_FAILURES = (ParameterError, OverflowError, ZeroDivisionError, FloatingPointError, ValueError)
+
+
+def value_or_none(func: Callable[[], float], failures: list[Exception] | None = None) -> float | None:
+    """``func()``, or None when it fails numerically (one of :data:`NUMERIC_FAILURES`, which is then
+    appended to ``failures``) or is not finite."""
+    try:
+        value = float(func())
+    except NUMERIC_FAILURES as exc:
+        if failures is not None:
+            failures.append(exc)
+        return None
+    return value if math.isfinite(value) else None
+
+
+@dataclass(frozen=True)
+class LinkValues:
+    """The quantities of :class:`LinkMetrics`, in the order they are computed.
+
+    ``margin_exact`` and ``margin_chernoff`` are (ratio, dB, dB + 30); in a tolerant build a margin
+    or an SNR that failed is None, and ``failures`` holds the errors in that order.
+    """
+
+    margin_exact: tuple[float, float, float] | None
+    margin_chernoff: tuple[float, float, float] | None
+    snr_db: tuple[float | None, ...]
+    failures: tuple[Exception, ...] = ()
+
+
+def link_values(sigma2: float, p_outage: float, targets: Sequence[float], snr_of: Callable[[float], float], *,
+                tolerant: bool = False) -> LinkValues:
+    """The outage margins (eqs. (22), (23)) and the SNR of each BER target (``snr_of``) for ``sigma2``.
+
+    The one computation behind :func:`link_metrics`, :func:`link_metrics_from_irradiance` (which raise
+    on the first failure) and the bag analysis (``tolerant``: a value that fails is None, see
+    :func:`value_or_none`, and the rest is still computed). Arguments are not checked here.
+    """
+    failures: list[Exception] = []
+
+    def value(func: Callable[[], float]) -> float | None:
+        return value_or_none(func, failures) if tolerant else float(func())
+
+    def margin(func: Callable[[float, float], float]) -> tuple[float, float, float] | None:
+        ratio = value(lambda: func(p_outage, sigma2))
+        db = None if ratio is None else value(lambda: float(ratio_to_db(ratio)))
+        return None if ratio is None or db is None else (ratio, db, float(db_to_dbm_paper(db)))
+
+    exact, chernoff = margin(outage_margin_exact), margin(outage_margin_chernoff)
+    snr = tuple(value(partial(snr_of, t)) for t in targets)
+    return LinkValues(exact, chernoff, snr, tuple(failures))
+
+
 def _build_link_metrics(sigma2: float, p_outage: float, targets: tuple[float, ...],
                         snr_of: Callable[[float], float]) -> LinkMetrics:
-    def in_units(ratio: float) -> tuple[float, float, float]:
-        db = float(ratio_to_db(ratio))
-        return ratio, db, float(db_to_dbm_paper(db))
-
-    return LinkMetrics(float(sigma2), float(p_outage), *in_units(outage_margin_exact(p_outage, sigma2)),
-                       *in_units(outage_margin_chernoff(p_outage, sigma2)), targets, tuple(snr_of(t) for t in targets))
+    values = link_values(sigma2, p_outage, targets, snr_of)
+    snr = tuple(s for s in values.snr_db if s is not None)
+    # not tolerant: a failure raised instead of leaving a None
+    assert values.margin_exact is not None and values.margin_chernoff is not None and len(snr) == len(targets)
+    return LinkMetrics(float(sigma2), float(p_outage), *values.margin_exact, *values.margin_chernoff, targets, snr)
 
 
 def link_metrics(sigma2: float, p_outage: float = 1e-6, ber_targets: Sequence[float] = (1e-1, 1e-3), *,

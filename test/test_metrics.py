@@ -284,6 +284,27 @@ def test_snr_for_ber_unreachable_and_ambiguous() -> None:
         M.snr_for_ber(1e-3, sigma2=0.038, samples=samples)
 
 
+def test_the_tolerant_link_values_are_the_raising_ones_with_failures_left_out() -> None:
+    """One computation serves link_metrics (raises) and the bag analysis (tolerant): where nothing fails
+    they give the same numbers to the bit; an unreachable target is None with its error, the rest kept."""
+    floor_samples = np.r_[np.ones(90), np.zeros(10)]  # BER floor 0.05 (test above)
+    for s2 in PAPER_SIGMA2:
+        strict = M.link_metrics(s2)
+        tolerant = M.link_values(s2, 1e-6, (1e-1, 1e-3), lambda t, s2=s2: M.snr_for_ber(t, sigma2=s2), tolerant=True)
+        assert tolerant.failures == ()
+        assert tolerant.margin_exact == (strict.margin_exact_ratio, strict.margin_exact_db, strict.margin_exact_dbm_paper)
+        assert tolerant.margin_chernoff == (strict.margin_chernoff_ratio, strict.margin_chernoff_db,
+                                            strict.margin_chernoff_dbm_paper)
+        assert tolerant.snr_db == strict.snr_db
+        partial = M.link_values(s2, 1e-6, (1e-1, 1e-3), lambda t: M.snr_for_ber(t, samples=floor_samples),
+                                tolerant=True)
+        assert partial.margin_exact == tolerant.margin_exact and partial.snr_db[1] is None
+        assert partial.snr_db[0] == M.snr_for_ber(1e-1, samples=floor_samples)
+        assert len(partial.failures) == 1 and "unreachable" in str(partial.failures[0])
+        with pytest.raises(ParameterError, match="unreachable"):
+            M.link_values(s2, 1e-6, (1e-1, 1e-3), lambda t: M.snr_for_ber(t, samples=floor_samples))
+
+
 # --------------------------------------------------------------------------------------
 # Irradiance statistics
 # --------------------------------------------------------------------------------------
