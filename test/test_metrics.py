@@ -292,7 +292,8 @@ def test_the_tolerant_link_values_are_the_raising_ones_with_failures_left_out() 
         strict = M.link_metrics(s2)
         tolerant = M.link_values(s2, 1e-6, (1e-1, 1e-3), lambda t, s2=s2: M.snr_for_ber(t, sigma2=s2), tolerant=True)
         assert tolerant.failures == ()
-        assert tolerant.margin_exact == (strict.margin_exact_ratio, strict.margin_exact_db, strict.margin_exact_dbm_paper)
+        assert tolerant.margin_exact == (strict.margin_exact_ratio, strict.margin_exact_db,
+                                         strict.margin_exact_dbm_paper)
         assert tolerant.margin_chernoff == (strict.margin_chernoff_ratio, strict.margin_chernoff_db,
                                             strict.margin_chernoff_dbm_paper)
         assert tolerant.snr_db == strict.snr_db
