@@ -277,7 +277,9 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int, 
     if scheduler is None:
         n = workers if workers is not None else len(os.sched_getaffinity(0))
         blas_1 = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        # loopback only, no dashboard; a nanny per worker restarts a worker that dies. On as many workers
+        # loopback only, no dashboard (the scheduler's HTTP server, which Dask always starts for its health
+        # routes, on a free loopback port: on 8787, Dask's default, a second cluster warned that the port
+        # was taken); a nanny per worker restarts a worker that dies. On as many workers
         # as cores, every periodic wake-up of the cluster takes from the tasks themselves, so the ones
         # nothing here reads are switched off or slowed (measured: the in-process scheduler and client
         # took 0.10-0.16 CPU-s of a 0.8 s sweep, 0.05-0.12 after): the workers' statistical profiler (the
@@ -290,7 +292,7 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any, int, 
         with dask.config.set(LOCAL_CLUSTER_CONFIG):
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR,
-                                   env=blas_1)
+                                   env=blas_1, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
         client = Client(cluster)
     else:
         _check_scheduler_address(scheduler)

@@ -195,13 +195,25 @@ def test_local_cluster_of_one_worker_gives_the_same_file(external_sweep: Path, t
 def test_local_cluster_runs_without_the_wake_ups_nothing_reads() -> None:
     """The LocalCluster of `fso sweep` has no dashboard, so its workers' profiler (a thread that takes
     the GIL every 10 ms in each worker) is switched off, and so is work stealing; a worker or a
-    scheduler that got Dask's defaults would say otherwise."""
+    scheduler that got Dask's defaults would say otherwise. Its scheduler's HTTP server takes a free
+    loopback port: with Dask's default, 8787, held by another process, a UserWarning said it was taken."""
+    import warnings
+
     import dask.config
 
     from fso_ros.sweep import connect
 
-    client, cluster, n, _warm_up = connect(None, 1)
+    with socket.socket() as taken, warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        try:
+            taken.bind(("127.0.0.1", 8787))
+            taken.listen()
+        except OSError:
+            pass  # already held (by a scheduler of another test): the case this checks
+        client, cluster, n, _warm_up = connect(None, 1)
     try:
+        listening = [c.laddr for c in psutil.Process().net_connections("inet") if c.status == psutil.CONN_LISTEN]
+        assert {address.ip for address in listening} == {"127.0.0.1"}, listening  # scheduler, HTTP server
         assert n == 1
         assert set(client.run(lambda: dask.config.get("distributed.worker.profile.enabled")).values()) == {False}
         assert "stealing" not in cluster.scheduler.extensions  # the scheduler queues; nothing to steal
