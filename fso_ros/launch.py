@@ -43,7 +43,7 @@ from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
 from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
 from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
-from fso_ros.watchdog import StallConfirmation, stalls
+from fso_ros.watchdog import StallConfirmation, process_state, stalls, watchdog_message
 
 #: Seconds between the launcher's checks of the publishers in the ROS graph (foreign writers).
 GRAPH_CHECK_PERIOD_S = 0.5
@@ -505,7 +505,7 @@ class Graph:
         stalled = self.stall_confirmation.confirmed(stalls(state, time.time(), self.scenario.watchdog_s),
                                                     time.monotonic())
         if stalled:
-            text = "; ".join(stall.describe() for stall in stalled)
+            text = watchdog_message(stalled, {stall.node: process_state(stall.pid) for stall in stalled})
             # said now: stopping the graph cleanly (the recorder finalising its bag) takes a while longer
             print(f"fso launch: watchdog: {text}", file=sys.stderr, flush=True)
             raise GraphError(f"{text}; logs in {self.options.run_dir}")

@@ -18,16 +18,26 @@ descheduled, or the file system blocked for a second) also stops the reports of 
 and the launcher, resumed with them, may look before they have written again; they write within one
 report period of resuming, a stopped node does not. Without the confirmation such a pause named the
 healthy peers beside the stopped node (seen once in CI: three nodes named, each still 1.0–1.1 s).
+
+When one of the stalled nodes' processes is stopped (its state in ``/proc``: ``T``, a SIGSTOP or a
+job-control stop; ``t``, a debugger), that node is the root cause (:func:`root_causes`): the others,
+whose processes still run, are listed after it as still too, not blamed. In CI a stopped node's
+peers have gone without a report for as long as it did (the recorder 1.5 s beside the stopped node's
+1.4 s), so the report files alone could not tell the cause from the consequences.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Mapping
 
 #: A report file may stand still for this many of its own periods before the node counts as stalled,
 #: whatever ``run.watchdog_s`` says (a node that reports rarely, e.g. a recorder with a long flush period).
 MIN_PERIODS_STILL = 2.0
+
+#: Process states (``/proc/<pid>/stat``) of a process that is stopped: by a signal, by a tracer.
+STOPPED_STATES = frozenset("Tt")
 
 #: A stall is confirmed when it is seen again this many of the node's report periods after it was
 #: first seen: a node that was only paused with the host has rewritten its report by then.
@@ -45,10 +55,13 @@ class Stall:
     limit_s: float
     report_period_s: float = 0.0
 
-    def describe(self) -> str:
+    def describe(self, process_state: str | None = None) -> str:
+        """The watchdog's sentence for this node; ``process_state``: its state letter in ``/proc``."""
         pid = f" (pid {self.pid})" if self.pid is not None else ""
+        why = (f"its process is stopped (state {process_state}: SIGSTOP, a job-control stop or a debugger)"
+               if process_state in STOPPED_STATES else "it is stopped, hung or starved of CPU")
         return (f"node '{self.node}'{pid} stopped serving its samples: no progress report for {self.still_s:.1f} s "
-                f"(run.watchdog_s = {self.limit_s:g} s); it is stopped, hung or starved of CPU")
+                f"(run.watchdog_s = {self.limit_s:g} s); {why}")
 
 
 def armed(report: Mapping[str, Any] | None) -> bool:
@@ -108,3 +121,37 @@ class StallConfirmation:
             if now - first >= CONFIRM_PERIODS * stall.report_period_s:
                 out.append(stall)
         return out
+
+
+def root_causes(stalled: list[Stall], process_states: Mapping[str, str | None]) -> tuple[list[Stall], list[Stall]]:
+    """Split confirmed stalls into (causes, still too): if the process of any stalled node is stopped
+    (``process_states[node]`` in :data:`STOPPED_STATES`), those nodes are the causes and the others
+    are listed as still too; otherwise every stalled node is a cause."""
+    stopped = [stall for stall in stalled if process_states.get(stall.node) in STOPPED_STATES]
+    if not stopped:
+        return list(stalled), []
+    return stopped, [stall for stall in stalled if stall not in stopped]
+
+
+def process_state(pid: int | None) -> str | None:
+    """The state letter of process ``pid`` (``/proc/<pid>/stat``, Linux), or None if unknown."""
+    if pid is None:
+        return None
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text(encoding="ascii", errors="replace")
+    except OSError:
+        return None
+    # "pid (comm) S ...": comm may contain spaces and parentheses, the state follows the last ')'
+    fields = text[text.rfind(")") + 1:].split()
+    return fields[0] if fields else None
+
+
+def watchdog_message(stalled: list[Stall], process_states: Mapping[str, str | None]) -> str:
+    """The watchdog's line: each root cause (:func:`root_causes`), then the nodes still beside it."""
+    causes, beside = root_causes(stalled, process_states)
+    text = "; ".join(stall.describe(process_states.get(stall.node)) for stall in causes)
+    if beside:
+        names = ", ".join(f"{stall.node} ({stall.still_s:.1f} s)" for stall in beside)
+        text += (f"; also without a new report meanwhile, with their processes running (waiting on it, or "
+                 f"starved): {names}")
+    return text

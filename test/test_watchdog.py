@@ -2,20 +2,23 @@
 
 Unit tests of :mod:`fso_ros.watchdog` on synthetic reports, then real graphs in which one node
 process is stopped with SIGSTOP: the launcher must name that node (the root cause, not the nodes
-left waiting on it) within 2 s and end the run with exit 6, and the recorder's bag is finalised.
+left waiting on it; they may be listed after it, never blamed) within 2 s and end the run with exit 6,
+and the recorder's bag is finalised.
 """
 
 from __future__ import annotations
 
 import json
 import signal
+import subprocess
 import time
 from pathlib import Path
 
 import pytest
 
 from fso_testutil import launcher_child, read_report, start_endless_launch, wait_for_report
-from fso_ros.watchdog import CONFIRM_PERIODS, MIN_PERIODS_STILL, StallConfirmation, armed, stalls
+from fso_ros.watchdog import (CONFIRM_PERIODS, MIN_PERIODS_STILL, StallConfirmation, armed, process_state, root_causes,
+                              stalls, watchdog_message)
 
 
 # The graphs launched here need the controller's certified gain, not a test of its design: the session's
@@ -89,6 +92,38 @@ def test_a_stall_that_ends_before_its_confirmation_is_never_named() -> None:
     assert confirmation.confirmed(stall, now + 0.4 + confirm_s + 0.01) == stall
 
 
+def test_a_stopped_process_is_the_root_cause_and_its_running_peers_are_not_blamed() -> None:
+    now = 1000.0
+    found = stalls({"victim": (_report(), now - 1.4, 11), "recorder": (_report(), now - 1.5, 12),
+                    "peer": (_report(), now - 0.1, 13)}, now, 1.0)
+    assert [s.node for s in found] == ["victim", "recorder"]
+    causes, beside = root_causes(found, {"victim": "T", "recorder": "S"})
+    assert [s.node for s in causes] == ["victim"] and [s.node for s in beside] == ["recorder"]
+    line = watchdog_message(found, {"victim": "T", "recorder": "S"})
+    cause, _, rest = line.partition("; also without a new report meanwhile")
+    assert "node 'victim' (pid 11)" in cause and "state T" in cause and "recorder" not in cause, line
+    assert "recorder (1.5 s)" in rest and "node 'recorder'" not in rest, line
+    # no stopped process (a hung node, a starved host): every stalled node is a cause, named as such
+    assert root_causes(found, {"victim": "S", "recorder": None}) == (found, [])
+    assert "node 'recorder'" in watchdog_message(found, {}) and "also without" not in watchdog_message(found, {})
+    assert root_causes(found, {"victim": "t", "recorder": "T"}) == (found, [])  # two stopped: both causes
+
+
+def test_process_state_reads_a_stopped_and_a_running_process() -> None:
+    child = subprocess.Popen(["sleep", "30"])
+    try:
+        assert process_state(child.pid) in ("S", "R")
+        child.send_signal(signal.SIGSTOP)
+        deadline = time.monotonic() + 5.0
+        while process_state(child.pid) != "T" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert process_state(child.pid) == "T"
+    finally:
+        child.kill()
+        child.wait()
+    assert process_state(child.pid) is None and process_state(None) is None  # reaped: no /proc entry
+
+
 @pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 @pytest.mark.parametrize("mode,victim", [("realtime", "hinf_controller"), ("lockstep", "photodetector_feedback")])
 def test_a_stopped_node_is_named_within_2_s(no_leftovers: Path, mode: str, victim: str) -> None:
@@ -111,10 +146,13 @@ def test_a_stopped_node_is_named_within_2_s(no_leftovers: Path, mode: str, victi
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
-    assert "watchdog" in line and f"node '{victim}'" in line, line + rest_err
+    # the root cause only: the stopped node is named as the cause; a peer may be listed after it as
+    # having gone without a report meanwhile (CI: the recorder, 1.5 s), never blamed
+    cause, _, beside = line.partition("; also without a new report meanwhile")
+    assert "watchdog" in cause and f"node '{victim}'" in cause and "its process is stopped (state T" in cause, line
     others = {"transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller",
               "mcap_recorder"} - {victim}
-    assert not any(f"node '{name}'" in line for name in others), line  # the root cause only
+    assert not any(name in cause for name in others) and "node '" not in beside, line
     assert named_after < 2.0, named_after
     assert launcher.returncode == 6, rest_err
     assert "Traceback" not in rest_err
