@@ -45,6 +45,9 @@ from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
 from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
 from fso_ros.watchdog import StallConfirmation, process_state, stalls, watchdog_message
 
+#: --force-domain onto a domain another graph holds: how long the launcher looks for that graph's
+#: writers before it starts a node (discovery between processes took 0.01-2.8 s on this machine).
+FORCED_DOMAIN_DISCOVERY_S = 5.0
 #: Seconds between the launcher's checks of the publishers in the ROS graph (foreign writers).
 GRAPH_CHECK_PERIOD_S = 0.5
 #: Once sequence numbers went back on a topic, how long the launcher waits for the ROS graph to name
@@ -185,6 +188,8 @@ class Graph:
         self._next_graph_check = 0.0
         self._listed_counts: dict[str, int] | None = None
         self._sequence_alarm: float | None = None
+        #: --force-domain onto a domain whose lease another graph (or ROS process) holds
+        self.forced_onto_a_held_domain = False
         self.stall_confirmation = StallConfirmation()
 
     def _on_signal(self, signum: int, frame: Any) -> None:
@@ -201,8 +206,10 @@ class Graph:
             raise KeyboardInterrupt
 
     # ----- processes --------------------------------------------------------------------
-    def start_processes(self) -> None:
-        from fso_ros.ros.domain import choose_free_domain_id, ros_environment
+    def claim_domain_id(self) -> None:
+        """Lease a free domain id, or claim ``--domain-id`` (refused if another graph holds it, unless
+        ``--force-domain``: then :attr:`forced_onto_a_held_domain`)."""
+        from fso_ros.ros.domain import choose_free_domain_id
 
         from fso_ros.graph_watch import claim_domain
 
@@ -213,6 +220,39 @@ class Graph:
         else:
             self.domain_id = opts.domain_id
             self.lease = claim_domain(opts.domain_id, opts.force_domain)
+            self.forced_onto_a_held_domain = self.lease is None
+
+    def look_for_another_graph(self) -> None:
+        """Forced onto a domain that another graph holds: before any node of this graph starts, look for
+        that graph's writers on the fso topics for up to :data:`FORCED_DOMAIN_DISCOVERY_S`; any is a
+        :class:`GraphError` (exit 6) naming them, so that no node of this graph ever publishes next to
+        them. The graph checks of the run (:meth:`check_publishers`) see only writers discovered before
+        the graph is complete or during its run; discovery between processes can take seconds, and a
+        short run could end before it (CI: a forced 5,000-step run never saw the running graph)."""
+        from fso_ros.graph_watch import publishers_by_topic
+
+        topics = sorted({"/" + TOPICS[key] for key in TOPICS}) + ["/" + SYNC_TOPIC]  # data writers named first
+        deadline = time.monotonic() + FORCED_DOMAIN_DISCOVERY_S
+        while time.monotonic() < deadline:
+            self.check_stop()
+            # this launcher's own fso/sync publisher is the only one this graph has so far
+            if any(self.node.count_publishers(t) > (1 if t == "/" + SYNC_TOPIC else 0) for t in topics):
+                self.executor.spin_once(timeout_sec=0.2)  # the node names follow the endpoints closely
+                seen = publishers_by_topic(self.node, topics)
+                found = [e for t in topics for e in seen[t] if not (t == "/" + SYNC_TOPIC and len(seen[t]) == 1)]
+                raise GraphError(f"a foreign writer on the fso topics of domain {self.domain_id}, which "
+                                 f"--force-domain shares with another graph: "
+                                 + "; ".join(e.describe() for e in found[:4])
+                                 + (f"; and {len(found) - 4} more" if len(found) > 4 else "")
+                                 + "; no node of this graph was started")
+            self.executor.spin_once(timeout_sec=0.05)
+        print(f"fso launch: warning: --force-domain: no writer of another graph seen on domain {self.domain_id} "
+              f"within {FORCED_DOMAIN_DISCOVERY_S:g} s; starting, and the graph checks stay on", file=sys.stderr)
+
+    def start_processes(self) -> None:
+        from fso_ros.ros.domain import ros_environment
+
+        opts = self.options
         env = ros_environment(self.domain_id)
         run_dir = opts.run_dir
         assert run_dir is not None
@@ -778,8 +818,13 @@ def launch(options: LaunchOptions) -> dict[str, Any]:
     caller_state = _ProcessState.capture()
     graph.install_signal_handlers()
     try:
+        graph.claim_domain_id()
+        if graph.forced_onto_a_held_domain:
+            graph.start_monitor()  # the other graph's writers are looked for before any node of this one starts
+            graph.look_for_another_graph()
         graph.start_processes()
-        graph.start_monitor()
+        if graph.node is None:
+            graph.start_monitor()  # after the nodes' start: their imports overlap with the monitor's
         graph.run()
     except KeyboardInterrupt:
         interrupted = True
@@ -892,7 +937,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a free one is leased); refused if "
                    "another fso graph or ROS process uses it")
     p.add_argument("--force-domain", action="store_true",
-                   help="run on --domain-id even if another fso graph or ROS process uses it")
+                   help="run on --domain-id even if another fso graph or ROS process uses it (exit 6 before any "
+                        "node starts if that graph's writers are seen within 5 s)")
     p.add_argument("--run-dir", help="directory for per-process logs and reports (default runs/<stamp>)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a scenario parameter, e.g. --set feedback.drop_probability=0.2")

@@ -65,9 +65,10 @@ class Stall:
 
 
 def armed(report: Mapping[str, Any] | None) -> bool:
-    """Whether the watchdog watches a node with this report: started, not done, and it had an input
-    (a received message) or, without inputs, served a slot."""
-    if not report or not report.get("started") or report.get("done"):
+    """Whether the watchdog watches a node with this report: started, not done, not stopping on an
+    error of its own (``stopping_on_error``: it ends with that error), and it had an input (a
+    received message) or, without inputs, served a slot."""
+    if not report or not report.get("started") or report.get("done") or report.get("stopping_on_error"):
         return False
     received = report.get("received") or {}
     return sum(int(n or 0) for n in received.values()) > 0 or int(report.get("periods_served") or 0) > 0

@@ -240,7 +240,7 @@ def _exit_6_or_the_reference(code: int, summary: Any, stderr: str, bag: Path, st
 def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_leftovers: Path) -> None:
     """The issue's scenario (it saw exit 0 with a pointing-error mean of 51 mm after 6,023 controls for
     5,000 steps). A second launch on the domain of a running graph is refused; with --force-domain it
-    starts, finds the first graph's writers and exits 6 before it publishes, and the first graph ends
+    finds the first graph's writers before it starts a node and exits 6, and the first graph ends
     with its reference result. Two graphs forced onto one domain at once both exit 6."""
     import threading
 
@@ -261,6 +261,10 @@ def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_l
                                      "--force-domain", name="b2")
         assert code == 6 and "foreign writer" in stderr and "GID" in stderr, stderr
         assert "warning: --force-domain" in stderr
+        # found before any of its nodes started (a short forced run had ended before discovery, exit 0)
+        assert "no node of this graph was started" in stderr, stderr
+        nodes = ("transmitter_channel", "receiving_aperture", "photodetector_feedback", "hinf_controller")
+        assert not any((no_leftovers / "b2" / f"{name}.json").exists() for name in nodes), stderr
         # the first graph either found the second one's writers (exit 6) or runs on, undisturbed: watched
         # for 3 s (a wait that ends as soon as it exits)
         try:

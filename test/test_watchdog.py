@@ -38,6 +38,8 @@ def test_armed_after_the_first_input_and_until_done() -> None:
     assert armed(_report())
     assert armed(_report(received={}, periods_served=3))  # a source without inputs: its first slot
     assert not armed(_report(done=True))
+    # stopping on its own error (a foreign writer found): it waits up to 2 s for its peers' acknowledgements
+    assert not armed(_report(stopping_on_error="2 writers are matched to this node's subscription of /fso/control"))
 
 
 def test_only_the_node_whose_report_stands_still_is_named() -> None:

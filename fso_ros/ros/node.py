@@ -164,6 +164,9 @@ class FsoNode(Node):
         self._report_writer: ReportWriter | None = None
         #: An error found by a callback (e.g. a peer in another mode): run_node stops and raises it.
         self.fatal: FsoError | None = None
+        #: The error this node is stopping on, once run_node has begun to stop (reported: the watchdog
+        #: disarms, the node is not stalled).
+        self.stopping_on_error: str | None = None
         self.epoch: float | None = None
         self.epochs_followed = 0
         self.heard_source = self.is_epoch_source
@@ -552,6 +555,7 @@ class FsoNode(Node):
             "epochs_followed": self.epochs_followed, "steps_bounded": self.steps_bounded,
             "published": dict(self.published), "received": dict(self.received),
             "rejected_nonfinite": dict(self.rejected), **self.sequences.report(),
+            "stopping_on_error": self.stopping_on_error,
             # how often this file is rewritten while the process runs (the launcher's watchdog)
             "report_period_s": self.report_period_s,
         }

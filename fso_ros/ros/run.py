@@ -80,6 +80,10 @@ def run_node(factory: Callable[[], FsoNode], args: list[str] | None = None, exec
                 if loop.ends_hand_started_run and node.done and not node.launched:
                     break  # e.g. a real-time node started by hand with -p run.steps:=N, its N slots served
             if node.fatal is not None:
+                # said in the report first: waiting for the peers' acknowledgements takes up to 2 s, and
+                # the launcher's watchdog must not take this node for a stalled one meanwhile
+                node.stopping_on_error = str(node.fatal)
+                node.write_report()
                 node.let_peers_hear()
                 raise node.fatal
             if loop is None:
