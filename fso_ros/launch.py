@@ -43,7 +43,7 @@ from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
 from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
 from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
-from fso_ros.watchdog import StallConfirmation, process_state, stalls, watchdog_message
+from fso_ros.watchdog import STOPPED_STATES, StallConfirmation, process_state, stalls, watchdog_message
 
 #: --force-domain onto a domain another graph holds: how long the launcher looks for that graph's
 #: writers before it starts a node (discovery between processes took 0.01-2.8 s on this machine).
@@ -541,11 +541,14 @@ class Graph:
             except OSError:
                 mtime = None
             state[child.name] = (reports.get(child.name), mtime, child.process.pid)
-        # confirmed over a report period: a pause of the whole host must not name the healthy peers
-        stalled = self.stall_confirmation.confirmed(stalls(state, time.time(), self.scenario.watchdog_s),
-                                                    time.monotonic())
+        found = stalls(state, time.time(), self.scenario.watchdog_s)
+        states = {stall.node: process_state(stall.pid) for stall in found}
+        # confirmed over a report period (a pause of the whole host must not name the healthy peers),
+        # unless the process is stopped
+        stalled = self.stall_confirmation.confirmed(
+            found, time.monotonic(), frozenset(node for node, st in states.items() if st in STOPPED_STATES))
         if stalled:
-            text = watchdog_message(stalled, {stall.node: process_state(stall.pid) for stall in stalled})
+            text = watchdog_message(stalled, states)
             # said now: stopping the graph cleanly (the recorder finalising its bag) takes a while longer
             print(f"fso launch: watchdog: {text}", file=sys.stderr, flush=True)
             raise GraphError(f"{text}; logs in {self.options.run_dir}")

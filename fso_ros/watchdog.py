@@ -13,7 +13,8 @@ first served slot for a node without inputs), so start-up (imports, the design) 
 it disarms once the node reports its run done.
 
 A stall is named only once it is confirmed (:class:`StallConfirmation`): seen again at least
-:data:`CONFIRM_PERIODS` of the node's report periods later. A pause of the whole host (every process
+:data:`CONFIRM_PERIODS` of the node's report periods later, or at once if the node's process is
+stopped. A pause of the whole host (every process
 descheduled, or the file system blocked for a second) also stops the reports of the healthy nodes,
 and the launcher, resumed with them, may look before they have written again; they write within one
 report period of resuming, a stopped node does not. Without the confirmation such a pause named the
@@ -112,14 +113,16 @@ class StallConfirmation:
     def __init__(self) -> None:
         self._first_seen: dict[str, float] = {}
 
-    def confirmed(self, found: list[Stall], now: float) -> list[Stall]:
-        """The stalls of ``found`` (one check's :func:`stalls`, at ``now``) that are confirmed."""
+    def confirmed(self, found: list[Stall], now: float, stopped: frozenset[str] = frozenset()) -> list[Stall]:
+        """The stalls of ``found`` (one check's :func:`stalls`, at ``now``) that are confirmed; those of
+        the nodes in ``stopped`` (whose processes are stopped, :data:`STOPPED_STATES`) at once: a
+        stopped process does not resume by itself."""
         names = {stall.node for stall in found}
         self._first_seen = {name: t for name, t in self._first_seen.items() if name in names}
         out = []
         for stall in found:
             first = self._first_seen.setdefault(stall.node, now)
-            if now - first >= CONFIRM_PERIODS * stall.report_period_s:
+            if stall.node in stopped or now - first >= CONFIRM_PERIODS * stall.report_period_s:
                 out.append(stall)
         return out
 
