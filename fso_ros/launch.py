@@ -231,18 +231,20 @@ class Graph:
         short run could end before it (CI: a forced 5,000-step run never saw the running graph)."""
         from fso_ros.graph_watch import publishers_by_topic
 
-        topics = sorted({"/" + TOPICS[key] for key in TOPICS}) + ["/" + SYNC_TOPIC]  # data writers named first
+        data_topics, sync = sorted("/" + TOPICS[key] for key in TOPICS), "/" + SYNC_TOPIC
         deadline = time.monotonic() + FORCED_DOMAIN_DISCOVERY_S
         while time.monotonic() < deadline:
             self.check_stop()
             # this launcher's own fso/sync publisher is the only one this graph has so far
-            if any(self.node.count_publishers(t) > (1 if t == "/" + SYNC_TOPIC else 0) for t in topics):
+            if self.node.count_publishers(sync) > 1 or any(self.node.count_publishers(t) for t in data_topics):
                 self.executor.spin_once(timeout_sec=0.2)  # the node names follow the endpoints closely
-                seen = publishers_by_topic(self.node, topics)
-                found = [e for t in topics for e in seen[t] if not (t == "/" + SYNC_TOPIC and len(seen[t]) == 1)]
+                seen = publishers_by_topic(self.node, data_topics + [sync])
+                found = [e.describe() for t in data_topics for e in seen[t]]
+                if not found:  # only the other graph's launcher so far; the two look alike by name
+                    found = [f"{len(seen[sync])} publishers on {sync} where this graph has one, its launcher's: "
+                             + ", ".join(e.describe() for e in seen[sync])]
                 raise GraphError(f"a foreign writer on the fso topics of domain {self.domain_id}, which "
-                                 f"--force-domain shares with another graph: "
-                                 + "; ".join(e.describe() for e in found[:4])
+                                 f"--force-domain shares with another graph: " + "; ".join(found[:4])
                                  + (f"; and {len(found) - 4} more" if len(found) > 4 else "")
                                  + "; no node of this graph was started")
             self.executor.spin_once(timeout_sec=0.05)

@@ -236,6 +236,52 @@ def _exit_6_or_the_reference(code: int, summary: Any, stderr: str, bag: Path, st
     assert_allclose(y, ref["pointing_error"][:, 0], rtol=0, atol=1e-9)
 
 
+_DOMAIN_HOLDER = """
+import sys, time
+from fso_ros.ros.domain import lease_domain_id
+lease = lease_domain_id(int(sys.argv[1]))
+if sys.argv[2] == "launcher":  # what another graph's launcher shows first: its fso/sync publisher
+    import rclpy
+    from std_msgs.msg import String
+    from fso_ros.ros.qos import fso_sync_qos
+    rclpy.init(domain_id=int(sys.argv[1]))
+    node = rclpy.create_node("fso_launch_monitor")
+    node.create_publisher(String, "fso/sync", fso_sync_qos())
+print("ready", flush=True)
+sys.stdin.read()
+"""
+
+
+@pytest.mark.parametrize("holder", ["launcher", "lease_only"])
+def test_forced_onto_a_held_domain_the_launcher_looks_for_the_other_graph_first(no_leftovers: Path,
+                                                                                holder: str) -> None:
+    """--force-domain onto a domain whose lease another process holds: an fso/sync publisher of another
+    launcher there is found before any node starts (exit 6); with nothing of it on the domain after 5 s
+    the run starts, says so, and gives the reference result."""
+    from fso_ros.ros.domain import choose_free_domain_id, ros_environment
+
+    with choose_free_domain_id() as lease:
+        domain = lease.domain_id
+    holder_process = subprocess.Popen([sys.executable, "-c", _DOMAIN_HOLDER, str(domain), holder], cwd=REPO,
+                                      env=ros_environment(domain), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      text=True)
+    try:
+        assert holder_process.stdout is not None and holder_process.stdout.readline().strip() == "ready"
+        code, summary, stderr = run_launch(no_leftovers, "--steps", "300", "--seed", "4", "--domain-id", str(domain),
+                                           "--force-domain", "--bag", str(no_leftovers / "bag"), name="forced")
+    finally:
+        holder_process.communicate(input="", timeout=30)
+    assert "warning: --force-domain" in stderr, stderr
+    if holder == "launcher":
+        assert code == 6 and "publishers on /fso/sync where this graph has one" in stderr, stderr
+        assert "no node of this graph was started" in stderr and "GID" in stderr, stderr
+        assert not (no_leftovers / "forced" / "hinf_controller.json").exists()
+    else:
+        assert "no writer of another graph seen" in stderr, stderr
+        assert code == 0, stderr
+        _exit_6_or_the_reference(code, summary, stderr, no_leftovers / "bag", 300, 4)
+
+
 @pytest.mark.exclusive  # timing assertions: nothing else of the session runs beside it
 def test_two_graphs_on_one_explicit_domain_never_exit_0_with_a_wrong_result(no_leftovers: Path) -> None:
     """The issue's scenario (it saw exit 0 with a pointing-error mean of 51 mm after 6,023 controls for
