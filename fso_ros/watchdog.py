@@ -40,6 +40,13 @@ MIN_PERIODS_STILL = 2.0
 #: Process states (``/proc/<pid>/stat``) of a process that is stopped: by a signal, by a tracer.
 STOPPED_STATES = frozenset("Tt")
 
+#: What the other process states say of a node that went without a report (``/proc/<pid>/stat``).
+RUNNING_STATES = {
+    "R": "is running (state R): busy in one call, or starved of CPU",
+    "S": "is sleeping (state S): waiting on something that does not come (a lock, the middleware): hung",
+    "D": "is in an uninterruptible wait (state D): blocked in the kernel, e.g. on disk I/O",
+}
+
 #: A stall is confirmed when it is seen again this many of the node's report periods after it was
 #: first seen: a node that was only paused with the host has rewritten its report by then.
 CONFIRM_PERIODS = 1.2
@@ -60,7 +67,9 @@ class Stall:
         """The watchdog's sentence for this node; ``process_state``: its state letter in ``/proc``."""
         pid = f" (pid {self.pid})" if self.pid is not None else ""
         why = (f"its process is stopped (state {process_state}: SIGSTOP, a job-control stop or a debugger)"
-               if process_state in STOPPED_STATES else "it is stopped, hung or starved of CPU")
+               if process_state in STOPPED_STATES else
+               f"its process {RUNNING_STATES[process_state]}" if process_state in RUNNING_STATES else
+               "it is stopped, hung or starved of CPU")
         return (f"node '{self.node}'{pid} stopped serving its samples: no progress report for {self.still_s:.1f} s "
                 f"(run.watchdog_s = {self.limit_s:g} s); {why}")
 
@@ -155,7 +164,8 @@ def watchdog_message(stalled: list[Stall], process_states: Mapping[str, str | No
     causes, beside = root_causes(stalled, process_states)
     text = "; ".join(stall.describe(process_states.get(stall.node)) for stall in causes)
     if beside:
-        names = ", ".join(f"{stall.node} ({stall.still_s:.1f} s)" for stall in beside)
+        names = ", ".join(f"{stall.node} ({stall.still_s:.1f} s, state {process_states.get(stall.node) or '?'})"
+                          for stall in beside)
         text += (f"; also without a new report meanwhile, with their processes running (waiting on it, or "
                  f"starved): {names}")
     return text

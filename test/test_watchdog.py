@@ -105,10 +105,14 @@ def test_a_stopped_process_is_the_root_cause_and_its_running_peers_are_not_blame
     line = watchdog_message(found, {"victim": "T", "recorder": "S"})
     cause, _, rest = line.partition("; also without a new report meanwhile")
     assert "node 'victim' (pid 11)" in cause and "state T" in cause and "recorder" not in cause, line
-    assert "recorder (1.5 s)" in rest and "node 'recorder'" not in rest, line
+    assert "recorder (1.5 s, state S)" in rest and "node 'recorder'" not in rest, line
     # no stopped process (a hung node, a starved host): every stalled node is a cause, named as such
     assert root_causes(found, {"victim": "S", "recorder": None}) == (found, [])
     assert "node 'recorder'" in watchdog_message(found, {}) and "also without" not in watchdog_message(found, {})
+    # a running process's state says what it does: a sleeping one waits (hung), a D one is blocked in the kernel
+    assert "state S): waiting" in watchdog_message(found, {"victim": "S"})
+    assert "state D): blocked in the kernel" in watchdog_message(found, {"recorder": "D"})
+    assert "stopped, hung or starved" in watchdog_message(found, {"victim": None})
     assert root_causes(found, {"victim": "t", "recorder": "T"}) == (found, [])  # two stopped: both causes
 
 
