@@ -14,17 +14,17 @@ it disarms once the node reports its run done.
 
 A stall is named only once it is confirmed (:class:`StallConfirmation`): seen again at least
 :data:`CONFIRM_PERIODS` of the node's report periods later, or at once if the node's process is
-stopped. A pause of the whole host (every process
-descheduled, or the file system blocked for a second) also stops the reports of the healthy nodes,
-and the launcher, resumed with them, may look before they have written again; they write within one
-report period of resuming, a stopped node does not. Without the confirmation such a pause named the
-healthy peers beside the stopped node (seen once in CI: three nodes named, each still 1.0–1.1 s).
+stopped. A pause of the whole host (every process descheduled) also stops the reports of the
+healthy nodes, and the launcher, resumed with them, may look before they have written again; they
+write within one report period of resuming, a stopped node does not.
 
 When one of the stalled nodes' processes is stopped (its state in ``/proc``: ``T``, a SIGSTOP or a
 job-control stop; ``t``, a debugger), that node is the root cause (:func:`root_causes`): the others,
-whose processes still run, are listed after it as still too, not blamed. In CI a stopped node's
-peers have gone without a report for as long as it did (the recorder 1.5 s beside the stopped node's
-1.4 s), so the report files alone could not tell the cause from the consequences.
+whose processes still run, are listed after it with their states, not blamed. In CI, peers of a
+stopped node twice went without a report for as long as it did (the transmitter and the controller
+1.0–1.1 s; the recorder 1.5 s beside the stopped node's 1.4 s), so the report files alone could not
+tell the cause from the consequences. Why those peers paused is not known (it was not reproduced
+outside CI).
 """
 
 from __future__ import annotations
