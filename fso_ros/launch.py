@@ -42,12 +42,17 @@ from fso_ros.cliutil import parse_set  # noqa: F401  (also importable from here)
 from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
 from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
-from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, SYNC_TOPIC, TOPICS
+from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, REPLAY, SYNC_TOPIC, TOPICS
 from fso_ros.watchdog import STOPPED_STATES, StallConfirmation, process_state, stalls, watchdog_message
 
 #: --force-domain onto a domain another graph holds: how long the launcher looks for that graph's
 #: writers before it starts a node (discovery between processes took 0.01-2.8 s on this machine).
 FORCED_DOMAIN_DISCOVERY_S = 5.0
+#: Node names of fso_ros nodes, whose processes listen on fso/sync (a foreign one hears the monitor).
+FSO_NODE_NAMES = frozenset(NODE_EXECUTABLES) | {RECORDER, REPLAY, MONITOR_NODE}
+#: How long the launcher, having found a foreign fso node's writer, waits for that node to hear its
+#: announcement before it stops the graph (as a node does before it stops on an error).
+FOREIGN_HEAR_TIMEOUT_S = 2.0
 #: Seconds between the launcher's checks of the publishers in the ROS graph (foreign writers).
 GRAPH_CHECK_PERIOD_S = 0.5
 #: Once sequence numbers went back on a topic, how long the launcher waits for the ROS graph to name
@@ -417,6 +422,8 @@ class Graph:
         # endpoints whose node is not known yet: list again at the next check
         self._listed_counts = None if self.publisher_check.pending else counts
         if found:
+            if any(e.node_name in FSO_NODE_NAMES for e, _ in found):
+                self.let_foreign_fso_nodes_hear()
             raise GraphError(f"a foreign writer on the fso topics of domain {self.domain_id} (another graph on this "
                              f"ROS_DOMAIN_ID, a replay or a foreign process): {foreign_text(found)}; logs in "
                              f"{self.options.run_dir}")
@@ -424,6 +431,23 @@ class Graph:
             return False
         self.publisher_check.freeze(seen)
         return True
+
+    def let_foreign_fso_nodes_hear(self, timeout_s: float = FOREIGN_HEAR_TIMEOUT_S) -> None:
+        """Before stopping the graph on a foreign fso node (a replay, another graph's node): give its
+        fso/sync reader up to ``timeout_s`` to match the monitor's announcer and acknowledge its
+        announcement, so that the foreign node finds the other graph too and stops (a replay refuses a
+        graph's epoch source, exit 2). Discovery is per pair of processes: the foreign node may not have
+        discovered this graph yet, and once the graph is stopped it never would (CI: a replay ran on
+        alone for 60 s after the graph had gone). As a node does before it stops on an error."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout_s
+        own_readers = len(self.children)  # every child is an FsoNode with one fso/sync reader
+        while self.start_pub.get_subscription_count() <= own_readers and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        # fso/sync is transient local: a reader that matches now still receives the announcement
+        remaining = max(0.0, deadline - time.monotonic())
+        self.start_pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
 
     def check_sequences(self, reports: Mapping[str, dict[str, Any] | None]) -> None:
         """The nodes' and the recorder's reports must count no publication sequence number going back."""
