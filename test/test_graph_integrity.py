@@ -371,7 +371,14 @@ def test_a_replay_into_a_live_graph_is_noticed_by_both(no_leftovers: Path) -> No
         replay = subprocess.Popen([sys.executable, "-m", "fso_ros.cli", "replay", str(REPO / "bags" / "paper_open"),
                                    "--topics", "/fso/beam_position", "--loop"], env=env, cwd=REPO, text=True,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        _, replay_err = replay.communicate(timeout=60)
+        try:
+            _, replay_err = replay.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            # say which side did not notice the other (seen once in CI, without the launcher's side)
+            state = "still running" if launcher.poll() is None else f"exited {launcher.returncode}"
+            launcher.kill()
+            _, launcher_err = launcher.communicate(timeout=30)
+            pytest.fail(f"the replay ran on for 60 s; the launcher had {state}: {launcher_err.strip()[-600:]}")
         refused_early = False
         try:
             _, err = launcher.communicate(timeout=20)
