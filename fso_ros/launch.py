@@ -437,8 +437,8 @@ class Graph:
         fso/sync reader up to ``timeout_s`` to match the monitor's announcer and acknowledge its
         announcement, so that the foreign node finds the other graph too and stops (a replay refuses a
         graph's epoch source, exit 2). Discovery is per pair of processes: the foreign node may not have
-        discovered this graph yet, and once the graph is stopped it never would (CI: a replay ran on
-        alone for 60 s after the graph had gone). As a node does before it stops on an error."""
+        discovered this graph yet, and once the graph is stopped it never would (the likely cause of a
+        replay that ran on for 60 s in CI). As a node does before it stops on an error."""
         from rclpy.duration import Duration
 
         deadline = time.monotonic() + timeout_s
