@@ -43,13 +43,14 @@ from fso_ros.errors import BagError, FsoError, GraphError, ParameterError
 
 from fso_ros.topology import LOOP_NODES as NODE_EXECUTABLES
 from fso_ros.topology import MONITOR_NODE, NODE_TOPICS, RECORDER, REPLAY, SYNC_TOPIC, TOPICS
-from fso_ros.watchdog import STOPPED_STATES, StallConfirmation, process_state, stalls, watchdog_message
+from fso_ros.watchdog import StallConfirmation, process_state, stalls, watchdog_message
 
 #: --force-domain onto a domain another graph holds: how long the launcher looks for that graph's
 #: writers before it starts a node (discovery between processes took 0.01-2.8 s on this machine).
 FORCED_DOMAIN_DISCOVERY_S = 5.0
-#: Node names of fso_ros nodes, whose processes listen on fso/sync (a foreign one hears the monitor).
-FSO_NODE_NAMES = frozenset(NODE_EXECUTABLES) | {RECORDER, REPLAY, MONITOR_NODE}
+#: Node names of fso_ros nodes, which listen on fso/sync (a foreign one hears the monitor; the launcher's
+#: monitor itself only announces).
+FSO_NODE_NAMES = frozenset(NODE_EXECUTABLES) | {RECORDER, REPLAY}
 #: How long the launcher, having found a foreign fso node's writer, waits for that node to hear its
 #: announcement before it stops the graph (as a node does before it stops on an error).
 FOREIGN_HEAR_TIMEOUT_S = 2.0
@@ -439,15 +440,10 @@ class Graph:
         graph's epoch source, exit 2). Discovery is per pair of processes: the foreign node may not have
         discovered this graph yet, and once the graph is stopped it never would (the likely cause of a
         replay that ran on for 60 s in CI). As a node does before it stops on an error."""
-        from rclpy.duration import Duration
+        from fso_ros.ros.node import let_readers_hear
 
-        deadline = time.monotonic() + timeout_s
-        own_readers = len(self.children)  # every child is an FsoNode with one fso/sync reader
-        while self.start_pub.get_subscription_count() <= own_readers and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-        # fso/sync is transient local: a reader that matches now still receives the announcement
-        remaining = max(0.0, deadline - time.monotonic())
-        self.start_pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+        # every child is an FsoNode with one fso/sync reader; the foreign node's is one more
+        let_readers_hear(self.start_pub, len(self.children) + 1, timeout_s)
 
     def check_sequences(self, reports: Mapping[str, dict[str, Any] | None]) -> None:
         """The nodes' and the recorder's reports must count no publication sequence number going back."""
@@ -571,8 +567,7 @@ class Graph:
         states = {stall.node: process_state(stall.pid) for stall in found}
         # confirmed over a report period (a pause of the whole host must not name the healthy peers),
         # unless the process is stopped
-        stalled = self.stall_confirmation.confirmed(
-            found, time.monotonic(), frozenset(node for node, st in states.items() if st in STOPPED_STATES))
+        stalled = self.stall_confirmation.confirmed(found, time.monotonic(), states)
         if stalled:
             text = watchdog_message(stalled, states)
             # said now: stopping the graph cleanly (the recorder finalising its bag) takes a while longer

@@ -122,16 +122,18 @@ class StallConfirmation:
     def __init__(self) -> None:
         self._first_seen: dict[str, float] = {}
 
-    def confirmed(self, found: list[Stall], now: float, stopped: frozenset[str] = frozenset()) -> list[Stall]:
+    def confirmed(self, found: list[Stall], now: float,
+                  process_states: Mapping[str, str | None] | None = None) -> list[Stall]:
         """The stalls of ``found`` (one check's :func:`stalls`, at ``now``) that are confirmed; those of
-        the nodes in ``stopped`` (whose processes are stopped, :data:`STOPPED_STATES`) at once: a
-        stopped process does not resume by itself."""
+        nodes whose processes are stopped (``process_states`` in :data:`STOPPED_STATES`) at once: a stopped
+        process does not resume by itself."""
+        states = process_states or {}
         names = {stall.node for stall in found}
         self._first_seen = {name: t for name, t in self._first_seen.items() if name in names}
         out = []
         for stall in found:
             first = self._first_seen.setdefault(stall.node, now)
-            if stall.node in stopped or now - first >= CONFIRM_PERIODS * stall.report_period_s:
+            if states.get(stall.node) in STOPPED_STATES or now - first >= CONFIRM_PERIODS * stall.report_period_s:
                 out.append(stall)
         return out
 

@@ -7,9 +7,8 @@ bit for bit, since every node calls the same step functions on the same streams)
 
 from __future__ import annotations
 
-import math
-
 import json
+import math
 import signal
 import threading
 import time

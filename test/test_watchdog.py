@@ -89,7 +89,8 @@ def test_a_stall_that_ends_before_its_confirmation_is_never_named() -> None:
     assert confirmation.confirmed([], now + 0.2) == []  # it wrote again
     # stalled again later: the confirmation starts over from this sighting
     assert confirmation.confirmed(stall, now + 0.4) == []
-    assert StallConfirmation().confirmed(stall, now, stopped=frozenset({"a"})) == stall  # stopped: at once
+    assert StallConfirmation().confirmed(stall, now, {"a": "T"}) == stall  # stopped: at once
+    assert StallConfirmation().confirmed(stall, now, {"a": "S"}) == []  # running: confirmed later
     confirm_s = CONFIRM_PERIODS * 0.25
     assert confirmation.confirmed(stall, now + 0.4 + confirm_s - 0.01) == []
     assert confirmation.confirmed(stall, now + 0.4 + confirm_s + 0.01) == stall

@@ -75,6 +75,17 @@ def _descriptor(spec: config.ParameterSpec) -> ParameterDescriptor:
     return descriptor
 
 
+def let_readers_hear(publisher: Any, readers: int, timeout_s: float) -> None:
+    """Wait, for at most ``timeout_s`` in all, until ``publisher`` has matched ``readers`` subscriptions
+    and they have acknowledged what it published (a transient-local writer: a reader that matches late
+    still receives it). Before a process stops on an error about a peer, so that the peer hears it."""
+    deadline = time.monotonic() + timeout_s
+    while publisher.get_subscription_count() < readers and time.monotonic() < deadline:
+        time.sleep(0.01)
+    remaining = max(0.0, deadline - time.monotonic())
+    publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+
+
 def _steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
@@ -384,11 +395,7 @@ class FsoNode(Node):
         """Before stopping on an error about a peer: give every peer's reader of fso/sync the time to
         match this node's writer and acknowledge its announcement, so that the peer finds the
         disagreement too (a peer that matches only after this node has gone would not)."""
-        deadline = time.monotonic() + timeout_s
-        while self._sync_pub.get_subscription_count() < len(self.peers) and time.monotonic() < deadline:
-            time.sleep(0.01)
-        remaining = max(0.0, deadline - time.monotonic())
-        self._sync_pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+        let_readers_hear(self._sync_pub, len(self.peers), timeout_s)
 
     def _on_sync(self, msg: String) -> None:
         """An announcement of a peer: check it agrees with this node; take the source's epoch."""
