@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from fso_testutil import launcher_child, read_report, start_endless_launch, wait_for_report
-from fso_ros.watchdog import (CONFIRM_PERIODS, MIN_PERIODS_STILL, StallConfirmation, armed, process_state, root_causes,
-                              stalls, watchdog_message)
+from fso_ros.watchdog import (CONFIRM_PERIODS, MIN_PERIODS_STILL, RUNNING_STATES, StallConfirmation, armed,
+                              process_state, root_causes, stalls, watchdog_message)
 
 
 # The graphs launched here need the controller's certified gain, not a test of its design: the session's
@@ -120,7 +120,9 @@ def test_a_stopped_process_is_the_root_cause_and_its_running_peers_are_not_blame
 def test_process_state_reads_a_stopped_and_a_running_process() -> None:
     child = subprocess.Popen(["sleep", "30"])
     try:
-        assert process_state(child.pid) in ("S", "R")
+        # A process just started may read D while exec pages the binary in (seen on the CI host): it is
+        # running all the same. What matters is that it never reads as stopped.
+        assert process_state(child.pid) in RUNNING_STATES
         child.send_signal(signal.SIGSTOP)
         deadline = time.monotonic() + 5.0
         while process_state(child.pid) != "T" and time.monotonic() < deadline:
